@@ -1,0 +1,36 @@
+# diverjax: `make train` and `make test` set up the environment on first use.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+PRESET ?= default
+OUT    ?= runs/train_grid_$(PRESET)
+
+.PHONY: setup train test demo bench clean
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q -U pip
+	$(PY) -m pip install -q -e '.[dev]'
+	@# offscreen rendering (dive filmstrips/videos) needs OSMesa on CPU machines
+	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
+	  if [ "$$(id -u)" = 0 ]; then (apt-get update -qq && apt-get install -y -qq libosmesa6) >/dev/null 2>&1 \
+	    || echo "warning: could not install libosmesa6; rendering will be unavailable"; \
+	  else echo "note: install libosmesa6 (apt) for offscreen rendering"; fi; fi
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+train: setup
+	$(PY) -m experiments.train_grid --preset $(PRESET) --out $(OUT)
+
+test: setup
+	$(PY) -m pytest -q
+
+demo: setup
+	$(PY) -m experiments.plant_demo
+
+bench: setup
+	$(PY) -m experiments.bench
+
+clean:
+	rm -rf runs .pytest_cache

@@ -1,0 +1,173 @@
+"""Plant physics: momentum conservation, PD hold, joint limits, single-DOF structure."""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from diverjax import joints as J
+from diverjax import model as M
+from tests.conftest import ONE_DOF_BATCH
+
+
+def _com_inertia(m, qpos):
+  d = mujoco.MjData(m)
+  d.qpos[:] = qpos
+  mujoco.mj_forward(m, d)
+  c = d.subtree_com[1]
+  I = np.zeros((3, 3))
+  for b in range(1, m.nbody):
+    R = d.ximat[b].reshape(3, 3)
+    r = d.xipos[b] - c
+    I += R @ np.diag(m.body_inertia[b]) @ R.T + m.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
+  return I
+
+
+def test_model_matches_reference_inertia():
+  m = M.diver_model()
+  assert m.nbody == 8 and m.njnt == 11 and m.nu == 10
+  assert abs(m.body_mass.sum() - 70.0) < 1e-6
+  q = np.zeros(m.nq); q[3] = 1.0
+  np.testing.assert_allclose(np.diag(_com_inertia(m, q)), [11.94, 12.59, 0.93], atol=0.02)
+  q[7 + J.joint_index("r_shoulder_abd")] = q[7 + J.joint_index("l_shoulder_abd")] = np.pi
+  np.testing.assert_allclose(np.diag(_com_inertia(m, q)), [16.06, 16.72, 0.93], atol=0.02)
+  assert not m.jnt_limited.any()
+  assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+
+
+def test_angular_momentum_conserved_with_joints_moving(demo):
+  res, tr = demo
+  assert tr["t"][-1] == pytest.approx(1.6, abs=1e-4)
+  L0 = np.array([-60.0, 0.0, 0.0])
+  drift = np.max(np.linalg.norm(tr["momentum"] - L0, axis=1)) / 60.0
+  assert drift < 1e-3, drift
+  # the arm really moved (from overhead to the side)
+  ia = 7 + J.joint_index("l_shoulder_abd")
+  assert tr["qpos"][0, ia] > math.radians(150) and tr["qpos"][-1, ia] < math.radians(20)
+
+
+def test_demo_twists_from_arm_drop(demo):
+  res, tr = demo
+  k = np.searchsorted(tr["t"], 1.5)
+  assert abs(tr["angles"][k, 2]) / (2 * np.pi) >= 0.5
+  assert res["finite"]
+
+
+def test_pd_hold_keeps_pose_and_somersault_rate_is_L_over_I(demo):
+  import jax.numpy as jnp
+  from diverjax import plant as P
+  _, tr = demo
+  dp = P.default_dive_plant()
+  st0 = tr["state0"]
+  pulses, active = dp.no_movement()
+  q = J.pose("overhead").astype(np.float32)
+  st, traj = P.dive_segment_fn(dp, 800, True)(st0, pulses, active, jnp.asarray(q))
+  qj = np.asarray(traj.qpos)[:, 7:]
+  assert np.max(np.abs(qj - q)) < math.radians(2.0)
+  I = _com_inertia(dp.mj_model, np.asarray(st0.d.qpos))
+  rate = 60.0 / I[0, 0]
+  t = np.asarray(traj.t)
+  phi = np.asarray(traj.angles)[:, 0]
+  k = np.searchsorted(t, 0.8)
+  measured = (phi[k] - phi[0]) / (t[k] - t[0])
+  assert measured == pytest.approx(rate, rel=0.01)
+
+
+def test_single_dof_model_has_only_its_joint():
+  full = M.diver_model()
+  for name in ("r_shoulder_abd", "l_elbow", "r_hip"):
+    m = M.single_dof_model(name)
+    assert m.njnt == 2 and m.nv == 7 and m.nu == 1
+    assert m.jnt_type[1] == mujoco.mjtJoint.mjJNT_HINGE
+    np.testing.assert_allclose(m.jnt_axis[1], J.JOINTS[J.joint_index(name)].axis, atol=1e-9)
+    # the moving body carries exactly the mass distal to the joint
+    b = mujoco.mj_name2id(full, mujoco.mjtObj.mjOBJ_BODY, J.JOINTS[J.joint_index(name)].body)
+    distal = sum(full.body_mass[k] for k in range(full.nbody) if _descends(full, k, b))
+    assert m.body_mass[2] == pytest.approx(distal, rel=1e-9)
+    assert m.body_mass.sum() == pytest.approx(70.0, rel=1e-9)
+    assert not m.jnt_limited.any() and m.opt.gravity[2] == 0.0
+
+
+def _descends(m, k, b):
+  while k > 0:
+    if k == b:
+      return True
+    k = m.body_parentid[k]
+  return False
+
+
+def test_single_dof_batch_256_zero_momentum_and_finite(one_dof, rng):
+  import jax.numpy as jnp
+  from diverjax import plant as P
+  pl, ro = one_dof
+  B = ONE_DOF_BATCH
+  c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
+  v0 = rng.uniform(-2, 2, B)
+  out, tr = ro(np.zeros(B, int), c, np.zeros(B, int), v0, np.zeros(B))
+  assert np.asarray(out.finite).all()
+  assert np.asarray(tr.theta).shape == (B, ro.n_steps)
+  # the free base counter-moves so that total momentum stays zero
+  m = pl.mj_models[0]
+  d = mujoco.MjData(m)
+  d.qpos[3] = 1.0
+  d.qpos[7] = float(pl.theta_start[0])
+  d.qvel[:6] = np.asarray(pl.base_gain[0]) * v0[0]
+  d.qvel[6] = v0[0]
+  mujoco.mj_forward(m, d)
+  mujoco.mj_subtreeVel(m, d)
+  np.testing.assert_allclose(d.subtree_angmom[1], 0.0, atol=1e-6)
+  np.testing.assert_allclose(d.subtree_linvel[1], 0.0, atol=1e-6)
+  # T is the end of the second pulse (widths + rise) and Δθ matches the trajectory
+  np.testing.assert_allclose(np.asarray(out.T), 2 * c[:, 2] + pl.rise, rtol=1e-5)
+
+
+def test_joint_limit_pd_holds_hard_driven_joint(one_dof):
+  pl, ro = one_dof
+  B = ONE_DOF_BATCH
+  lo, hi = J.JOINTS[J.joint_index("r_shoulder_abd")].range
+  tmax = J.JOINTS[J.joint_index("r_shoulder_abd")].torque_max
+  # full torque towards a limit for up to 0.25 s, from rest and moving starts
+  sgn = np.where(np.arange(B) % 2 == 0, 1.0, -1.0)
+  c = np.stack([sgn * tmax, sgn * tmax, np.linspace(0.05, 0.125, B)], 1)
+  v0 = np.linspace(-3, 3, B)
+  out, tr = ro(np.zeros(B, int), c, np.zeros(B, int), v0, np.zeros(B))
+  th = np.asarray(tr.theta) + float(pl.theta_start[0])
+  over = np.maximum(th - hi, lo - th).max()
+  assert 0.0 < over < math.radians(5.0), math.degrees(over)
+  # after the movement it is back inside the range
+  assert np.all(th[:, -1] <= hi + math.radians(0.5)) and np.all(th[:, -1] >= lo - math.radians(0.5))
+  assert np.asarray(out.overshoot).max() > 0
+  assert np.asarray(out.finite).all()
+
+
+def test_bad_inputs_fail_before_compiling(one_dof):
+  from diverjax import plant as P
+  with pytest.raises(ValueError, match="unknown joint name 'elbow_x'"):
+    P.SingleDofPlant(["elbow_x"])
+  with pytest.raises(ValueError, match="range low"):
+    J.validate_range("r_elbow", 1.0, 0.5)
+  with pytest.raises(ValueError, match="dt=0"):
+    M.diver_model(0.0)
+  with pytest.raises(ValueError, match="dt=-0.001"):
+    M.single_dof_model("r_elbow", dt=-0.001)
+  with pytest.raises(ValueError, match="rise"):
+    P.DivePlant(rise=0.0)
+  pl, ro = one_dof
+  B = ONE_DOF_BATCH
+  with pytest.raises(ValueError, match=r"c has shape \(256, 2\)"):
+    ro(np.zeros(B, int), np.zeros((B, 2)), np.zeros(B, int), np.zeros(B), np.zeros(B))
+  with pytest.raises(ValueError, match="thetadot0 has shape"):
+    ro(np.zeros(B, int), np.zeros((B, 3)), np.zeros(B, int), np.zeros(B + 1), np.zeros(B))
+  with pytest.raises(ValueError, match="jidx must be in"):
+    ro(np.ones(B, int), np.zeros((B, 3)), np.zeros(B, int), np.zeros(B), np.zeros(B))
+
+
+def test_plant_demo_cli(tmp_path, capsys, demo):
+  import json
+  from experiments import plant_demo
+  with pytest.raises(SystemExit) as e:
+    plant_demo.main(["--seconds", "-1"])
+  assert e.value.code == 2
+  assert "--seconds" in capsys.readouterr().err
