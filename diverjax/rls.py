@@ -167,6 +167,21 @@ def least_squares_init(Phi, Y, mask=None, p0=1.0) -> RLSState:
                   resets=jnp.zeros((), jnp.int32))
 
 
+def least_squares_from_moments(G, B, count, p0=1.0) -> RLSState:
+  """The same closed form from accumulated moments G = Phi^T Phi (N, N) and
+  B = Phi^T Y (N, n_out), for data sets too large to hold as one Phi."""
+  G = jnp.asarray(G)
+  dt = G.dtype
+  n = G.shape[-1]
+  eye = jnp.eye(n, dtype=dt)
+  L = jnp.linalg.cholesky(_sym(eye / jnp.asarray(p0, dt) + G))
+  Linv = solve_triangular(L, eye, lower=True)
+  P = _sym(_mm(Linv.T, Linv))
+  w = _mm(P, jnp.asarray(B, dt))
+  return RLSState(w=w, P=P, count=jnp.asarray(count).astype(jnp.int32),
+                  resets=jnp.zeros((), jnp.int32))
+
+
 def reset_covariance(state: RLSState, p0=1.0) -> RLSState:
   """Set P back to p0 I and count the reset; the weights are kept."""
   P = jnp.asarray(p0, state.P.dtype) * _eye_like(state.P)

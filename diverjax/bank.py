@@ -1,0 +1,377 @@
+"""Controller banks: every (joint, mode, v_s grid point) as one row of stacked arrays.
+
+A bank is trained together: the initial random-control dataset, pruning, the
+effective ranges, least-squares initial weights, then rounds of online
+fixed-point RLS, all ``vmap``-ed over controllers and trials in jitted calls.
+Controllers for a v_s between grid points blend the neighbours' outputs
+bilinearly; PWM or PHM is picked by T_d against T_crit.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from diverjax import decoders as dec
+from diverjax import joints as J
+from diverjax import plant as P
+from diverjax import rbf
+from diverjax import rls
+
+jax.config.update("jax_default_matmul_precision", "highest")
+_HI = jax.lax.Precision.HIGHEST
+FAR = 10.0     # padded (unused) centres sit here: their features are exactly 0
+
+
+@struct.dataclass
+class Bank:
+  """Stacked controllers (leading axis C)."""
+  rls: rls.RLSState        # w (C, N, 3), P (C, N, N) or (C, 0, 0) when stripped
+  centres: jax.Array       # (C, N, 3) normalised, padded with FAR
+  vlo: jax.Array           # (C, 3) effective range of v = (Δθ, Δθ̇, T)
+  vhi: jax.Array
+  ulo: jax.Array           # (C, 3) scaled control bounds
+  uhi: jax.Array
+  joint: jax.Array         # (C,) index into BankSpec.joints
+  mode: jax.Array          # (C,) 0 = PHM, 1 = PWM
+  vs: jax.Array            # (C, 2) (θ̇_0, τ)
+
+
+@dataclasses.dataclass(frozen=True)
+class BankSpec:
+  """Static description of a bank: which controllers, grids and constants."""
+  joints: tuple[str, ...]
+  modes: tuple[int, ...]
+  thetadot0: tuple[float, ...]            # v_s grid axis 1 (rad/s)
+  tau_frac: tuple[float, ...]             # v_s grid axis 2, x torque bound
+  sigma: float
+  beta: float
+  t_crit: float
+  pose: str = "neutral"
+  dt: float = 0.002
+  rise: float = 0.004
+  u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
+
+  @property
+  def n(self) -> int:
+    return len(self.joints) * len(self.modes) * len(self.thetadot0) * len(self.tau_frac)
+
+  def index(self, joint: int, mode: int, a: int, b: int) -> int:
+    m = self.modes.index(mode)
+    return ((joint * len(self.modes) + m) * len(self.thetadot0) + a) * len(self.tau_frac) + b
+
+  def tau_values(self, joint: int) -> np.ndarray:
+    tm = J.JOINTS[J.joint_index(self.joints[joint])].torque_max
+    return np.asarray(self.tau_frac) * tm
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+  @classmethod
+  def from_dict(cls, d) -> "BankSpec":
+    d = dict(d)
+    for k in ("joints", "modes", "thetadot0", "tau_frac"):
+      d[k] = tuple(d[k])
+    return cls(**d)
+
+
+def spec_from_config(c) -> BankSpec:
+  from diverjax import config as C
+  g = c.grid
+  td = np.linspace(-g.thetadot0_max, g.thetadot0_max, g.n_thetadot0) if g.n_thetadot0 > 1 else [0.0]
+  tf = np.linspace(-g.tau_frac, g.tau_frac, g.n_tau) if g.n_tau > 1 else [0.0]
+  return BankSpec(joints=tuple(C.joint_list(c)), modes=tuple(C.mode_list(c)),
+                  thetadot0=tuple(float(x) for x in td), tau_frac=tuple(float(x) for x in tf),
+                  sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
+                  pose=c.pose, dt=float(c.dt), rise=float(c.rise),
+                  u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta))
+
+
+def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
+  """Per-controller joint, mode, v_s and control bounds (numpy, C rows)."""
+  rows = []
+  for j, name in enumerate(spec.joints):
+    tm = J.JOINTS[J.joint_index(name)].torque_max
+    taus = spec.tau_values(j)
+    for m in spec.modes:
+      lo, hi = dec.control_bounds(m, tm, pw_min=controls.pw_min, pw_max_phm=controls.pw_max_phm,
+                                  pw_max_pwm=controls.pw_max_pwm, ph_min_pwm=controls.ph_min_pwm,
+                                  height_frac=controls.height_frac)
+      for a, v0 in enumerate(spec.thetadot0):
+        for b, tau in enumerate(taus):
+          rows.append((j, m, v0, tau, lo, hi))
+  t = dict(joint=np.array([r[0] for r in rows], np.int32), mode=np.array([r[1] for r in rows], np.int32),
+           vs=np.array([[r[2], r[3]] for r in rows], np.float32),
+           ulo=np.stack([r[4] for r in rows]), uhi=np.stack([r[5] for r in rows]))
+  assert len(rows) == spec.n
+  return t
+
+
+def mode_groups(spec: BankSpec, mode: np.ndarray) -> list[tuple[int, np.ndarray]]:
+  return [(m, np.nonzero(mode == m)[0]) for m in spec.modes if np.any(mode == m)]
+
+
+def horizon(spec: BankSpec, mode: int, controls) -> float:
+  """Longest movement time of a mode (s)."""
+  if mode == dec.PHM:
+    return 2 * controls.pw_max_phm + spec.rise
+  return 2 * controls.pw_max_pwm + spec.rise
+
+
+# --------------------------------------------------------------------------- simulation
+def make_simulator(plant: P.SingleDofPlant, spec: BankSpec, controls):
+  """simulate(c (R, K, 3), joint (R,), mode (R,) numpy, vs (R, 2)) -> OneDofOutcome (R, K).
+
+  Rows are split by mode (static numpy index sets, each with its own horizon)
+  and every (row, trial) pair of a mode runs in one vmapped rollout."""
+  nsteps = {m: plant.n_steps(horizon(spec, m, controls)) for m in spec.modes}
+
+  def simulate(c, joint, mode: np.ndarray, vs):
+    mode = np.asarray(mode)
+    R, K = c.shape[:2]
+    outs = []
+    for m in spec.modes:
+      idx = np.nonzero(mode == m)[0]
+      if len(idx) == 0:
+        continue
+      n = nsteps[m]
+      trial = lambda cc, j, v, n=n, m=m: plant.trial(j, cc, jnp.int32(m), v[0], v[1], n)
+      f = jax.vmap(jax.vmap(trial, in_axes=(0, None, None)), in_axes=(0, 0, 0))
+      outs.append((idx, f(c[idx], joint[idx], vs[idx])))
+    if len(outs) == 1 and len(outs[0][0]) == R:
+      return outs[0][1]
+    full = jax.tree.map(lambda x: jnp.zeros((R, K) + x.shape[2:], x.dtype), outs[0][1])
+    for idx, o in outs:
+      full = jax.tree.map(lambda F, x: F.at[idx].set(x), full, o)
+    return full
+
+  simulate.nsteps = nsteps
+  return simulate
+
+
+def random_controls(key, ulo, uhi, K: int, eps: float, beta: float):
+  """Uniform scaled controls inside the bounds and the u that produces them."""
+  C = ulo.shape[0]
+  c01 = jax.random.uniform(key, (C, K, 3), minval=eps, maxval=1 - eps)
+  return dec.scale(c01, ulo[:, None], uhi[:, None]), dec.unsquash(c01, beta)
+
+
+def outcome_vector(o: P.OneDofOutcome, virtual: bool):
+  """v_p = (Δθ, Δθ̇, T); with virtual=True the joint-limit's effect is taken out."""
+  v = jnp.stack([o.dtheta, o.dthetadot, o.T], -1)
+  if virtual:
+    v = v - jnp.stack([o.virt_dtheta, o.virt_dthetadot, jnp.zeros_like(o.T)], -1)
+  return v
+
+
+def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
+  """Initial-dataset pruning: finite, no joint-limit hit, velocity and T windows."""
+  keep = o.finite & (o.overshoot <= 0.0)
+  if init_cfg.vel_prune:
+    keep = keep & (jnp.abs(o.dthetadot) <= init_cfg.vel_max)
+  m = jnp.asarray(mode)[:, None]
+  tw = jnp.where(m == dec.PHM, o.T <= t_crit + init_cfg.t_margin, o.T >= t_crit - init_cfg.t_margin)
+  return keep & tw
+
+
+def effective_range(v, keep, pct: float):
+  """Per-controller [pct, 100-pct] percentiles of the kept outcomes (C, 3) each."""
+  x = jnp.where(keep[..., None], v, jnp.nan)
+  lo = jnp.nanpercentile(x, pct, axis=1)
+  hi = jnp.nanpercentile(x, 100 - pct, axis=1)
+  span = jnp.maximum(hi - lo, 1e-4)
+  return lo, lo + span
+
+
+def in_range(v, lo, hi):
+  return jnp.all((v >= lo[:, None]) & (v <= hi[:, None]), axis=-1)
+
+
+def features(bank_centres, z, sigma):
+  """Per-controller features: centres (C, N, 3), z (C, K, 3) -> (C, K, N)."""
+  return jax.vmap(rbf.features, in_axes=(0, 0, None))(z, bank_centres, sigma)
+
+
+def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9):
+  """Network outputs u (C, K, 3) for desired movements v (C, K, 3), clipped to
+  |u| <= u_clip: the controls the plant then receives are exactly those of the
+  clipped u, so every (v_p, u) pair stays consistent (no saturated targets)."""
+  z = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
+  phi = features(bank.centres, z, sigma)
+  return jnp.clip(jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI), -u_clip, u_clip)
+
+
+def u_to_controls(bank: Bank, u, beta):
+  return dec.scale(dec.squash(u, beta), bank.ulo[:, None], bank.uhi[:, None])
+
+
+# --------------------------------------------------------------------------- initialisation
+def select_centres(lattice: np.ndarray, z, keep, sigma: float, radius: float, prune: bool):
+  """Per-controller centre sets padded to a common size N (numpy; setup only)."""
+  C = z.shape[0]
+  if not prune:
+    return np.broadcast_to(lattice, (C,) + lattice.shape).copy(), np.full(C, len(lattice))
+  sets = []
+  for c in range(C):
+    data = np.asarray(z[c])[np.asarray(keep[c])]
+    sets.append(rbf.prune_centres(lattice, data, sigma, radius))
+  n = max(1, max(len(s) for s in sets))
+  out = np.full((C, n, 3), FAR, np.float32)
+  for c, s in enumerate(sets):
+    out[c, :len(s)] = s
+  return out, np.array([len(s) for s in sets])
+
+
+def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024):
+  """Least-squares initial RLS states from the kept initial data, per controller.
+
+  Moments are accumulated over chunks of trials so Phi is never held whole."""
+  C, K, _ = z.shape
+  N = centres.shape[1]
+  nch = -(-K // chunk)
+  pad = nch * chunk - K
+  zp = jnp.pad(z, ((0, 0), (0, pad), (0, 0)))
+  up = jnp.pad(u, ((0, 0), (0, pad), (0, 0)))
+  kp = jnp.pad(keep, ((0, 0), (0, pad)))
+
+  def body(acc, i):
+    G, B = acc
+    sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk, axis=1)
+    zc, uc, kc = sl(zp), sl(up), sl(kp)
+    phi = jnp.where(kc[..., None], features(centres, zc, sigma), 0.0)
+    uc = jnp.where(kc[..., None], uc, 0.0)
+    G = G + jnp.einsum("ckn,ckm->cnm", phi, phi, precision=_HI)
+    B = B + jnp.einsum("ckn,cko->cno", phi, uc, precision=_HI)
+    return (G, B), None
+
+  G0 = jnp.zeros((C, N, N), jnp.float32)
+  B0 = jnp.zeros((C, N, 3), jnp.float32)
+  (G, B), _ = jax.lax.scan(body, (G0, B0), jnp.arange(nch))
+  cnt = jnp.sum(keep, axis=1)
+  return jax.vmap(lambda g, b, n: rls.least_squares_from_moments(g, b, n, p0))(G, B, cnt)
+
+
+# --------------------------------------------------------------------------- online RLS
+@struct.dataclass
+class BlockStats:
+  """Per-controller statistics of one block of online trials."""
+  u_sq: jax.Array        # (C, 3) mean (u - f(v_p))^2 over kept trials, before the update
+  vp_sq: jax.Array       # (C, 3) mean (v_p - v_d)^2 over kept trials
+  kept: jax.Array        # (C,)
+  dropped: jax.Array     # (C,) left the range (or hit a limit without virtual error)
+  nonfinite: jax.Array   # (C,)
+  limit_hits: jax.Array  # (C,)
+  plot_u_sq: jax.Array   # (K, 3) per-trial errors of the plot controller (NaN if not kept)
+  plot_vp_sq: jax.Array  # (K, 3)
+
+
+def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
+  """round(bank, key, reset) -> (bank, BlockStats stacked over blocks). Pure; jit it."""
+  K = int(rcfg.block)
+  mode_np = np.asarray(table["mode"])
+  sigma, beta = spec.sigma, spec.beta
+  virtual = bool(tcfg.virtual_error)
+
+  def block(bank: Bank, key):
+    C = bank.vlo.shape[0]
+    vd = jax.random.uniform(key, (C, K, 3)) * (bank.vhi - bank.vlo)[:, None] + bank.vlo[:, None]
+    u = predict_u(bank, vd, sigma, spec.u_clip)
+    o = simulate(u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
+    hit = o.overshoot > 0.0
+    vp = outcome_vector(o, virtual)
+    ok = o.finite & in_range(vp, bank.vlo, bank.vhi)
+    if not virtual:
+      ok = ok & ~hit
+    z = rbf.normalise(vp, bank.vlo[:, None], bank.vhi[:, None])
+    phi = jnp.where(ok[..., None], features(bank.centres, z, sigma), 0.0)
+    pred = jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI)
+    u_sq = (u - pred) ** 2
+    vp_sq = (vp - vd) ** 2
+    state = jax.vmap(lambda s, f, y, m: rls.update_block(s, f, y, m, rcfg.lam))(
+        bank.rls, phi, jnp.where(ok[..., None], u, 0.0), ok)
+    state, _ = jax.vmap(lambda s: rls.guard(s, rcfg.reset_p0, rcfg.max_trace))(state)
+    n_ok = jnp.maximum(jnp.sum(ok, 1), 1)[:, None]
+    mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
+    nanmask = lambda x: jnp.where(ok[plot_index][:, None], x[plot_index], jnp.nan)
+    st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), kept=jnp.sum(ok, 1),
+                    dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
+                    limit_hits=jnp.sum(hit & o.finite, 1),
+                    plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq))
+    return bank.replace(rls=state), st
+
+  def round_fn(bank: Bank, key, reset):
+    keys = jax.random.split(key, int(tcfg.blocks_per_round))
+    bank, stats = jax.lax.scan(block, bank, keys)
+    # covariance reset (after the round) where requested
+    fresh = jax.vmap(lambda s: rls.reset_covariance(s, rcfg.reset_p0))(bank.rls)
+    state = jax.tree.map(lambda a, b: jnp.where(reset, a, b), fresh, bank.rls)
+    return bank.replace(rls=state), stats
+
+  return round_fn
+
+
+# --------------------------------------------------------------------------- querying
+def controller_u(bank: Bank, c: int | jax.Array, v, sigma):
+  """u for desired v (K, 3) from controller c."""
+  z = rbf.normalise(v, bank.vlo[c], bank.vhi[c])
+  phi = rbf.features(z, bank.centres[c], sigma)
+  return jnp.matmul(phi, bank.rls.w[c], precision=_HI)
+
+
+def interp_weights(spec: BankSpec, joint: int, mode: int, thetadot0, tau):
+  """Corner controller indices (4,) and bilinear weights (4,) for a v_s query.
+
+  Queries outside the grid are clamped to its edge."""
+  ax0 = np.asarray(spec.thetadot0, np.float32)
+  ax1 = np.asarray(spec.tau_values(joint), np.float32)
+
+  def locate(ax, x):
+    if len(ax) == 1:
+      return jnp.int32(0), jnp.int32(0), jnp.float32(0.0)
+    x = jnp.clip(x, ax[0], ax[-1])
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(ax), x, side="right") - 1, 0, len(ax) - 2)
+    f = (x - jnp.asarray(ax)[i]) / (jnp.asarray(ax)[i + 1] - jnp.asarray(ax)[i])
+    return i, i + 1, f
+
+  a0, a1, fa = locate(ax0, thetadot0)
+  b0, b1, fb = locate(ax1, tau)
+  base = spec.index(joint, mode, 0, 0)
+  nb = len(spec.tau_frac)
+  idx = jnp.stack([base + a0 * nb + b0, base + a0 * nb + b1, base + a1 * nb + b0, base + a1 * nb + b1])
+  w = jnp.stack([(1 - fa) * (1 - fb), (1 - fa) * fb, fa * (1 - fb), fa * fb])
+  return idx, w
+
+
+def blend_u(bank: Bank, idx, w, v, sigma):
+  """Bilinear blend of the corner controllers' outputs: idx, w (4,), v (K, 3) -> u (K, 3)."""
+  us = jax.vmap(lambda c: controller_u(bank, c, v, sigma))(idx)      # (4, K, 3)
+  return jnp.einsum("i,iko->ko", w, us, precision=_HI)
+
+
+def blend_u_clipped(bank: Bank, idx, w, v, spec: "BankSpec"):
+  return jnp.clip(blend_u(bank, idx, w, v, spec.sigma), -spec.u_clip, spec.u_clip)
+
+
+def interp_controls(bank: Bank, spec: BankSpec, joint: int, mode: int, vs, v):
+  """Scaled controls (and u) for desired v (K, 3) at context vs (2,), bilinear over the grid."""
+  idx, w = interp_weights(spec, joint, mode, vs[0], vs[1])
+  u = blend_u_clipped(bank, idx, w, v, spec)
+  c0 = idx[0]
+  return dec.scale(dec.squash(u, spec.beta), bank.ulo[c0], bank.uhi[c0]), u
+
+
+def select_mode(spec: BankSpec, T_d: float) -> int:
+  """PWM above T_crit, PHM below (falls back to the one mode the bank has)."""
+  want = dec.PWM if T_d > spec.t_crit else dec.PHM
+  return want if want in spec.modes else spec.modes[0]
+
+
+def strip(bank: Bank) -> Bank:
+  """The bank without covariances, for shipping (weights, centres, ranges)."""
+  C = bank.vlo.shape[0]
+  return bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 0, 0), bank.rls.w.dtype)))

@@ -1,0 +1,237 @@
+"""ml_collections presets for single-DOF bank training (``train_grid``).
+
+Every preset is a complete ConfigDict; ``--config.a.b=value`` overrides any
+field. ``validate`` checks a resolved config and raises ``ConfigError`` with a
+one-line message naming the field and its allowed range.
+"""
+from __future__ import annotations
+
+import math
+
+import ml_collections
+
+from diverjax import joints as J
+
+ALL_JOINTS = ",".join(J.JOINT_NAMES)
+
+
+class ConfigError(ValueError):
+  """A config field is out of range (one-line message naming the field)."""
+
+
+def base() -> ml_collections.ConfigDict:
+  c = ml_collections.ConfigDict()
+  c.preset = "base"
+  c.seed = 0
+  c.method = "rls"                 # rls | rls+grad | grad (gradient refinement: issue 4)
+  c.joints = "r_shoulder_abd"      # comma-separated joint names
+  c.modes = "phm"                  # comma-separated: phm, pwm
+  c.pose = "neutral"               # pose of the locked joints
+  c.dt = 0.002
+  c.rise = 0.004                   # decoder edge rise time (s)
+  c.t_crit = 0.25                  # PHM below, PWM above (s)
+  c.sigma = 0.06                   # RBF spread on the normalised input cube
+  c.beta = 0.8                     # squashing slope
+
+  c.controls = ml_collections.ConfigDict()
+  c.controls.height_frac = 1.0     # pulse heights up to this share of the joint torque bound
+  c.controls.pw_min = 0.02         # PHM pulse width range (s)
+  c.controls.pw_max_phm = 0.125
+  c.controls.pw_max_pwm = 0.4      # PWM |width| bound (s)
+  c.controls.ph_min_pwm = 2.0      # PWM height range lower end (N m)
+  c.controls.eps = 0.02            # random controls drawn in [eps, 1-eps] of the squashed range
+
+  c.grid = ml_collections.ConfigDict()
+  c.grid.thetadot0_max = 3.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
+  c.grid.n_thetadot0 = 1           # 1 = only 0
+  c.grid.tau_frac = 0.15           # external torque in [-frac, frac] x torque bound
+  c.grid.n_tau = 1
+
+  c.init = ml_collections.ConfigDict()
+  c.init.n_trials = 4096           # random-control trials per controller
+  c.init.vel_prune = True          # prune outcomes with |Δθ̇| > vel_max
+  c.init.vel_max = 4.0             # rad/s
+  c.init.range_pct = 1.0           # effective range = [pct, 100-pct] percentiles of the outcomes
+  c.init.t_margin = 0.03           # PHM keeps T <= t_crit + margin, PWM T >= t_crit - margin
+  c.init.min_kept = 64             # fewer kept trials than this is an error
+
+  c.rbf = ml_collections.ConfigDict()
+  c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
+  c.rbf.prune_radius = 2.0
+
+  c.rls = ml_collections.ConfigDict()
+  c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
+  c.rls.lam = 1.0                  # forgetting factor
+  c.rls.block = 256                # trials per block update (per controller)
+  c.rls.reset_every = 0            # covariance reset every n rounds (0 = never)
+  c.rls.reset_p0 = 1.0
+  c.rls.max_trace = 1e9            # guard: P with a larger trace is reset
+
+  c.train = ml_collections.ConfigDict()
+  c.train.rounds = 10
+  c.train.blocks_per_round = 4     # trials per round per controller = blocks x block
+  c.train.virtual_error = True     # joint-limit overshoot -> virtual error instead of dropping
+  c.train.ckpt_every = 5           # rounds between checkpoints
+  c.train.max_to_keep = 2
+
+  c.eval = ml_collections.ConfigDict()
+  c.eval.n_heldout = 1000          # reachable held-out movements per controller
+  c.eval.n_fresh = 4000            # fresh random controls to draw them from
+  c.eval.n_paper = 1000            # paper-style set (Δθ̇_d = 0)
+  c.eval.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
+  c.eval.seed = 12345
+  c.eval.midpoints = False         # also evaluate at v_s midway between grid points
+  return c
+
+
+def smoke():
+  c = base()
+  c.preset = "smoke"
+  c.sigma = 0.2
+  c.init.n_trials = 512
+  c.rls.block = 64
+  c.train.rounds = 3
+  c.train.blocks_per_round = 2
+  c.train.ckpt_every = 1
+  c.eval.n_heldout = 100
+  c.eval.n_fresh = 400
+  c.eval.n_paper = 100
+  return c
+
+
+def fig7():
+  c = base()
+  c.preset = "fig7"
+  c.sigma = 0.06
+  c.beta = 0.8
+  c.init.n_trials = 8192
+  c.rls.block = 256
+  c.train.rounds = 12
+  c.train.blocks_per_round = 4
+  c.train.ckpt_every = 4
+  return c
+
+
+def default():
+  c = base()
+  c.preset = "default"
+  c.joints = "r_shoulder_abd,r_elbow,r_hip"
+  c.modes = "phm,pwm"
+  c.sigma = 0.12
+  c.init.n_trials = 2048
+  c.rls.block = 128
+  c.train.rounds = 8
+  c.train.blocks_per_round = 2
+  c.train.ckpt_every = 2
+  c.eval.n_heldout = 300
+  c.eval.n_fresh = 1200
+  c.eval.n_paper = 300
+  return c
+
+
+def full():
+  c = base()
+  c.preset = "full"
+  c.joints = ALL_JOINTS
+  c.modes = "phm,pwm"
+  c.method = "rls"
+  c.sigma = 0.06
+  c.grid.n_thetadot0 = 5
+  c.grid.n_tau = 5
+  c.init.n_trials = 16384
+  c.rls.block = 256
+  c.train.rounds = 8
+  c.train.blocks_per_round = 8
+  c.train.ckpt_every = 2
+  c.eval.midpoints = True
+  return c
+
+
+PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
+
+
+def get(name: str) -> ml_collections.ConfigDict:
+  if name not in PRESETS:
+    raise ConfigError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
+  return PRESETS[name]()
+
+
+def joint_list(c) -> list[str]:
+  names = [s.strip() for s in str(c.joints).split(",") if s.strip()]
+  if not names:
+    raise ConfigError("config.joints is empty; give comma-separated names from: " + ALL_JOINTS)
+  for n in names:
+    if n not in J.JOINT_NAMES:
+      raise ConfigError(f"config.joints: unknown joint {n!r}; allowed: {ALL_JOINTS}")
+  if len(set(names)) != len(names):
+    raise ConfigError(f"config.joints has duplicates: {c.joints}")
+  return names
+
+
+def mode_list(c) -> list[int]:
+  names = [s.strip().lower() for s in str(c.modes).split(",") if s.strip()]
+  if not names or any(n not in ("phm", "pwm") for n in names) or len(set(names)) != len(names):
+    raise ConfigError(f"config.modes={c.modes!r} must be a comma list of distinct phm, pwm")
+  return [0 if n == "phm" else 1 for n in names]
+
+
+def _req(cond, msg):
+  if not cond:
+    raise ConfigError(msg)
+
+
+def validate(c) -> None:
+  """Check every field; the first problem raises ConfigError naming it."""
+  joint_list(c)
+  mode_list(c)
+  _req(c.method in ("rls", "rls+grad", "grad"), f"config.method={c.method!r} must be rls, rls+grad or grad")
+  _req(c.pose in J.POSES_DEG, f"config.pose={c.pose!r} must be one of {', '.join(J.POSES_DEG)}")
+  _req(0 < c.dt <= 0.005, f"config.dt={c.dt} must be in (0, 0.005] s")
+  _req(0 < c.rise <= 0.05, f"config.rise={c.rise} must be in (0, 0.05] s")
+  _req(c.sigma > 0 and math.isfinite(c.sigma), f"config.sigma={c.sigma} must be > 0")
+  _req(c.sigma <= 1.0, f"config.sigma={c.sigma} must be in (0, 1]")
+  _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")
+  _req(0 < c.t_crit < 1.0, f"config.t_crit={c.t_crit} must be in (0, 1) s")
+  k = c.controls
+  _req(0 < k.height_frac <= 1, f"config.controls.height_frac={k.height_frac} must be in (0, 1]")
+  _req(0 < k.pw_min < k.pw_max_phm, "config.controls.pw_min must be in (0, pw_max_phm)")
+  _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or "pwm" not in c.modes,
+       "config.controls.pw_max_phm: PHM movements must end by t_crit + t_margin")
+  _req(0 < k.pw_max_pwm <= 1.0, f"config.controls.pw_max_pwm={k.pw_max_pwm} must be in (0, 1] s")
+  _req(0 <= k.ph_min_pwm, "config.controls.ph_min_pwm must be >= 0")
+  _req(0 < k.eps < 0.5, f"config.controls.eps={k.eps} must be in (0, 0.5)")
+  g = c.grid
+  _req(g.n_thetadot0 >= 1 and g.n_tau >= 1,
+       f"config.grid.n_thetadot0={g.n_thetadot0}, n_tau={g.n_tau}: the v_s grid must not be empty (>= 1)")
+  _req(g.thetadot0_max >= 0 and g.tau_frac >= 0,
+       "config.grid: thetadot0_max and tau_frac must be >= 0 (an inverted v_s grid is not allowed)")
+  _req(g.n_thetadot0 == 1 or g.thetadot0_max > 0,
+       "config.grid.thetadot0_max must be > 0 when n_thetadot0 > 1")
+  _req(g.n_tau == 1 or g.tau_frac > 0, "config.grid.tau_frac must be > 0 when n_tau > 1")
+  _req(g.tau_frac <= 1.0, f"config.grid.tau_frac={g.tau_frac} must be in [0, 1]")
+  i = c.init
+  _req(i.n_trials >= 64, f"config.init.n_trials={i.n_trials} must be >= 64")
+  _req(i.vel_max > 0, f"config.init.vel_max={i.vel_max} must be > 0")
+  _req(0 <= i.range_pct < 50, f"config.init.range_pct={i.range_pct} must be in [0, 50)")
+  _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
+  _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
+  r = c.rls
+  _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
+  _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")
+  _req(r.block >= 1, f"config.rls.block={r.block} must be >= 1")
+  _req(r.reset_every >= 0, "config.rls.reset_every must be >= 0")
+  t = c.train
+  _req(t.rounds >= 0, f"config.train.rounds={t.rounds} must be >= 0")
+  _req(t.blocks_per_round >= 1, "config.train.blocks_per_round must be >= 1")
+  _req(t.ckpt_every >= 1, "config.train.ckpt_every must be >= 1")
+  e = c.eval
+  _req(e.n_heldout >= 1 and e.n_fresh >= e.n_heldout,
+       "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")
+  _req(e.n_paper >= 1, "config.eval.n_paper must be >= 1")
+  _req(e.reach_tol > 0, "config.eval.reach_tol must be > 0")
+  from diverjax import rbf
+  try:
+    n = rbf.count_centres(c.sigma)
+  except ValueError as err:
+    raise ConfigError(f"config.sigma={c.sigma}: {err}") from None
+  _req(n >= 4, f"config.sigma={c.sigma} gives only {n} RBF centres; use sigma <= 0.5")

@@ -1,0 +1,220 @@
+"""Evaluation of trained banks: the Fig. 7 query, reachable held-out sets and
+the paper-style set (Δθ̇_d = 0), on grid points and (optionally) midway between."""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diverjax import bank as BK
+from diverjax import decoders as dec
+from diverjax import joints as J
+from diverjax import rbf
+
+FIG7_JOINT = "r_shoulder_abd"
+FIG7_VD = (-math.pi / 4, 0.0, 0.15)
+FIG7_VS = (0.0, 0.0)
+
+
+def _stats(err, mask):
+  """Median / p90 of |err| (..., K) over masked entries, NaN-safe."""
+  e = np.where(mask, np.abs(np.asarray(err)), np.nan)
+  with np.errstate(all="ignore"):
+    return dict(median=float(np.nanmedian(e)) if np.any(mask) else float("nan"),
+                p90=float(np.nanpercentile(e, 90)) if np.any(mask) else float("nan"))
+
+
+def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None, vs=None,
+                   ulo=None, uhi=None, vlo=None, vhi=None):
+  """Outcomes of fresh random controls that pass the pruning and lie in range.
+
+  Returns (v (R, n_fresh, 3), keep (R, n_fresh)). Rows default to the bank's
+  controllers; other rows (e.g. v_s midpoints) pass their own arrays."""
+  joint = bank.joint if joint is None else joint
+  mode = np.asarray(table["mode"]) if mode is None else np.asarray(mode)
+  vs = bank.vs if vs is None else vs
+  ulo = bank.ulo if ulo is None else ulo
+  uhi = bank.uhi if uhi is None else uhi
+  vlo = bank.vlo if vlo is None else vlo
+  vhi = bank.vhi if vhi is None else vhi
+  c, _ = BK.random_controls(key, ulo, uhi, int(cfg.eval.n_fresh), cfg.controls.eps, spec.beta)
+  o = simulate(c, joint, mode, vs)
+  v = BK.outcome_vector(o, False)
+  keep = BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, vlo, vhi)
+  return v, keep
+
+
+def first_k(v, keep, k):
+  """The first k kept rows per controller: (R, k, 3) and a (R, k) mask."""
+  v, keep = np.asarray(v), np.asarray(keep)
+  R = v.shape[0]
+  out = np.zeros((R, k, 3), np.float32)
+  m = np.zeros((R, k), bool)
+  for r in range(R):
+    idx = np.nonzero(keep[r])[0][:k]
+    out[r, :len(idx)] = v[r, idx]
+    m[r, :len(idx)] = True
+  return out, m
+
+
+def errors(simulate, bank, table, spec, vd, mask, joint=None, mode=None, vs=None, controls=None):
+  """Plant-output errors for desired vd (R, K, 3) through the bank's controllers
+  (or through the given scaled controls)."""
+  joint = bank.joint if joint is None else joint
+  mode = np.asarray(table["mode"]) if mode is None else mode
+  vs = bank.vs if vs is None else vs
+  c = controls
+  if c is None:
+    c = BK.u_to_controls(bank, BK.predict_u(bank, jnp.asarray(vd), spec.sigma, spec.u_clip), spec.beta)
+  o = simulate(c, joint, mode, vs)
+  vp = np.asarray(BK.outcome_vector(o, False))
+  ok = np.asarray(mask) & np.asarray(o.finite)
+  return vp - np.asarray(vd), ok
+
+
+def summarise(err, ok, names):
+  out = {}
+  for r, name in enumerate(names):
+    s0, s1, s2 = _stats(err[r, :, 0], ok[r]), _stats(err[r, :, 1], ok[r]), _stats(err[r, :, 2], ok[r])
+    out[name] = dict(dtheta_err_median=s0["median"], dtheta_err_p90=s0["p90"],
+                     dthetadot_err_median=s1["median"], T_err_median=s2["median"], n=int(ok[r].sum()))
+  a0, a1, a2 = _stats(err[..., 0], ok), _stats(err[..., 1], ok), _stats(err[..., 2], ok)
+  pooled = dict(dtheta_err_median=a0["median"], dtheta_err_p90=a0["p90"],
+                dthetadot_err_median=a1["median"], T_err_median=a2["median"], n=int(ok.sum()))
+  return pooled, out
+
+
+def controller_names(spec, table):
+  names = []
+  for c in range(spec.n):
+    j = spec.joints[int(table["joint"][c])]
+    m = dec.MODES[int(table["mode"][c])]
+    v0, tau = table["vs"][c]
+    names.append(f"{j}/{m}/td{v0:+.2f}/tau{tau:+.2f}")
+  return names
+
+
+def fig7_query(plant, bank, spec, vd=FIG7_VD, vs=FIG7_VS, joint=FIG7_JOINT, t_max=0.4):
+  """The paper's Fig. 7 movement through the bank (bilinear in v_s); errors and trajectory."""
+  if joint not in spec.joints:
+    return None
+  j = spec.joints.index(joint)
+  mode = BK.select_mode(spec, vd[2])
+  c, u = BK.interp_controls(bank, spec, j, mode, jnp.asarray(vs, jnp.float32),
+                            jnp.asarray([vd], jnp.float32))
+  from diverjax import plant as P
+  ro = _fig7_rollout(plant, t_max)
+  out, tr = ro(np.array([j]), np.asarray(c), np.array([mode]), np.array([vs[0]]), np.array([vs[1]]))
+  vp = np.array([float(out.dtheta[0]), float(out.dthetadot[0]), float(out.T[0])])
+  p = dec.controls_to_pulses(c[0], mode)
+  return dict(dtheta_err=float(abs(vp[0] - vd[0])), dthetadot_err=float(abs(vp[1] - vd[1])),
+              T_err=float(abs(vp[2] - vd[2])), v_d=list(vd), v_p=vp.tolist(),
+              mode=dec.MODES[mode], controls=np.asarray(c[0]).tolist(),
+              finite=bool(out.finite[0]),
+              traj=dict(t=np.asarray(tr.t[0]).tolist(), theta=np.asarray(tr.theta[0]).tolist(),
+                        thetadot=np.asarray(tr.thetadot[0]).tolist(),
+                        tau=np.asarray(tr.tau[0]).tolist()))
+
+
+_FIG7_CACHE = {}
+
+
+def _fig7_rollout(plant, t_max):
+  k = (id(plant), t_max)
+  if k not in _FIG7_CACHE:
+    from diverjax import plant as P
+    _FIG7_CACHE[k] = P.make_single_dof_rollout(plant, t_max, record=True)
+  return _FIG7_CACHE[k]
+
+
+def midpoint_rows(spec, table, bank):
+  """Rows at v_s midway between neighbouring grid points (both axes), with the
+  corner indices/weights that blend them and the cell's common bounds."""
+  rows = []
+  na, nb = len(spec.thetadot0), len(spec.tau_frac)
+  if na == 1 and nb == 1:
+    return None
+  for j in range(len(spec.joints)):
+    taus = spec.tau_values(j)
+    for m in spec.modes:
+      for a in range(max(na - 1, 1)):
+        for b in range(max(nb - 1, 1)):
+          v0 = spec.thetadot0[a] if na == 1 else 0.5 * (spec.thetadot0[a] + spec.thetadot0[a + 1])
+          tau = taus[b] if nb == 1 else 0.5 * (taus[b] + taus[b + 1])
+          idx, w = BK.interp_weights(spec, j, m, jnp.float32(v0), jnp.float32(tau))
+          rows.append((j, m, v0, tau, np.asarray(idx), np.asarray(w)))
+  joint = np.array([r[0] for r in rows], np.int32)
+  mode = np.array([r[1] for r in rows], np.int32)
+  vs = np.array([[r[2], r[3]] for r in rows], np.float32)
+  idx = np.stack([r[4] for r in rows])
+  w = np.stack([r[5] for r in rows])
+  # effective range of a midpoint: the intersection of its corners' ranges
+  vlo = np.max(np.asarray(bank.vlo)[idx], axis=1)
+  vhi = np.min(np.asarray(bank.vhi)[idx], axis=1)
+  return dict(joint=joint, mode=mode, vs=vs, idx=idx, w=w, vlo=vlo, vhi=vhi,
+              ulo=np.asarray(bank.ulo)[idx[:, 0]], uhi=np.asarray(bank.uhi)[idx[:, 0]])
+
+
+def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
+  """All metrics of a bank (the keys of metrics.json, minus run bookkeeping)."""
+  key = jax.random.PRNGKey(int(cfg.eval.seed))
+  k_fresh, k_paper, k_mid = jax.random.split(key, 3)
+  names = controller_names(spec, table)
+  v, keep = reachable_sets(simulate, bank, table, cfg, spec, k_fresh)
+  vd, mask = first_k(v, keep, int(cfg.eval.n_heldout))
+  err, ok = errors(simulate, bank, table, spec, vd, mask)
+  pooled, per = summarise(err, ok, names)
+  res = dict(heldout=pooled, per_controller=per)
+  res["heldout"]["worst_controller_dtheta_median"] = float(np.nanmax(
+      [p["dtheta_err_median"] for p in per.values()]))
+  # paper-style set: Δθ̇_d = 0, Δθ_d and T_d uniform over the effective range
+  C = spec.n
+  n = int(cfg.eval.n_paper)
+  r = jax.random.uniform(k_paper, (C, n, 2))
+  lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
+  vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
+                  lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
+  zf = np.asarray(rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None]))
+  zp = np.asarray(rbf.normalise(vdp, bank.vlo[:, None], bank.vhi[:, None]))
+  reach = np.zeros((C, n), bool)
+  for c in range(C):
+    ref = zf[c][np.asarray(keep[c])]
+    if len(ref) > 1:
+      d2 = ((zp[c][:, None, :] - ref[None]) ** 2).sum(-1).min(1)
+      # the fresh outcomes sample the reachable set with some spacing: a point
+      # counts as reachable if it is closer to them than about two spacings
+      dd = ((ref[:, None, :] - ref[None]) ** 2).sum(-1)
+      np.fill_diagonal(dd, np.inf)
+      tol = max(cfg.eval.reach_tol, 2.0 * float(np.median(np.sqrt(dd.min(1)))))
+      reach[c] = d2 <= tol ** 2
+  inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
+  reach &= inr[..., 0]
+  errp, okp = errors(simulate, bank, table, spec, vdp, reach)
+  pp, _ = summarise(errp, okp, names)
+  pp["unreachable_share"] = float(1.0 - reach.mean())
+  res["paper_set"] = pp
+  # midpoints between grid points (bilinear blends of the neighbours)
+  mid = midpoint_rows(spec, table, bank) if cfg.eval.midpoints else None
+  if mid is not None:
+    vm, km = reachable_sets(simulate, bank, table, cfg, spec, k_mid, joint=jnp.asarray(mid["joint"]),
+                            mode=mid["mode"], vs=jnp.asarray(mid["vs"]), ulo=jnp.asarray(mid["ulo"]),
+                            uhi=jnp.asarray(mid["uhi"]), vlo=jnp.asarray(mid["vlo"]),
+                            vhi=jnp.asarray(mid["vhi"]))
+    vdm, mm = first_k(vm, km, int(cfg.eval.n_heldout))
+    u = jax.vmap(lambda i, w, x: BK.blend_u_clipped(bank, i, w, x, spec))(
+        jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vdm))
+    cm = dec.scale(dec.squash(u, spec.beta), jnp.asarray(mid["ulo"])[:, None],
+                   jnp.asarray(mid["uhi"])[:, None])
+    errm, okm = errors(simulate, bank, table, spec, vdm, mm, joint=jnp.asarray(mid["joint"]),
+                       mode=mid["mode"], vs=jnp.asarray(mid["vs"]), controls=cm)
+    pm, _ = summarise(errm, okm, [str(i) for i in range(len(mid["joint"]))])
+    pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(pooled["dtheta_err_median"], 1e-12)
+    res["midpoint"] = pm
+  f7 = fig7_query(plant, bank, spec)
+  if f7 is not None:
+    if not with_traj:
+      f7.pop("traj")
+    res["fig7"] = f7
+  return res

@@ -1,0 +1,247 @@
+"""``train(config, workdir)``: single-DOF bank training end to end, resumable.
+
+The loop is host-side only between jitted rounds (one device call per round);
+each round's key is ``fold_in(seed, round)``, so a run resumed from any
+checkpoint ends with exactly the same bank as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from diverjax import bank as BK
+from diverjax import checkpoint as CK
+from diverjax import config as CF
+from diverjax import evaluation as EV
+from diverjax import plant as P
+from diverjax import rbf
+
+jax.config.update("jax_default_matmul_precision", "highest")
+
+
+class Setup:
+  """Everything static about a bank run: spec, controller table, plant, jitted fns."""
+
+  def __init__(self, cfg):
+    CF.validate(cfg)
+    self.cfg = cfg
+    self.spec = BK.spec_from_config(cfg)
+    self.table = BK.controller_table(self.spec, cfg.controls)
+    self.plant = P.SingleDofPlant(self.spec.joints, self.spec.pose, self.spec.dt, self.spec.rise)
+    self.simulate = BK.make_simulator(self.plant, self.spec, cfg.controls)
+    self.plot_index = fig7_controller(self.spec)
+
+  def template(self, n_centres: int = 1) -> BK.Bank:
+    from diverjax import rls
+    C = self.spec.n
+    z3 = jnp.zeros((C, 3))
+    st = rls.RLSState(w=jnp.zeros((C, n_centres, 3)), P=jnp.zeros((C, n_centres, n_centres)),
+                      count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
+    return BK.Bank(rls=st, centres=jnp.zeros((C, n_centres, 3)), vlo=z3, vhi=z3, ulo=z3, uhi=z3,
+                   joint=jnp.asarray(self.table["joint"]), mode=jnp.asarray(self.table["mode"]),
+                   vs=jnp.asarray(self.table["vs"]))
+
+
+def fig7_controller(spec: BK.BankSpec) -> int:
+  """Index of the PHM shoulder-abduction controller at v_s nearest (0, 0), else 0."""
+  if EV.FIG7_JOINT in spec.joints and 0 in spec.modes:
+    a = int(np.argmin(np.abs(spec.thetadot0)))
+    b = int(np.argmin(np.abs(spec.tau_frac)))
+    return spec.index(spec.joints.index(EV.FIG7_JOINT), 0, a, b)
+  return 0
+
+
+def bank_from_state(setup: Setup, state) -> BK.Bank:
+  n = np.asarray(state["centres"]).shape[1]
+  b = serialization.from_state_dict(setup.template(n), state)
+  return jax.tree.map(jnp.asarray, b)
+
+
+# --------------------------------------------------------------------------- initial dataset
+def initial_bank(setup: Setup, key, chunk: int = 1024):
+  """Random controls -> pruning -> effective ranges -> centres -> LS weights."""
+  cfg, spec, table = setup.cfg, setup.spec, setup.table
+  ulo, uhi = jnp.asarray(table["ulo"]), jnp.asarray(table["uhi"])
+  K = int(cfg.init.n_trials)
+  c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta)
+  chunk = min(chunk, K)
+  nch = -(-K // chunk)
+  pad = nch * chunk - K
+  joint, vs, mode_np = jnp.asarray(table["joint"]), jnp.asarray(table["vs"]), np.asarray(table["mode"])
+
+  @jax.jit
+  def run(c):
+    cp = jnp.pad(c, ((0, 0), (0, pad), (0, 0)), mode="edge")
+    cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
+    o = jax.lax.map(lambda x: setup.simulate(x, joint, mode_np, vs), cc)
+    o = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], nch * chunk))[:, :K], o)
+    v = BK.outcome_vector(o, False)
+    keep = BK.prune_mask(o, mode_np, cfg.init, spec.t_crit)
+    lo, hi = BK.effective_range(v, keep, cfg.init.range_pct)
+    keep = keep & BK.in_range(v, lo, hi)
+    return v, keep, lo, hi, jnp.sum(~o.finite, 1)
+
+  v, keep, lo, hi, nonfinite = run(c)
+  kept = np.asarray(jnp.sum(keep, 1))
+  if kept.min() < cfg.init.min_kept:
+    bad = int(np.argmin(kept))
+    raise CF.ConfigError(
+        f"config.init.n_trials={K}: controller {EV.controller_names(spec, table)[bad]} kept only "
+        f"{kept[bad]} trials after pruning (need >= config.init.min_kept={cfg.init.min_kept}); "
+        "raise n_trials or loosen init.vel_max")
+  z = rbf.normalise(v, lo[:, None], hi[:, None])
+  lattice = rbf.fcc_centres(spec.sigma)
+  centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
+                                      cfg.rbf.prune_radius, cfg.rbf.prune_centres)
+  state = jax.jit(lambda cen, z, u, k: BK.ls_init(cen, z, u, k, spec.sigma, cfg.rls.p0))(
+      jnp.asarray(centres), z, u, keep)
+  bank = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
+                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs)
+  info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
+              centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
+  return bank, info
+
+
+# --------------------------------------------------------------------------- the loop
+def _read_jsonl(path):
+  if not os.path.exists(path):
+    return []
+  with open(path) as f:
+    return [json.loads(l) for l in f if l.strip()]
+
+
+def _write_jsonl(path, rows):
+  with open(path, "w") as f:
+    for r in rows:
+      f.write(json.dumps(r) + "\n")
+
+
+def round_metrics(r, stats: BK.BlockStats, wall, trials):
+  s = jax.tree.map(np.asarray, stats)
+  kept = s.kept.sum()
+  w = np.maximum(s.kept, 1)[..., None]
+  u_sq = (s.u_sq * w).sum((0, 1)) / max(kept, 1)
+  vp_sq = (s.vp_sq * w).sum((0, 1)) / max(kept, 1)
+  pu = s.plot_u_sq.reshape(-1, 3)
+  pv = s.plot_vp_sq.reshape(-1, 3)
+  keep = np.isfinite(pu[:, 0])
+  return dict(round=r, trials=int(trials), kept=int(kept), dropped=int(s.dropped.sum()),
+              nonfinite=int(s.nonfinite.sum()), limit_hits=int(s.limit_hits.sum()),
+              u_sq=u_sq.tolist(), vp_sq=vp_sq.tolist(), wall_s=wall, trials_per_s=trials / max(wall, 1e-9),
+              plot_u_sq=pu[keep].round(6).tolist(), plot_vp_sq=pv[keep].round(6).tolist())
+
+
+def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = None,
+          evaluate: bool = True, callback=None):
+  """Train a bank into ``workdir``; resumes from its latest checkpoint.
+
+  stop_after: return after that many rounds of this call (simulates a kill).
+  Returns the final metrics dict (or None when stopped early)."""
+  from tqdm.auto import tqdm
+  t_start = time.time()
+  setup = Setup(cfg)
+  spec = setup.spec
+  os.makedirs(workdir, exist_ok=True)
+  with open(os.path.join(workdir, "config.json"), "w") as f:
+    f.write(cfg.to_json_best_effort(indent=2))
+  ckdir = os.path.join(workdir, "checkpoints")
+  mngr = CK.manager(ckdir, cfg.train.max_to_keep)
+  mpath = os.path.join(workdir, "metrics.jsonl")
+  base = jax.random.PRNGKey(int(cfg.seed))
+  start = CK.latest_step(ckdir)
+  if start is not None:
+    state, meta, start = CK.restore(ckdir, start)
+    check_compatible(meta, spec)
+    bank = bank_from_state(setup, state["bank"])
+    info = meta["info"]
+    rows = [r for r in _read_jsonl(mpath) if r["round"] <= start]
+    _write_jsonl(mpath, rows)
+    if progress:
+      print(f"resuming {workdir} from round {start}", flush=True)
+  else:
+    t0 = time.time()
+    bank, info = initial_bank(setup, jax.random.fold_in(base, 0))
+    info["init_wall_s"] = time.time() - t0
+    start = 0
+    rows = []
+    _write_jsonl(mpath, rows)
+    CK.save(mngr, 0, {"bank": serialization.to_state_dict(bank)}, _meta(cfg, spec, info, 0))
+  R = int(cfg.train.rounds)
+  round_fn = jax.jit(BK.make_round(setup.simulate, spec, setup.table, cfg.rls, cfg.train,
+                                   setup.plot_index))
+  per_round = spec.n * int(cfg.rls.block) * int(cfg.train.blocks_per_round)
+  done_here = 0
+  bar = tqdm(total=R, initial=start, desc=f"train_grid[{cfg.preset}]", unit="round",
+             disable=not progress, dynamic_ncols=True)
+  for r in range(start + 1, R + 1):
+    reset = bool(cfg.rls.reset_every) and r % int(cfg.rls.reset_every) == 0
+    t0 = time.time()
+    bank, stats = round_fn(bank, jax.random.fold_in(base, r), jnp.asarray(reset))
+    jax.block_until_ready(bank)
+    row = round_metrics(r, stats, time.time() - t0, per_round)
+    rows.append(row)
+    with open(mpath, "a") as f:
+      f.write(json.dumps(row) + "\n")
+    bar.update(1)
+    bar.set_postfix(trials_s=f"{row['trials_per_s']:.3g}", dth2=f"{row['vp_sq'][0]:.2e}",
+                    dthd2=f"{row['vp_sq'][1]:.2e}", drop=row["dropped"])
+    if callback is not None:
+      callback(r, row)
+    if r % int(cfg.train.ckpt_every) == 0 or r == R:
+      CK.save(mngr, r, {"bank": serialization.to_state_dict(bank)}, _meta(cfg, spec, info, r))
+    done_here += 1
+    if stop_after is not None and done_here >= stop_after and r < R:
+      bar.close()
+      return None
+  bar.close()
+  if not evaluate:
+    return dict(bank=bank)
+  res = finish(setup, bank, info, rows, workdir, time.time() - t_start)
+  return res
+
+
+def _meta(cfg, spec, info, r):
+  return dict(round=r, spec=spec.to_dict(), config=json.loads(cfg.to_json_best_effort()), info=info,
+              kind="bank")
+
+
+def check_compatible(meta, spec: BK.BankSpec):
+  old = BK.BankSpec.from_dict(meta["spec"])
+  for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_frac", "pose", "dt", "rise",
+                "t_crit"):
+    a, b = getattr(old, field), getattr(spec, field)
+    if a != b:
+      raise CF.ConfigError(f"config.{field}={b!r} differs from the checkpoint's {a!r}; "
+                           "use a new --out directory or the checkpoint's value")
+
+
+def finish(setup: Setup, bank, info, rows, workdir, wall):
+  """Final evaluation, metrics.json and plots."""
+  from diverjax import plots
+  res = EV.evaluate(setup.plant, setup.simulate, bank, setup.table, setup.spec, setup.cfg)
+  online_trials = sum(r["trials"] for r in rows)
+  res.update(trials=int(info["init_trials"] + online_trials),
+             dropped=int(sum(r["dropped"] for r in rows)),
+             nonfinite=int(info["init_nonfinite"] + sum(r["nonfinite"] for r in rows)),
+             wall_s=float(wall), device=device_name(), centres=info["centres_padded"],
+             init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"],
+                       wall_s=info.get("init_wall_s")))
+  traj = res.get("fig7", {}).pop("traj", None) if "fig7" in res else None
+  os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
+  plots.fig6(rows, os.path.join(workdir, "plots", "fig6.png"))
+  if traj is not None:
+    plots.fig7(traj, res["fig7"], os.path.join(workdir, "plots", "fig7.png"))
+  with open(os.path.join(workdir, "metrics.json"), "w") as f:
+    json.dump(res, f, indent=2)
+  return res
+
+
+def device_name() -> str:
+  d = jax.devices()[0]
+  return f"{d.platform}:{getattr(d, 'device_kind', '')}"

@@ -1,0 +1,112 @@
+"""Evaluate a trained single-DOF bank from its checkpoint.
+
+  python -m experiments.evaluate --checkpoint runs/fig7 --out runs/fig7_eval
+  python -m experiments.evaluate --checkpoint checkpoints/bank_full --out runs/eval_full
+  python -m experiments.evaluate --checkpoint runs/fig7 --query r_shoulder_abd,-0.785,0,0.15 [--vs 0,0]
+
+Runs the Fig. 7 query, a reachable held-out set per controller (outcomes of fresh
+random controls, never used in training) and the paper-style set (Δθ̇_d = 0),
+prints a table and writes metrics.json and plots to --out. --query runs one
+movement (joint, Δθ_d, Δθ̇_d, T_d) at v_s = (θ̇_0, τ) and prints the result.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from experiments import _cli
+
+
+def load(checkpoint: str, over=()):
+  """(Setup, bank, meta) from a run directory or a checkpoint directory."""
+  import ml_collections
+  from diverjax import checkpoint as CK, config as CF, training
+  d = checkpoint
+  if os.path.isdir(os.path.join(d, "checkpoints")):
+    d = os.path.join(d, "checkpoints")
+  if CK.latest_step(d) is None:
+    _cli.fail(f"--checkpoint {checkpoint}: no checkpoint found")
+  state, meta, step = CK.restore(d)
+  if meta.get("kind") != "bank":
+    _cli.fail(f"--checkpoint {checkpoint}: not a single-DOF bank checkpoint (kind={meta.get('kind')!r})")
+  cfg = ml_collections.ConfigDict(meta["config"])
+  _cli.apply_overrides(cfg, [(k, v) for k, v in over if k.startswith("eval.")])
+  bad = [k for k, _ in over if not k.startswith("eval.")]
+  if bad:
+    _cli.fail(f"--config.{bad[0]}: only eval.* fields can be changed at evaluation")
+  try:
+    setup = training.Setup(cfg)
+  except CF.ConfigError as e:
+    _cli.fail(str(e))
+  bank = training.bank_from_state(setup, state["bank"])
+  meta["step"] = step
+  return setup, bank, meta
+
+
+def table(res) -> str:
+  rows = [("controller", "n", "|Δθ| med", "|Δθ| p90", "|Δθ̇| med", "|T| med ms")]
+  for name, p in res["per_controller"].items():
+    rows.append((name, str(p["n"]), f"{p['dtheta_err_median']:.4f}", f"{p['dtheta_err_p90']:.4f}",
+                 f"{p['dthetadot_err_median']:.4f}", f"{1e3 * p['T_err_median']:.2f}"))
+  h = res["heldout"]
+  rows.append(("ALL (pooled)", str(h["n"]), f"{h['dtheta_err_median']:.4f}", f"{h['dtheta_err_p90']:.4f}",
+               f"{h['dthetadot_err_median']:.4f}", f"{1e3 * h['T_err_median']:.2f}"))
+  w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+  return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows)
+
+
+def main(argv=None):
+  argv = sys.argv[1:] if argv is None else list(argv)
+  rest, over = _cli.split_overrides(argv)
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--checkpoint", required=True)
+  ap.add_argument("--out", default=None)
+  ap.add_argument("--query", default=None, help="joint,dtheta,dthetadot,T")
+  ap.add_argument("--vs", default="0,0", help="thetadot0,tau for --query")
+  a = ap.parse_args(rest)
+  q = None
+  if a.query is not None:
+    parts = a.query.split(",")
+    if len(parts) != 4:
+      ap.error("--query must be joint,dtheta,dthetadot,T")
+    try:
+      q = (parts[0], float(parts[1]), float(parts[2]), float(parts[3]))
+      vs = tuple(float(x) for x in a.vs.split(","))
+      assert len(vs) == 2
+    except (ValueError, AssertionError):
+      ap.error("--query numbers and --vs (thetadot0,tau) must be numeric")
+    if not q[3] > 0:
+      ap.error(f"--query T={q[3]} must be > 0")
+  elif a.out is None:
+    ap.error("--out is required (unless --query)")
+  setup, bank, meta = load(a.checkpoint, over)
+  from diverjax import evaluation as EV, plots
+  if q is not None:
+    if q[0] not in setup.spec.joints:
+      _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(setup.spec.joints)}")
+    r = EV.fig7_query(setup.plant, bank, setup.spec, vd=q[1:], vs=vs, joint=q[0])
+    r.pop("traj")
+    print(json.dumps(r, indent=2))
+    return r
+  res = EV.evaluate(setup.plant, setup.simulate, bank, setup.table, setup.spec, setup.cfg)
+  os.makedirs(os.path.join(a.out, "plots"), exist_ok=True)
+  traj = res["fig7"].pop("traj") if "fig7" in res else None
+  if traj is not None:
+    plots.fig7(traj, res["fig7"], os.path.join(a.out, "plots", "fig7.png"))
+  res["checkpoint"] = dict(path=a.checkpoint, step=meta["step"])
+  from diverjax.training import device_name
+  res["device"] = device_name()
+  with open(os.path.join(a.out, "metrics.json"), "w") as f:
+    json.dump(res, f, indent=2)
+  print(table(res))
+  from experiments.train_grid import report
+  res.setdefault("trials", 0); res.setdefault("dropped", 0); res.setdefault("nonfinite", 0)
+  res.setdefault("wall_s", 0.0)
+  print(report(res))
+  return res
+
+
+if __name__ == "__main__":
+  main()

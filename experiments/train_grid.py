@@ -1,0 +1,73 @@
+"""Train single-DOF controller banks (RBF networks + batched RLS) on the MJX plant.
+
+  python -m experiments.train_grid --preset default --out runs/train_grid_default
+  python -m experiments.train_grid --preset fig7 --out runs/fig7 --config.sigma=0.08
+
+Presets: smoke (seconds), fig7 (one PHM shoulder controller, CPU minutes),
+default (a few joints, CPU minutes; what `make train` runs), full (all joints,
+both modes, 5 x 5 v_s grid; one GPU). Re-running with the same --out resumes
+from the last checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from experiments import _cli
+
+
+def main(argv=None):
+  argv = sys.argv[1:] if argv is None else list(argv)
+  rest, over = _cli.split_overrides(argv)
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--preset", default="default")
+  ap.add_argument("--out", default=None, help="run directory (default runs/train_grid_PRESET)")
+  ap.add_argument("--no-progress", action="store_true")
+  ap.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+  a = ap.parse_args(rest)
+  from diverjax import config as CF
+  try:
+    cfg = CF.get(a.preset)
+    _cli.apply_overrides(cfg, over)
+    CF.validate(cfg)
+  except CF.ConfigError as e:
+    _cli.fail(str(e))
+  out = a.out or f"runs/train_grid_{a.preset}"
+  from diverjax import training
+  try:
+    res = training.train(cfg, out, progress=not a.no_progress, stop_after=a.stop_after)
+  except CF.ConfigError as e:
+    _cli.fail(str(e))
+  if res is None:
+    print(f"stopped early; resume with the same --out {out}")
+    return None
+  print(report(res))
+  print(f"wrote {out}/metrics.json, {out}/plots/, {out}/checkpoints/")
+  return res
+
+
+def report(res) -> str:
+  h = res["heldout"]
+  lines = [f"held-out (reachable) over {h['n']} movements: |Δθ| median {h['dtheta_err_median']:.4f} rad, "
+           f"p90 {h['dtheta_err_p90']:.4f} rad; |Δθ̇| median {h['dthetadot_err_median']:.4f} rad/s; "
+           f"|T| median {1e3 * h['T_err_median']:.2f} ms"]
+  if "fig7" in res:
+    f = res["fig7"]
+    lines.append(f"Fig. 7 query: |Δθ err| {f['dtheta_err']:.4f} rad, |Δθ̇ err| {f['dthetadot_err']:.4f} rad/s, "
+                 f"|T err| {1e3 * f['T_err']:.2f} ms (paper: 0.098 rad, 0.132 rad/s)")
+  p = res["paper_set"]
+  lines.append(f"paper-style set (Δθ̇_d = 0): unreachable share {p['unreachable_share']:.2f}; on the "
+               f"reachable part |Δθ| median {p['dtheta_err_median']:.4f} rad, |Δθ̇| median "
+               f"{p['dthetadot_err_median']:.4f} rad/s")
+  if "midpoint" in res:
+    m = res["midpoint"]
+    lines.append(f"v_s midpoints: |Δθ| median {m['dtheta_err_median']:.4f} rad "
+                 f"({m['ratio_to_grid']:.2f}x the on-grid median)")
+  lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
+               f"wall {res['wall_s']:.1f} s on {res['device']}")
+  return "\n".join(lines)
+
+
+if __name__ == "__main__":
+  main()
