@@ -40,6 +40,8 @@ class Bank:
   joint: jax.Array         # (C,) index into BankSpec.joints
   mode: jax.Array          # (C,) 0 = PHM, 1 = PWM
   vs: jax.Array            # (C, 2) (θ̇_0, τ)
+  pool: jax.Array          # (C, Kp, 3) kept initial outcomes (reachable v_d for online training)
+  pool_n: jax.Array        # (C,) valid rows of pool
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,7 +229,17 @@ def select_centres(lattice: np.ndarray, z, keep, sigma: float, radius: float, pr
   return out, np.array([len(s) for s in sets])
 
 
-def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024):
+def sample_weight(u, beta, kind: str):
+  """Per-trial RLS row weight (C, K). 'squash': the slope of the squashing at u
+  (normalised to 1 at u = 0), so errors count as errors of the applied control
+  rather than of the unbounded u; 'none': the paper's unweighted fit."""
+  if kind == "none":
+    return jnp.ones(u.shape[:-1], u.dtype)
+  h = dec.squash(u, beta)
+  return jnp.sqrt(jnp.mean(4.0 * h * (1.0 - h), axis=-1))
+
+
+def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None):
   """Least-squares initial RLS states from the kept initial data, per controller.
 
   Moments are accumulated over chunks of trials so Phi is never held whole."""
@@ -238,13 +250,14 @@ def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024):
   zp = jnp.pad(z, ((0, 0), (0, pad), (0, 0)))
   up = jnp.pad(u, ((0, 0), (0, pad), (0, 0)))
   kp = jnp.pad(keep, ((0, 0), (0, pad)))
+  wp = jnp.pad(jnp.ones(keep.shape) if weight is None else weight, ((0, 0), (0, pad)))
 
   def body(acc, i):
     G, B = acc
     sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk, axis=1)
-    zc, uc, kc = sl(zp), sl(up), sl(kp)
-    phi = jnp.where(kc[..., None], features(centres, zc, sigma), 0.0)
-    uc = jnp.where(kc[..., None], uc, 0.0)
+    zc, uc, kc, wc = sl(zp), sl(up), sl(kp), sl(wp)
+    phi = jnp.where(kc[..., None], features(centres, zc, sigma) * wc[..., None], 0.0)
+    uc = jnp.where(kc[..., None], uc * wc[..., None], 0.0)
     G = G + jnp.einsum("ckn,ckm->cnm", phi, phi, precision=_HI)
     B = B + jnp.einsum("ckn,cko->cno", phi, uc, precision=_HI)
     return (G, B), None
@@ -262,6 +275,7 @@ class BlockStats:
   """Per-controller statistics of one block of online trials."""
   u_sq: jax.Array        # (C, 3) mean (u - f(v_p))^2 over kept trials, before the update
   vp_sq: jax.Array       # (C, 3) mean (v_p - v_d)^2 over kept trials
+  vp_sq_data: jax.Array  # (C, 3) the same over kept trials whose v_d came from the data pool
   kept: jax.Array        # (C,)
   dropped: jax.Array     # (C,) left the range (or hit a limit without virtual error)
   nonfinite: jax.Array   # (C,)
@@ -277,9 +291,26 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
   sigma, beta = spec.sigma, spec.beta
   virtual = bool(tcfg.virtual_error)
 
+  frac = float(tcfg.data_frac)
+  weighting = str(rcfg.weighting)
+  jitter = float(tcfg.data_jitter)
+
   def block(bank: Bank, key):
     C = bank.vlo.shape[0]
-    vd = jax.random.uniform(key, (C, K, 3)) * (bank.vhi - bank.vlo)[:, None] + bank.vlo[:, None]
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    span = (bank.vhi - bank.vlo)[:, None]
+    vd = jax.random.uniform(k1, (C, K, 3)) * span + bank.vlo[:, None]
+    if frac > 0:
+      # a share of the desired movements comes from the reachable set: kept
+      # initial outcomes, jittered (the rest is uniform over the range box)
+      idx = jax.random.randint(k2, (C, K), 0, jnp.maximum(bank.pool_n, 1)[:, None])
+      vp0 = jnp.take_along_axis(bank.pool, idx[..., None], axis=1)
+      vp0 = vp0 + jitter * span * jax.random.normal(k3, (C, K, 3))
+      vp0 = jnp.clip(vp0, bank.vlo[:, None], bank.vhi[:, None])
+      use = jax.random.uniform(k4, (C, K)) < frac
+      vd = jnp.where(use[..., None], vp0, vd)
+    else:
+      use = jnp.zeros((C, K), bool)
     u = predict_u(bank, vd, sigma, spec.u_clip)
     o = simulate(u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
     hit = o.overshoot > 0.0
@@ -292,13 +323,16 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
     pred = jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI)
     u_sq = (u - pred) ** 2
     vp_sq = (vp - vd) ** 2
+    wt = sample_weight(u, beta, weighting)[..., None]
     state = jax.vmap(lambda s, f, y, m: rls.update_block(s, f, y, m, rcfg.lam))(
-        bank.rls, phi, jnp.where(ok[..., None], u, 0.0), ok)
+        bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok)
     state, _ = jax.vmap(lambda s: rls.guard(s, rcfg.reset_p0, rcfg.max_trace))(state)
     n_ok = jnp.maximum(jnp.sum(ok, 1), 1)[:, None]
     mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
+    okd = ok & use
+    mean_d = jnp.sum(jnp.where(okd[..., None], vp_sq, 0.0), 1) / jnp.maximum(jnp.sum(okd, 1), 1)[:, None]
     nanmask = lambda x: jnp.where(ok[plot_index][:, None], x[plot_index], jnp.nan)
-    st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), kept=jnp.sum(ok, 1),
+    st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), vp_sq_data=mean_d, kept=jnp.sum(ok, 1),
                     dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
                     limit_hits=jnp.sum(hit & o.finite, 1),
                     plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq))
@@ -372,6 +406,41 @@ def select_mode(spec: BankSpec, T_d: float) -> int:
 
 
 def strip(bank: Bank) -> Bank:
-  """The bank without covariances, for shipping (weights, centres, ranges)."""
+  """The bank without covariances or the data pool, for shipping."""
   C = bank.vlo.shape[0]
-  return bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 0, 0), bank.rls.w.dtype)))
+  return bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 0, 0), bank.rls.w.dtype)),
+                      pool=jnp.zeros((C, 0, 3), bank.pool.dtype), pool_n=jnp.zeros(C, jnp.int32))
+
+
+# --------------------------------------------------------------------------- compact export
+def export_arrays(bank: Bank, spec: BankSpec) -> dict[str, np.ndarray]:
+  """Compact arrays of a bank for shipping: weights and ranges in float32 and the
+  centres as int16 indices into the FCC lattice of spec.sigma (-1 = padding)."""
+  lattice = rbf.fcc_centres(spec.sigma)
+  cen = np.asarray(bank.centres)
+  C, N, _ = cen.shape
+  idx = np.full((C, N), -1, np.int32)
+  lut = {tuple(np.round(p / spec.sigma).astype(int)): i for i, p in enumerate(lattice)}
+  for c in range(C):
+    for n in range(N):
+      if cen[c, n, 0] < FAR / 2:
+        idx[c, n] = lut[tuple(np.round(cen[c, n] / spec.sigma).astype(int))]
+  assert len(lattice) < 2 ** 15
+  return dict(w=np.asarray(bank.rls.w, np.float32), centre_idx=idx.astype(np.int16),
+              vlo=np.asarray(bank.vlo), vhi=np.asarray(bank.vhi), ulo=np.asarray(bank.ulo),
+              uhi=np.asarray(bank.uhi), joint=np.asarray(bank.joint), mode=np.asarray(bank.mode),
+              vs=np.asarray(bank.vs), count=np.asarray(bank.rls.count), resets=np.asarray(bank.rls.resets))
+
+
+def import_arrays(a: dict, spec: BankSpec) -> Bank:
+  """Inverse of export_arrays (covariances and the data pool come back empty)."""
+  lattice = rbf.fcc_centres(spec.sigma)
+  idx = np.asarray(a["centre_idx"]).astype(np.int64)
+  cen = np.where(idx[..., None] >= 0, lattice[np.maximum(idx, 0)], FAR).astype(np.float32)
+  C = idx.shape[0]
+  st = rls.RLSState(w=jnp.asarray(a["w"]), P=jnp.zeros((C, 0, 0), jnp.float32),
+                    count=jnp.asarray(a["count"]), resets=jnp.asarray(a["resets"]))
+  return Bank(rls=st, centres=jnp.asarray(cen), vlo=jnp.asarray(a["vlo"]), vhi=jnp.asarray(a["vhi"]),
+              ulo=jnp.asarray(a["ulo"]), uhi=jnp.asarray(a["uhi"]), joint=jnp.asarray(a["joint"]),
+              mode=jnp.asarray(a["mode"]), vs=jnp.asarray(a["vs"]), pool=jnp.zeros((C, 0, 3)),
+              pool_n=jnp.zeros(C, jnp.int32))

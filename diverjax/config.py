@@ -42,9 +42,9 @@ def base() -> ml_collections.ConfigDict:
   c.controls.eps = 0.02            # random controls drawn in [eps, 1-eps] of the squashed range
 
   c.grid = ml_collections.ConfigDict()
-  c.grid.thetadot0_max = 3.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
+  c.grid.thetadot0_max = 2.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
   c.grid.n_thetadot0 = 1           # 1 = only 0
-  c.grid.tau_frac = 0.15           # external torque in [-frac, frac] x torque bound
+  c.grid.tau_frac = 0.05           # external torque in [-frac, frac] x torque bound
   c.grid.n_tau = 1
 
   c.init = ml_collections.ConfigDict()
@@ -66,11 +66,14 @@ def base() -> ml_collections.ConfigDict:
   c.rls.reset_every = 0            # covariance reset every n rounds (0 = never)
   c.rls.reset_p0 = 1.0
   c.rls.max_trace = 1e9            # guard: P with a larger trace is reset
+  c.rls.weighting = "squash"       # none (the paper) | squash: weight rows by the squashing slope
 
   c.train = ml_collections.ConfigDict()
   c.train.rounds = 10
   c.train.blocks_per_round = 4     # trials per round per controller = blocks x block
   c.train.virtual_error = True     # joint-limit overshoot -> virtual error instead of dropping
+  c.train.data_frac = 0.5          # share of online v_d drawn from kept initial outcomes (0 = paper: box only)
+  c.train.data_jitter = 0.02       # their jitter, as a share of the range
   c.train.ckpt_every = 5           # rounds between checkpoints
   c.train.max_to_keep = 2
 
@@ -220,10 +223,13 @@ def validate(c) -> None:
   _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")
   _req(r.block >= 1, f"config.rls.block={r.block} must be >= 1")
   _req(r.reset_every >= 0, "config.rls.reset_every must be >= 0")
+  _req(r.weighting in ("none", "squash"), f"config.rls.weighting={r.weighting!r} must be none or squash")
   t = c.train
   _req(t.rounds >= 0, f"config.train.rounds={t.rounds} must be >= 0")
   _req(t.blocks_per_round >= 1, "config.train.blocks_per_round must be >= 1")
   _req(t.ckpt_every >= 1, "config.train.ckpt_every must be >= 1")
+  _req(0 <= t.data_frac <= 1, f"config.train.data_frac={t.data_frac} must be in [0, 1]")
+  _req(0 <= t.data_jitter <= 0.5, f"config.train.data_jitter={t.data_jitter} must be in [0, 0.5]")
   e = c.eval
   _req(e.n_heldout >= 1 and e.n_fresh >= e.n_heldout,
        "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")

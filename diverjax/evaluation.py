@@ -185,9 +185,11 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
       d2 = ((zp[c][:, None, :] - ref[None]) ** 2).sum(-1).min(1)
       # the fresh outcomes sample the reachable set with some spacing: a point
       # counts as reachable if it is closer to them than about two spacings
-      dd = ((ref[:, None, :] - ref[None]) ** 2).sum(-1)
+      sub = ref[:1000]
+      dd = ((sub[:, None, :] - sub[None]) ** 2).sum(-1)
       np.fill_diagonal(dd, np.inf)
-      tol = max(cfg.eval.reach_tol, 2.0 * float(np.median(np.sqrt(dd.min(1)))))
+      spacing = float(np.median(np.sqrt(dd.min(1)))) * (len(sub) / len(ref)) ** (1 / 3)
+      tol = max(cfg.eval.reach_tol, 2.0 * spacing)
       reach[c] = d2 <= tol ** 2
   inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
   reach &= inr[..., 0]

@@ -36,8 +36,29 @@ class Setup:
     self.plant = P.SingleDofPlant(self.spec.joints, self.spec.pose, self.spec.dt, self.spec.rise)
     self.simulate = BK.make_simulator(self.plant, self.spec, cfg.controls)
     self.plot_index = fig7_controller(self.spec)
+    self._jit = {}
+    self._sim = jax.jit(self._chunked, static_argnums=(2, 4))
 
-  def template(self, n_centres: int = 1) -> BK.Bank:
+  def _chunked(self, c, joint, mode, vs, chunk):
+    R, K = c.shape[:2]
+    if K <= chunk:
+      return self.simulate(c, joint, np.asarray(mode), vs)
+    nch = -(-K // chunk)
+    cp = jnp.pad(c, ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
+    cc = cp.reshape(R, nch, chunk, 3).transpose(1, 0, 2, 3)
+    o = jax.lax.map(lambda x: self.simulate(x, joint, np.asarray(mode), vs), cc)
+    return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((R, nch * chunk) + x.shape[3:])[:, :K], o)
+
+  def sim(self, c, joint, mode, vs, chunk: int = 1024):
+    """Jitted simulate, chunked over trials (mode is static: one compile per layout)."""
+    return self._sim(c, joint, tuple(int(x) for x in np.asarray(mode)), vs, int(chunk))
+
+  def jitted(self, name, make):
+    if name not in self._jit:
+      self._jit[name] = jax.jit(make())
+    return self._jit[name]
+
+  def template(self, n_centres: int = 1, n_pool: int = 1) -> BK.Bank:
     from diverjax import rls
     C = self.spec.n
     z3 = jnp.zeros((C, 3))
@@ -45,7 +66,20 @@ class Setup:
                       count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
     return BK.Bank(rls=st, centres=jnp.zeros((C, n_centres, 3)), vlo=z3, vhi=z3, ulo=z3, uhi=z3,
                    joint=jnp.asarray(self.table["joint"]), mode=jnp.asarray(self.table["mode"]),
-                   vs=jnp.asarray(self.table["vs"]))
+                   vs=jnp.asarray(self.table["vs"]), pool=jnp.zeros((C, n_pool, 3)),
+                   pool_n=jnp.zeros(C, jnp.int32))
+
+
+_SETUPS: dict[str, Setup] = {}
+
+
+def get_setup(cfg) -> Setup:
+  """Setup cached per resolved config, so repeated runs in one process (tests,
+  resumes, sweeps) reuse the compiled functions."""
+  key = cfg.to_json_best_effort(sort_keys=True)
+  if key not in _SETUPS:
+    _SETUPS[key] = Setup(cfg)
+  return _SETUPS[key]
 
 
 def fig7_controller(spec: BK.BankSpec) -> int:
@@ -75,7 +109,6 @@ def initial_bank(setup: Setup, key, chunk: int = 1024):
   pad = nch * chunk - K
   joint, vs, mode_np = jnp.asarray(table["joint"]), jnp.asarray(table["vs"]), np.asarray(table["mode"])
 
-  @jax.jit
   def run(c):
     cp = jnp.pad(c, ((0, 0), (0, pad), (0, 0)), mode="edge")
     cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
@@ -87,7 +120,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024):
     keep = keep & BK.in_range(v, lo, hi)
     return v, keep, lo, hi, jnp.sum(~o.finite, 1)
 
-  v, keep, lo, hi, nonfinite = run(c)
+  v, keep, lo, hi, nonfinite = setup.jitted(("init", K, chunk), lambda: run)(c)
   kept = np.asarray(jnp.sum(keep, 1))
   if kept.min() < cfg.init.min_kept:
     bad = int(np.argmin(kept))
@@ -99,10 +132,15 @@ def initial_bank(setup: Setup, key, chunk: int = 1024):
   lattice = rbf.fcc_centres(spec.sigma)
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-  state = jax.jit(lambda cen, z, u, k: BK.ls_init(cen, z, u, k, spec.sigma, cfg.rls.p0))(
-      jnp.asarray(centres), z, u, keep)
+  wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+  ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
+      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w))
+  state = ls(jnp.asarray(centres), z, u, keep, wt)
+  order = jnp.argsort(~keep, axis=1, stable=True)
+  pool = jnp.take_along_axis(v, order[..., None], axis=1)
   bank = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
-                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs)
+                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
+                 pool_n=jnp.sum(keep, 1).astype(jnp.int32))
   info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
               centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
   return bank, info
@@ -128,12 +166,13 @@ def round_metrics(r, stats: BK.BlockStats, wall, trials):
   w = np.maximum(s.kept, 1)[..., None]
   u_sq = (s.u_sq * w).sum((0, 1)) / max(kept, 1)
   vp_sq = (s.vp_sq * w).sum((0, 1)) / max(kept, 1)
+  vp_sq_data = s.vp_sq_data.mean((0, 1))
   pu = s.plot_u_sq.reshape(-1, 3)
   pv = s.plot_vp_sq.reshape(-1, 3)
   keep = np.isfinite(pu[:, 0])
   return dict(round=r, trials=int(trials), kept=int(kept), dropped=int(s.dropped.sum()),
               nonfinite=int(s.nonfinite.sum()), limit_hits=int(s.limit_hits.sum()),
-              u_sq=u_sq.tolist(), vp_sq=vp_sq.tolist(), wall_s=wall, trials_per_s=trials / max(wall, 1e-9),
+              u_sq=u_sq.tolist(), vp_sq=vp_sq.tolist(), vp_sq_data=vp_sq_data.tolist(), wall_s=wall, trials_per_s=trials / max(wall, 1e-9),
               plot_u_sq=pu[keep].round(6).tolist(), plot_vp_sq=pv[keep].round(6).tolist())
 
 
@@ -145,7 +184,7 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   Returns the final metrics dict (or None when stopped early)."""
   from tqdm.auto import tqdm
   t_start = time.time()
-  setup = Setup(cfg)
+  setup = get_setup(cfg)
   spec = setup.spec
   os.makedirs(workdir, exist_ok=True)
   with open(os.path.join(workdir, "config.json"), "w") as f:
@@ -173,8 +212,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     _write_jsonl(mpath, rows)
     CK.save(mngr, 0, {"bank": serialization.to_state_dict(bank)}, _meta(cfg, spec, info, 0))
   R = int(cfg.train.rounds)
-  round_fn = jax.jit(BK.make_round(setup.simulate, spec, setup.table, cfg.rls, cfg.train,
-                                   setup.plot_index))
+  round_fn = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls,
+                                                         cfg.train, setup.plot_index))
   per_round = spec.n * int(cfg.rls.block) * int(cfg.train.blocks_per_round)
   done_here = 0
   bar = tqdm(total=R, initial=start, desc=f"train_grid[{cfg.preset}]", unit="round",
@@ -189,8 +228,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     with open(mpath, "a") as f:
       f.write(json.dumps(row) + "\n")
     bar.update(1)
-    bar.set_postfix(trials_s=f"{row['trials_per_s']:.3g}", dth2=f"{row['vp_sq'][0]:.2e}",
-                    dthd2=f"{row['vp_sq'][1]:.2e}", drop=row["dropped"])
+    bar.set_postfix(trials_s=f"{row['trials_per_s']:.3g}", dth2=f"{row['vp_sq_data'][0]:.2e}",
+                    dthd2=f"{row['vp_sq_data'][1]:.2e}", u2=f"{sum(row['u_sq']):.2e}", drop=row["dropped"])
     if callback is not None:
       callback(r, row)
     if r % int(cfg.train.ckpt_every) == 0 or r == R:
@@ -224,7 +263,7 @@ def check_compatible(meta, spec: BK.BankSpec):
 def finish(setup: Setup, bank, info, rows, workdir, wall):
   """Final evaluation, metrics.json and plots."""
   from diverjax import plots
-  res = EV.evaluate(setup.plant, setup.simulate, bank, setup.table, setup.spec, setup.cfg)
+  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
   online_trials = sum(r["trials"] for r in rows)
   res.update(trials=int(info["init_trials"] + online_trials),
              dropped=int(sum(r["dropped"] for r in rows)),
@@ -245,3 +284,25 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
 def device_name() -> str:
   d = jax.devices()[0]
   return f"{d.platform}:{getattr(d, 'device_kind', '')}"
+
+
+def export(workdir: str, path: str) -> str:
+  """Write the latest bank of a run as a compact .npz (+ meta JSON inside)."""
+  state, meta, step = CK.restore(os.path.join(workdir, "checkpoints"))
+  import ml_collections
+  setup = get_setup(ml_collections.ConfigDict(meta["config"]))
+  bank = bank_from_state(setup, state["bank"])
+  arrays = BK.export_arrays(bank, setup.spec)
+  meta = dict(meta, step=step)
+  np.savez_compressed(path, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+  return path
+
+
+def ship(npz_path: str, directory: str) -> None:
+  """Turn an exported .npz into an Orbax checkpoint directory that evaluate loads."""
+  a = dict(np.load(npz_path))
+  meta = json.loads(bytes(a.pop("meta")).decode())
+  spec = BK.BankSpec.from_dict(meta["spec"])
+  bank = BK.import_arrays(a, spec)
+  mngr = CK.manager(directory, 1)
+  CK.save(mngr, int(meta["step"]), {"bank": serialization.to_state_dict(bank)}, meta)

@@ -37,7 +37,7 @@ def load(checkpoint: str, over=()):
   if bad:
     _cli.fail(f"--config.{bad[0]}: only eval.* fields can be changed at evaluation")
   try:
-    setup = training.Setup(cfg)
+    setup = training.get_setup(cfg)
   except CF.ConfigError as e:
     _cli.fail(str(e))
   bank = training.bank_from_state(setup, state["bank"])
@@ -90,7 +90,7 @@ def main(argv=None):
     r.pop("traj")
     print(json.dumps(r, indent=2))
     return r
-  res = EV.evaluate(setup.plant, setup.simulate, bank, setup.table, setup.spec, setup.cfg)
+  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
   os.makedirs(os.path.join(a.out, "plots"), exist_ok=True)
   traj = res["fig7"].pop("traj") if "fig7" in res else None
   if traj is not None:

@@ -25,6 +25,7 @@ def main(argv=None):
   ap.add_argument("--out", default=None, help="run directory (default runs/train_grid_PRESET)")
   ap.add_argument("--no-progress", action="store_true")
   ap.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+  ap.add_argument("--export", default=None, help="also write the trained bank, compact (.npz + meta)")
   a = ap.parse_args(rest)
   from diverjax import config as CF
   try:
@@ -44,6 +45,9 @@ def main(argv=None):
     return None
   print(report(res))
   print(f"wrote {out}/metrics.json, {out}/plots/, {out}/checkpoints/")
+  if a.export:
+    path = training.export(out, a.export)
+    print(f"exported the bank to {path}")
   return res
 
 

@@ -1,0 +1,165 @@
+"""Single-DOF banks: interpolation, training on the smoke preset, resume, determinism, bad config."""
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from diverjax import bank as BK
+from diverjax import config as CF
+from diverjax import rls
+
+
+def _toy_bank(spec, N=20, seed=0):
+  rng = np.random.default_rng(seed)
+  C = spec.n
+  st = rls.RLSState(w=jnp.asarray(rng.normal(size=(C, N, 3)), jnp.float32), P=jnp.zeros((C, 0, 0)),
+                    count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
+  table = BK.controller_table(spec, CF.base().controls)
+  return BK.Bank(rls=st, centres=jnp.asarray(rng.uniform(size=(C, N, 3)), jnp.float32),
+                 vlo=jnp.asarray(rng.uniform(-1, 0, (C, 3)), jnp.float32),
+                 vhi=jnp.asarray(rng.uniform(1, 2, (C, 3)), jnp.float32),
+                 ulo=jnp.asarray(table["ulo"]), uhi=jnp.asarray(table["uhi"]),
+                 joint=jnp.asarray(table["joint"]), mode=jnp.asarray(table["mode"]),
+                 vs=jnp.asarray(table["vs"]), pool=jnp.zeros((C, 1, 3)), pool_n=jnp.zeros(C, jnp.int32))
+
+
+def _spec():
+  c = CF.base()
+  c.joints = "r_shoulder_abd,r_hip"
+  c.modes = "phm,pwm"
+  c.grid.n_thetadot0 = 3
+  c.grid.n_tau = 4
+  return BK.spec_from_config(c)
+
+
+def test_interpolation_exact_at_grid_points_and_bilinear_between():
+  spec = _spec()
+  bank = _toy_bank(spec)
+  v = jnp.asarray(np.random.default_rng(1).uniform(-0.5, 1.5, (7, 3)), jnp.float32)
+  for j in range(2):
+    taus = spec.tau_values(j)
+    for m in spec.modes:
+      for a, v0 in enumerate(spec.thetadot0):
+        for b, tau in enumerate(taus):
+          c = spec.index(j, m, a, b)
+          _, u = BK.interp_controls(bank, spec, j, m, jnp.array([v0, tau], jnp.float32), v)
+          np.testing.assert_allclose(np.asarray(u), np.asarray(BK.controller_u(bank, c, v, spec.sigma)),
+                                     rtol=1e-5, atol=1e-5)
+  # midway between two grid points along θ̇_0: the mean of the two outputs
+  j, m = 1, 1
+  tau = spec.tau_values(j)[2]
+  _, u = BK.interp_controls(bank, spec, j, m, jnp.array([0.5 * (spec.thetadot0[0] + spec.thetadot0[1]), tau]), v)
+  u0 = BK.controller_u(bank, spec.index(j, m, 0, 2), v, spec.sigma)
+  u1 = BK.controller_u(bank, spec.index(j, m, 1, 2), v, spec.sigma)
+  np.testing.assert_allclose(np.asarray(u), 0.5 * np.asarray(u0 + u1), rtol=1e-5, atol=1e-5)
+
+
+def test_mode_selected_by_T_crit():
+  spec = _spec()
+  assert BK.select_mode(spec, 0.1) == 0 and BK.select_mode(spec, 0.4) == 1
+
+
+def _smoke_cfg(**kw):
+  c = CF.get("smoke")
+  for k, v in kw.items():
+    node = c
+    parts = k.split(".")
+    for p in parts[:-1]:
+      node = node[p]
+    node[parts[-1]] = v
+  return c
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory):
+  from diverjax import training
+  out = str(tmp_path_factory.mktemp("smoke"))
+  res = training.train(_smoke_cfg(), out, progress=False)
+  return out, res
+
+
+def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
+  out, res = smoke_run
+  for f in ("config.json", "metrics.jsonl", "metrics.json", "plots/fig6.png", "plots/fig7.png"):
+    assert os.path.exists(os.path.join(out, f)), f
+  rows = [json.loads(l) for l in open(os.path.join(out, "metrics.jsonl"))]
+  assert [r["round"] for r in rows] == [1, 2, 3]
+  assert sum(rows[-1]["u_sq"]) < sum(rows[0]["u_sq"])
+  m = json.load(open(os.path.join(out, "metrics.json")))
+  for k in ("dtheta_err", "dthetadot_err", "T_err"):
+    assert np.isfinite(m["fig7"][k])
+  for k in ("dtheta_err_median", "dtheta_err_p90", "dthetadot_err_median", "T_err_median"):
+    assert np.isfinite(m["heldout"][k])
+  for k in ("per_controller", "trials", "dropped", "nonfinite", "wall_s", "device"):
+    assert k in m
+  assert m["trials"] == 512 + 3 * 2 * 64 and m["nonfinite"] == 0
+  # the trained controller reaches its targets far better than chance
+  assert m["heldout"]["dtheta_err_median"] < 0.2
+
+
+def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
+  from diverjax import checkpoint as CK, training
+  out, _ = smoke_run
+  cfg = _smoke_cfg()
+  a = str(tmp_path / "a")
+  assert training.train(cfg, a, progress=False, stop_after=1, evaluate=False) is None
+  assert CK.latest_step(os.path.join(a, "checkpoints")) == 1
+  done = training.train(cfg, a, progress=False, evaluate=False)["bank"]
+  ref, _, step = CK.restore(os.path.join(out, "checkpoints"))
+  assert step == 3
+  np.testing.assert_array_equal(np.asarray(done.rls.w), ref["bank"]["rls"]["w"])
+  np.testing.assert_array_equal(np.asarray(done.rls.P), ref["bank"]["rls"]["P"])
+  rows = [json.loads(l) for l in open(os.path.join(a, "metrics.jsonl"))]
+  assert [r["round"] for r in rows] == [1, 2, 3]
+  other = training.train(_smoke_cfg(seed=1), str(tmp_path / "b"), progress=False, evaluate=False)["bank"]
+  # another seed: other random controls, so other effective ranges
+  assert not np.allclose(np.asarray(other.vlo), ref["bank"]["vlo"])
+
+
+def test_checkpoint_with_other_sigma_is_refused(smoke_run, capsys):
+  from experiments import train_grid
+  out, _ = smoke_run
+  with pytest.raises(SystemExit) as e:
+    train_grid.main(["--preset", "smoke", "--out", out, "--config.sigma=0.3", "--no-progress"])
+  assert e.value.code == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "config.sigma=0.3" in err[0] and "checkpoint" in err[0]
+
+
+def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
+  from experiments import evaluate
+  out, res = smoke_run
+  r = evaluate.main(["--checkpoint", out, "--out", str(tmp_path / "ev")])
+  m = json.load(open(tmp_path / "ev" / "metrics.json"))
+  assert m["heldout"]["dtheta_err_median"] == pytest.approx(res["heldout"]["dtheta_err_median"], rel=1e-5)
+  assert "fig7" in m and os.path.exists(tmp_path / "ev" / "plots" / "fig7.png")
+  q = evaluate.main(["--checkpoint", out, "--query", "r_shoulder_abd,-0.5,0,0.15"])
+  assert q["dtheta_err"] < 0.5 and q["mode"] == "phm"
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--config.sigma=0"], "config.sigma"),
+    (["--config.sigma=-0.1"], "config.sigma"),
+    (["--config.beta=0"], "config.beta"),
+    (["--config.grid.n_tau=0"], "config.grid"),
+    (["--config.grid.thetadot0_max=-1"], "config.grid"),
+    (["--config.joints=r_knee"], "config.joints"),
+    (["--config.joints="], "config.joints"),
+    (["--config.rls.lam=1.5"], "config.rls.lam"),
+    (["--config.nosuchfield=1"], "nosuchfield"),
+    (["--preset", "nosuch"], "preset"),
+])
+def test_bad_config_one_line_error(args, field, capsys, tmp_path):
+  from experiments import train_grid
+  with pytest.raises(SystemExit) as e:
+    argv = ["--out", str(tmp_path / "x"), "--no-progress"] + (args if "--preset" in args else ["--preset", "smoke"] + args)
+    train_grid.main(argv)
+  assert e.value.code == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and field in err[0], err
+  assert not os.path.exists(tmp_path / "x")     # nothing ran
