@@ -50,7 +50,7 @@ class BankSpec:
   joints: tuple[str, ...]
   modes: tuple[int, ...]
   thetadot0: tuple[float, ...]            # v_s grid axis 1 (rad/s)
-  tau_frac: tuple[float, ...]             # v_s grid axis 2, x torque bound
+  tau_accel: tuple[float, ...]            # v_s grid axis 2: external torque / joint inertia (rad/s^2)
   sigma: float
   beta: float
   t_crit: float
@@ -61,15 +61,15 @@ class BankSpec:
 
   @property
   def n(self) -> int:
-    return len(self.joints) * len(self.modes) * len(self.thetadot0) * len(self.tau_frac)
+    return len(self.joints) * len(self.modes) * len(self.thetadot0) * len(self.tau_accel)
 
   def index(self, joint: int, mode: int, a: int, b: int) -> int:
     m = self.modes.index(mode)
-    return ((joint * len(self.modes) + m) * len(self.thetadot0) + a) * len(self.tau_frac) + b
+    return ((joint * len(self.modes) + m) * len(self.thetadot0) + a) * len(self.tau_accel) + b
 
   def tau_values(self, joint: int) -> np.ndarray:
-    tm = J.JOINTS[J.joint_index(self.joints[joint])].torque_max
-    return np.asarray(self.tau_frac) * tm
+    inertia = J.JOINTS[J.joint_index(self.joints[joint])].inertia
+    return np.asarray(self.tau_accel) * inertia
 
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
@@ -77,7 +77,7 @@ class BankSpec:
   @classmethod
   def from_dict(cls, d) -> "BankSpec":
     d = dict(d)
-    for k in ("joints", "modes", "thetadot0", "tau_frac"):
+    for k in ("joints", "modes", "thetadot0", "tau_accel"):
       d[k] = tuple(d[k])
     return cls(**d)
 
@@ -86,9 +86,9 @@ def spec_from_config(c) -> BankSpec:
   from diverjax import config as C
   g = c.grid
   td = np.linspace(-g.thetadot0_max, g.thetadot0_max, g.n_thetadot0) if g.n_thetadot0 > 1 else [0.0]
-  tf = np.linspace(-g.tau_frac, g.tau_frac, g.n_tau) if g.n_tau > 1 else [0.0]
+  tf = np.linspace(-g.tau_accel, g.tau_accel, g.n_tau) if g.n_tau > 1 else [0.0]
   return BankSpec(joints=tuple(C.joint_list(c)), modes=tuple(C.mode_list(c)),
-                  thetadot0=tuple(float(x) for x in td), tau_frac=tuple(float(x) for x in tf),
+                  thetadot0=tuple(float(x) for x in td), tau_accel=tuple(float(x) for x in tf),
                   sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
                   pose=c.pose, dt=float(c.dt), rise=float(c.rise),
                   u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta))
@@ -98,12 +98,15 @@ def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
   """Per-controller joint, mode, v_s and control bounds (numpy, C rows)."""
   rows = []
   for j, name in enumerate(spec.joints):
-    tm = J.JOINTS[J.joint_index(name)].torque_max
+    js = J.JOINTS[J.joint_index(name)]
     taus = spec.tau_values(j)
     for m in spec.modes:
-      lo, hi = dec.control_bounds(m, tm, pw_min=controls.pw_min, pw_max_phm=controls.pw_max_phm,
-                                  pw_max_pwm=controls.pw_max_pwm, ph_min_pwm=controls.ph_min_pwm,
-                                  height_frac=controls.height_frac)
+      lo, hi = dec.control_bounds(m, js.torque_max, js.inertia, pw_min=controls.pw_min,
+                                  pw_max_phm=controls.pw_max_phm, pw_max_pwm=controls.pw_max_pwm,
+                                  height_frac=controls.height_frac,
+                                  phm_accel_max=controls.phm_accel_max,
+                                  pwm_accel_max=controls.pwm_accel_max,
+                                  pwm_min_frac=controls.pwm_min_frac)
       for a, v0 in enumerate(spec.thetadot0):
         for b, tau in enumerate(taus):
           rows.append((j, m, v0, tau, lo, hi))
@@ -375,7 +378,7 @@ def interp_weights(spec: BankSpec, joint: int, mode: int, thetadot0, tau):
   a0, a1, fa = locate(ax0, thetadot0)
   b0, b1, fb = locate(ax1, tau)
   base = spec.index(joint, mode, 0, 0)
-  nb = len(spec.tau_frac)
+  nb = len(spec.tau_accel)
   idx = jnp.stack([base + a0 * nb + b0, base + a0 * nb + b1, base + a1 * nb + b0, base + a1 * nb + b1])
   w = jnp.stack([(1 - fa) * (1 - fb), (1 - fa) * fb, fa * (1 - fb), fa * fb])
   return idx, w

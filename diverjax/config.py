@@ -38,13 +38,15 @@ def base() -> ml_collections.ConfigDict:
   c.controls.pw_min = 0.02         # PHM pulse width range (s)
   c.controls.pw_max_phm = 0.125
   c.controls.pw_max_pwm = 0.4      # PWM |width| bound (s)
-  c.controls.ph_min_pwm = 2.0      # PWM height range lower end (N m)
+  c.controls.phm_accel_max = 300.0 # PHM heights <= joint inertia x this (rad/s^2)
+  c.controls.pwm_accel_max = 40.0  # PWM heights <= joint inertia x this (rad/s^2)
+  c.controls.pwm_min_frac = 0.05   # PWM heights >= this share of their bound
   c.controls.eps = 0.02            # random controls drawn in [eps, 1-eps] of the squashed range
 
   c.grid = ml_collections.ConfigDict()
   c.grid.thetadot0_max = 2.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
   c.grid.n_thetadot0 = 1           # 1 = only 0
-  c.grid.tau_frac = 0.05           # external torque in [-frac, frac] x torque bound
+  c.grid.tau_accel = 5.0           # external torque in [-a, a] x joint inertia (a in rad/s^2)
   c.grid.n_tau = 1
 
   c.init = ml_collections.ConfigDict()
@@ -53,7 +55,7 @@ def base() -> ml_collections.ConfigDict:
   c.init.vel_max = 4.0             # rad/s
   c.init.range_pct = 1.0           # effective range = [pct, 100-pct] percentiles of the outcomes
   c.init.t_margin = 0.03           # PHM keeps T <= t_crit + margin, PWM T >= t_crit - margin
-  c.init.min_kept = 64             # fewer kept trials than this is an error
+  c.init.min_kept = 32             # fewer kept trials than this is an error
 
   c.rbf = ml_collections.ConfigDict()
   c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
@@ -201,17 +203,19 @@ def validate(c) -> None:
   _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or "pwm" not in c.modes,
        "config.controls.pw_max_phm: PHM movements must end by t_crit + t_margin")
   _req(0 < k.pw_max_pwm <= 1.0, f"config.controls.pw_max_pwm={k.pw_max_pwm} must be in (0, 1] s")
-  _req(0 <= k.ph_min_pwm, "config.controls.ph_min_pwm must be >= 0")
+  _req(k.phm_accel_max > 0 and k.pwm_accel_max > 0,
+       "config.controls.phm_accel_max and pwm_accel_max must be > 0 (rad/s^2)")
+  _req(0 <= k.pwm_min_frac < 1, f"config.controls.pwm_min_frac={k.pwm_min_frac} must be in [0, 1)")
   _req(0 < k.eps < 0.5, f"config.controls.eps={k.eps} must be in (0, 0.5)")
   g = c.grid
   _req(g.n_thetadot0 >= 1 and g.n_tau >= 1,
        f"config.grid.n_thetadot0={g.n_thetadot0}, n_tau={g.n_tau}: the v_s grid must not be empty (>= 1)")
-  _req(g.thetadot0_max >= 0 and g.tau_frac >= 0,
-       "config.grid: thetadot0_max and tau_frac must be >= 0 (an inverted v_s grid is not allowed)")
+  _req(g.thetadot0_max >= 0 and g.tau_accel >= 0,
+       "config.grid: thetadot0_max and tau_accel must be >= 0 (an inverted v_s grid is not allowed)")
   _req(g.n_thetadot0 == 1 or g.thetadot0_max > 0,
        "config.grid.thetadot0_max must be > 0 when n_thetadot0 > 1")
-  _req(g.n_tau == 1 or g.tau_frac > 0, "config.grid.tau_frac must be > 0 when n_tau > 1")
-  _req(g.tau_frac <= 1.0, f"config.grid.tau_frac={g.tau_frac} must be in [0, 1]")
+  _req(g.n_tau == 1 or g.tau_accel > 0, "config.grid.tau_accel must be > 0 when n_tau > 1")
+  _req(g.tau_accel <= 100.0, f"config.grid.tau_accel={g.tau_accel} must be in [0, 100] rad/s^2")
   i = c.init
   _req(i.n_trials >= 64, f"config.init.n_trials={i.n_trials} must be >= 64")
   _req(i.vel_max > 0, f"config.init.vel_max={i.vel_max} must be > 0")

@@ -64,16 +64,22 @@ def scale(c01, lo, hi):
   return lo + (hi - lo) * c01
 
 
-def control_bounds(mode: int, torque_max: float, *, pw_min: float, pw_max_phm: float,
-                   pw_max_pwm: float, ph_min_pwm: float, height_frac: float = 1.0
-                   ) -> tuple[np.ndarray, np.ndarray]:
-  """Per-component (lo, hi) of the scaled controls for one joint and mode."""
+def control_bounds(mode: int, torque_max: float, inertia: float, *, pw_min: float,
+                   pw_max_phm: float, pw_max_pwm: float, height_frac: float = 1.0,
+                   phm_accel_max: float = 300.0, pwm_accel_max: float = 40.0,
+                   pwm_min_frac: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+  """Per-component (lo, hi) of the scaled controls for one joint and mode.
+
+  Heights scale with the joint's inertia (an acceleration budget per mode) and
+  never exceed height_frac x its torque bound: fast PHM movements get large
+  torques, slow PWM movements small ones, for heavy and light joints alike."""
   if mode == PHM:   # (ph1, ph2, pw)
-    h = height_frac * torque_max
+    h = min(height_frac * torque_max, inertia * phm_accel_max)
     return (np.array([-h, -h, pw_min], np.float32), np.array([h, h, pw_max_phm], np.float32))
   if mode == PWM:   # (pw1, pw2, ph)
-    return (np.array([-pw_max_pwm, -pw_max_pwm, ph_min_pwm], np.float32),
-            np.array([pw_max_pwm, pw_max_pwm, height_frac * torque_max], np.float32))
+    h = min(height_frac * torque_max, inertia * pwm_accel_max)
+    return (np.array([-pw_max_pwm, -pw_max_pwm, pwm_min_frac * h], np.float32),
+            np.array([pw_max_pwm, pw_max_pwm, h], np.float32))
   raise ValueError(f"mode={mode} must be 0 (phm) or 1 (pwm)")
 
 

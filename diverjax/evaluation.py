@@ -133,7 +133,7 @@ def midpoint_rows(spec, table, bank):
   """Rows at v_s midway between neighbouring grid points (both axes), with the
   corner indices/weights that blend them and the cell's common bounds."""
   rows = []
-  na, nb = len(spec.thetadot0), len(spec.tau_frac)
+  na, nb = len(spec.thetadot0), len(spec.tau_accel)
   if na == 1 and nb == 1:
     return None
   for j in range(len(spec.joints)):

@@ -25,6 +25,7 @@ class JointSpec:
   limit_kd: float                    # N m s / rad
   torque_max: float                  # N m, bound on pulse heights and hold torque
   armature: float                    # kg m^2
+  inertia: float                     # nominal inertia about the axis incl. armature (kg m^2)
 
   @property
   def range(self) -> tuple[float, float]:
@@ -38,7 +39,7 @@ def _j(name, body, axis, rng, inertia, torque_max, armature):
                    hold_kd=round(2.0 * inertia * w_hold, 2),
                    limit_kp=round(inertia * w_lim ** 2, 1),
                    limit_kd=round(2.0 * z_lim * inertia * w_lim, 2),
-                   torque_max=torque_max, armature=armature)
+                   torque_max=torque_max, armature=armature, inertia=inertia)
 
 
 # x = diver's right, y = anterior, z = up (segments hang along -z at qpos0).

@@ -32,6 +32,12 @@ class Setup:
     CF.validate(cfg)
     self.cfg = cfg
     self.spec = BK.spec_from_config(cfg)
+    ndev = jax.device_count()
+    per_block = self.spec.n * int(cfg.rls.block)
+    if per_block % ndev:
+      raise CF.ConfigError(
+          f"config.rls.block={cfg.rls.block}: {self.spec.n} controllers x {cfg.rls.block} trials "
+          f"= {per_block} trials per block do not divide over the {ndev} devices")
     self.table = BK.controller_table(self.spec, cfg.controls)
     self.plant = P.SingleDofPlant(self.spec.joints, self.spec.pose, self.spec.dt, self.spec.rise)
     self.simulate = BK.make_simulator(self.plant, self.spec, cfg.controls)
@@ -86,7 +92,7 @@ def fig7_controller(spec: BK.BankSpec) -> int:
   """Index of the PHM shoulder-abduction controller at v_s nearest (0, 0), else 0."""
   if EV.FIG7_JOINT in spec.joints and 0 in spec.modes:
     a = int(np.argmin(np.abs(spec.thetadot0)))
-    b = int(np.argmin(np.abs(spec.tau_frac)))
+    b = int(np.argmin(np.abs(spec.tau_accel)))
     return spec.index(spec.joints.index(EV.FIG7_JOINT), 0, a, b)
   return 0
 
@@ -252,7 +258,7 @@ def _meta(cfg, spec, info, r):
 
 def check_compatible(meta, spec: BK.BankSpec):
   old = BK.BankSpec.from_dict(meta["spec"])
-  for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_frac", "pose", "dt", "rise",
+  for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "pose", "dt", "rise",
                 "t_crit"):
     a, b = getattr(old, field), getattr(spec, field)
     if a != b:

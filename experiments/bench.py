@@ -161,8 +161,8 @@ def _uniform(seed: int, stream: int, shape: tuple[int, ...]) -> np.ndarray:
 
 def random_phm(seed: int, batch: int, torque_max: np.ndarray) -> np.ndarray:
   """Scaled PHM controls (batch, nj, 3) within the decoder bounds of each joint."""
-  bounds = [dec.control_bounds(dec.PHM, float(tm), pw_min=PW_MIN, pw_max_phm=PW_MAX,
-                               pw_max_pwm=PW_MAX, ph_min_pwm=0.0, height_frac=HEIGHT_FRAC)
+  bounds = [dec.control_bounds(dec.PHM, float(tm), 1e9, pw_min=PW_MIN, pw_max_phm=PW_MAX,
+                               pw_max_pwm=PW_MAX, height_frac=HEIGHT_FRAC)
             for tm in np.atleast_1d(torque_max)]
   lo = np.stack([b[0] for b in bounds])
   hi = np.stack([b[1] for b in bounds])

@@ -163,3 +163,17 @@ def test_bad_config_one_line_error(args, field, capsys, tmp_path):
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and field in err[0], err
   assert not os.path.exists(tmp_path / "x")     # nothing ran
+
+
+def test_batch_not_dividing_over_devices_is_refused(tmp_path):
+  import subprocess
+  import sys
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3", JAX_PLATFORMS="cpu")
+  p = subprocess.run([sys.executable, "-m", "experiments.train_grid", "--preset", "smoke", "--out",
+                      str(tmp_path / "x"), "--config.rls.block=64", "--no-progress"],
+                     capture_output=True, text=True, env=env, timeout=300,
+                     cwd=os.path.dirname(os.path.dirname(__file__)))
+  assert p.returncode == 2
+  err = [l for l in p.stderr.strip().splitlines() if l.startswith("error:")]
+  assert len(err) == 1 and "config.rls.block=64" in err[0] and "3 devices" in err[0]
+  assert "Traceback" not in p.stderr
