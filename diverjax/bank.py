@@ -285,6 +285,7 @@ class BlockStats:
   limit_hits: jax.Array  # (C,)
   plot_u_sq: jax.Array   # (K, 3) per-trial errors of the plot controller (NaN if not kept)
   plot_vp_sq: jax.Array  # (K, 3)
+  plot_pool: jax.Array   # (K,) the plot controller's v_d came from the data pool
 
 
 def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
@@ -338,7 +339,7 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
     st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), vp_sq_data=mean_d, kept=jnp.sum(ok, 1),
                     dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
                     limit_hits=jnp.sum(hit & o.finite, 1),
-                    plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq))
+                    plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq), plot_pool=use[plot_index])
     return bank.replace(rls=state), st
 
   def round_fn(bank: Bank, key, reset):
@@ -411,8 +412,9 @@ def select_mode(spec: BankSpec, T_d: float) -> int:
 def strip(bank: Bank) -> Bank:
   """The bank without covariances or the data pool, for shipping."""
   C = bank.vlo.shape[0]
-  return bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 0, 0), bank.rls.w.dtype)),
-                      pool=jnp.zeros((C, 0, 3), bank.pool.dtype), pool_n=jnp.zeros(C, jnp.int32))
+  # size-1 placeholders: Orbax does not store zero-size arrays
+  return bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 1, 1), bank.rls.w.dtype)),
+                      pool=jnp.zeros((C, 1, 3), bank.pool.dtype), pool_n=jnp.zeros(C, jnp.int32))
 
 
 # --------------------------------------------------------------------------- compact export
@@ -436,14 +438,15 @@ def export_arrays(bank: Bank, spec: BankSpec) -> dict[str, np.ndarray]:
 
 
 def import_arrays(a: dict, spec: BankSpec) -> Bank:
-  """Inverse of export_arrays (covariances and the data pool come back empty)."""
+  """Inverse of export_arrays (covariances and the data pool come back as
+  size-1 placeholders, as in ``strip``)."""
   lattice = rbf.fcc_centres(spec.sigma)
   idx = np.asarray(a["centre_idx"]).astype(np.int64)
   cen = np.where(idx[..., None] >= 0, lattice[np.maximum(idx, 0)], FAR).astype(np.float32)
   C = idx.shape[0]
-  st = rls.RLSState(w=jnp.asarray(a["w"]), P=jnp.zeros((C, 0, 0), jnp.float32),
+  st = rls.RLSState(w=jnp.asarray(a["w"]), P=jnp.zeros((C, 1, 1), jnp.float32),
                     count=jnp.asarray(a["count"]), resets=jnp.asarray(a["resets"]))
   return Bank(rls=st, centres=jnp.asarray(cen), vlo=jnp.asarray(a["vlo"]), vhi=jnp.asarray(a["vhi"]),
               ulo=jnp.asarray(a["ulo"]), uhi=jnp.asarray(a["uhi"]), joint=jnp.asarray(a["joint"]),
-              mode=jnp.asarray(a["mode"]), vs=jnp.asarray(a["vs"]), pool=jnp.zeros((C, 0, 3)),
+              mode=jnp.asarray(a["mode"]), vs=jnp.asarray(a["vs"]), pool=jnp.zeros((C, 1, 3)),
               pool_n=jnp.zeros(C, jnp.int32))

@@ -28,7 +28,8 @@ def fig6(rows, path, group=100):
   for k, (lab, ls, s) in enumerate(zip(("Δθ (x10)", "Δθ̇", "T (x100)"), ("-", "--", "-."), (10, 1, 100))):
     ax[1].plot(x, s * gv[:, k], ls, label=lab)
   ax[0].set_ylabel("squared error of u")
-  ax[1].set_ylabel("squared error of v_p")
+  src = rows[0].get("plot_vp_source", "box") if rows else "box"
+  ax[1].set_ylabel("squared error of v_p" + (" (reachable v_d)" if src == "pool" else ""))
   ax[1].set_xlabel("online trials (plot controller)")
   for a in ax:
     if len(gu):

@@ -176,10 +176,15 @@ def round_metrics(r, stats: BK.BlockStats, wall, trials):
   pu = s.plot_u_sq.reshape(-1, 3)
   pv = s.plot_vp_sq.reshape(-1, 3)
   keep = np.isfinite(pu[:, 0])
+  pool = s.plot_pool.reshape(-1)
+  # v_p errors of desired movements drawn from the reachable pool, when there
+  # are any (box-uniform ones include unreachable targets)
+  keep_v = keep & pool if pool.any() else keep
   return dict(round=r, trials=int(trials), kept=int(kept), dropped=int(s.dropped.sum()),
               nonfinite=int(s.nonfinite.sum()), limit_hits=int(s.limit_hits.sum()),
               u_sq=u_sq.tolist(), vp_sq=vp_sq.tolist(), vp_sq_data=vp_sq_data.tolist(), wall_s=wall, trials_per_s=trials / max(wall, 1e-9),
-              plot_u_sq=pu[keep].round(6).tolist(), plot_vp_sq=pv[keep].round(6).tolist())
+              plot_u_sq=pu[keep].round(6).tolist(), plot_vp_sq=pv[keep_v].round(6).tolist(),
+              plot_vp_source="pool" if pool.any() else "box")
 
 
 def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = None,

@@ -17,6 +17,15 @@ case "$stage" in
     python3 -m experiments.train_grid --preset full --out runs/full --export "$OUT/bank_full.npz" "$@" 2>&1 | tr '\r' '\n' | grep -v '^train_grid.*it/s\]$' | tail -40
     cp runs/full/metrics.json "$OUT/metrics_full.json"; cp runs/full/plots/fig6.png "$OUT/fig6_full.png"
     cp runs/full/plots/fig7.png "$OUT/fig7_full.png"; cp runs/full/metrics.jsonl "$OUT/metrics_full.jsonl" ;;
+  all)
+    # one lease: the benchmark first (its JSON comes back even if the rest runs out of time),
+    # then a reduced full bank under a time limit
+    python3 -m experiments.bench --batches "${BATCHES:-4096,32768,131072}" --repeats 2 --out "$OUT/bench.json"
+    timeout "${FULL_LIMIT:-300}" python3 -m experiments.train_grid --preset full --out runs/full --no-progress \
+      --export "$OUT/bank_full.npz" --config.init.n_trials=8192 --config.train.rounds=4 \
+      --config.eval.n_fresh=2000 --config.eval.n_heldout=500 --config.eval.n_paper=500 "$@"
+    cp runs/full/metrics.json "$OUT/metrics_full.json"; cp runs/full/plots/fig6.png "$OUT/fig6_full.png"
+    cp runs/full/plots/fig7.png "$OUT/fig7_full.png"; cp runs/full/metrics.jsonl "$OUT/metrics_full.jsonl" ;;
   *) python3 -m experiments.train_grid --preset "$stage" --out "runs/$stage" "$@"
     cp "runs/$stage/metrics.json" "$OUT/metrics_$stage.json" ;;
 esac

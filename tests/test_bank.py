@@ -17,7 +17,7 @@ from diverjax import rls
 def _toy_bank(spec, N=20, seed=0):
   rng = np.random.default_rng(seed)
   C = spec.n
-  st = rls.RLSState(w=jnp.asarray(rng.normal(size=(C, N, 3)), jnp.float32), P=jnp.zeros((C, 0, 0)),
+  st = rls.RLSState(w=jnp.asarray(rng.normal(size=(C, N, 3)), jnp.float32), P=jnp.zeros((C, 1, 1)),
                     count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
   table = BK.controller_table(spec, CF.base().controls)
   return BK.Bank(rls=st, centres=jnp.asarray(rng.uniform(size=(C, N, 3)), jnp.float32),
@@ -177,3 +177,15 @@ def test_batch_not_dividing_over_devices_is_refused(tmp_path):
   err = [l for l in p.stderr.strip().splitlines() if l.startswith("error:")]
   assert len(err) == 1 and "config.rls.block=64" in err[0] and "3 devices" in err[0]
   assert "Traceback" not in p.stderr
+
+
+def test_export_ship_roundtrip_evaluates_the_same(smoke_run, tmp_path):
+  from diverjax import training
+  from experiments import evaluate
+  out, res = smoke_run
+  npz = str(tmp_path / "bank.npz")
+  training.export(out, npz)
+  training.ship(npz, str(tmp_path / "shipped"))
+  r = evaluate.main(["--checkpoint", str(tmp_path / "shipped"), "--out", str(tmp_path / "ev2")])
+  assert r["heldout"]["dtheta_err_median"] == pytest.approx(res["heldout"]["dtheta_err_median"], rel=1e-5)
+  assert r["fig7"]["dtheta_err"] == pytest.approx(res["fig7"]["dtheta_err"], rel=1e-4, abs=1e-6)
