@@ -22,15 +22,16 @@ def fig6(rows, path, group=100):
   pv = np.concatenate([np.asarray(r["plot_vp_sq"]).reshape(-1, 3) for r in rows]) if rows else np.zeros((0, 3))
   gu, gv = _group(pu, group), _group(pv, group)
   x = (np.arange(len(gu)) + 1) * group
+  xv = (np.arange(len(gv)) + 1) * group
   fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
   for k, (lab, ls) in enumerate(zip(("u1 (ph1 / pw1)", "u2 (ph2 / pw2)", "u3 (pw / ph)"), ("-", "--", "-."))):
     ax[0].plot(x, gu[:, k], ls, label=lab)
   for k, (lab, ls, s) in enumerate(zip(("Δθ (x10)", "Δθ̇", "T (x100)"), ("-", "--", "-."), (10, 1, 100))):
-    ax[1].plot(x, s * gv[:, k], ls, label=lab)
+    ax[1].plot(xv, s * gv[:, k], ls, label=lab)
   ax[0].set_ylabel("squared error of u")
   src = rows[0].get("plot_vp_source", "box") if rows else "box"
   ax[1].set_ylabel("squared error of v_p" + (" (reachable v_d)" if src == "pool" else ""))
-  ax[1].set_xlabel("online trials (plot controller)")
+  ax[1].set_xlabel("online trials of the plot controller (kept; v_p panel: those counted there)")
   for a in ax:
     if len(gu):
       a.set_yscale("log")
