@@ -9,7 +9,6 @@ import sys
 def split_overrides(argv):
   """Separate --config.x=y (or --config.x y) from the other arguments."""
   rest, over = [], []
-  it = iter(range(len(argv)))
   i = 0
   while i < len(argv):
     a = argv[i]
