@@ -118,10 +118,5 @@ def _assert_constraint_free(m: mujoco.MjModel) -> None:
   assert m.neq == 0
 
 
-def hinge_qpos_adr(m: mujoco.MjModel) -> np.ndarray:
-  """qpos addresses of the hinges (all joints after the free root)."""
-  return m.jnt_qposadr[1:]
-
-
 def site_ids(m: mujoco.MjModel, names=LANDMARK_SITES) -> np.ndarray:
   return np.asarray([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n) for n in names])

@@ -258,14 +258,6 @@ class SingleDofPlant:
     return out
 
 
-def check_batch(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
-  """A one-line error naming the argument when a batch has the wrong shape."""
-  a = np.asarray(x)
-  if a.shape != shape:
-    raise ValueError(f"{name} has shape {a.shape}, expected {shape}")
-  return a
-
-
 def make_single_dof_rollout(plant: SingleDofPlant, t_max: float, record: bool = False):
   """A jitted batched rollout: (jidx (B,), c (B,3), mode (B,), thetadot0 (B,), tau_ext (B,))."""
   if not (np.isfinite(t_max) and t_max > 0):
