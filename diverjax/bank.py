@@ -22,6 +22,7 @@ from diverjax import joints as J
 from diverjax import plant as P
 from diverjax import rbf
 from diverjax import rls
+from diverjax import sharding as SH
 
 jax.config.update("jax_default_matmul_precision", "highest")
 _HI = jax.lax.Precision.HIGHEST
@@ -129,12 +130,14 @@ def horizon(spec: BankSpec, mode: int, controls) -> float:
 
 
 # --------------------------------------------------------------------------- simulation
-def make_simulator(plant: P.SingleDofPlant, spec: BankSpec, controls):
+def make_simulator(plant: P.SingleDofPlant, spec: BankSpec, controls, mesh=None):
   """simulate(c (R, K, 3), joint (R,), mode (R,) numpy, vs (R, 2)) -> OneDofOutcome (R, K).
 
   Rows are split by mode (static numpy index sets, each with its own horizon)
-  and every (row, trial) pair of a mode runs in one vmapped rollout."""
+  and every (row, trial) pair of a mode runs in one vmapped rollout, laid out
+  over the mesh's (ctrl, trial) axes when one is given (sharding.py)."""
   nsteps = {m: plant.n_steps(horizon(spec, m, controls)) for m in spec.modes}
+  lay = lambda x: SH.constrain(x, mesh, SH.CTRL, SH.TRIAL)
 
   def simulate(c, joint, mode: np.ndarray, vs):
     mode = np.asarray(mode)
@@ -147,7 +150,7 @@ def make_simulator(plant: P.SingleDofPlant, spec: BankSpec, controls):
       n = nsteps[m]
       trial = lambda cc, j, v, n=n, m=m: plant.trial(j, cc, jnp.int32(m), v[0], v[1], n)
       f = jax.vmap(jax.vmap(trial, in_axes=(0, None, None)), in_axes=(0, 0, 0))
-      outs.append((idx, f(c[idx], joint[idx], vs[idx])))
+      outs.append((idx, lay(f(lay(c[idx]), lay(joint[idx]), lay(vs[idx])))))
     if len(outs) == 1 and len(outs[0][0]) == R:
       return outs[0][1]
     full = jax.tree.map(lambda x: jnp.zeros((R, K) + x.shape[2:], x.dtype), outs[0][1])
@@ -288,18 +291,26 @@ class BlockStats:
   plot_pool: jax.Array   # (K,) the plot controller's v_d came from the data pool
 
 
-def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
-  """round(bank, key, reset) -> (bank, BlockStats stacked over blocks). Pure; jit it."""
+def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=None):
+  """round(bank, key, reset[, beta]) -> (bank, BlockStats stacked over blocks). Pure; jit it.
+
+  beta (a traced scalar, default spec.beta) lets sweeps vmap one round over
+  several squashing slopes; the |u| clip scales with it (same eps). plot_index
+  may be an int or an int array (then the plot fields get a leading axis).
+  With a mesh, the RLS step runs with controllers split over all devices."""
   K = int(rcfg.block)
   mode_np = np.asarray(table["mode"])
-  sigma, beta = spec.sigma, spec.beta
+  sigma = spec.sigma
+  plot_index = plot_index if np.ndim(plot_index) == 0 else np.asarray(plot_index)
+  rls_axes = SH.ctrl_axes(mesh, spec.n)
+  by_ctrl = lambda x: SH.constrain(x, mesh, rls_axes)
   virtual = bool(tcfg.virtual_error)
 
   frac = float(tcfg.data_frac)
   weighting = str(rcfg.weighting)
   jitter = float(tcfg.data_jitter)
 
-  def block(bank: Bank, key):
+  def block(bank: Bank, key, beta, u_clip):
     C = bank.vlo.shape[0]
     k1, k2, k3, k4 = jax.random.split(key, 4)
     span = (bank.vhi - bank.vlo)[:, None]
@@ -315,8 +326,9 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
       vd = jnp.where(use[..., None], vp0, vd)
     else:
       use = jnp.zeros((C, K), bool)
-    u = predict_u(bank, vd, sigma, spec.u_clip)
+    u = predict_u(bank, vd, sigma, u_clip)
     o = simulate(u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
+    o, u, vd, use = by_ctrl((o, u, vd, use))
     hit = o.overshoot > 0.0
     vp = outcome_vector(o, virtual)
     ok = o.finite & in_range(vp, bank.vlo, bank.vhi)
@@ -335,16 +347,17 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index: int):
     mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
     okd = ok & use
     mean_d = jnp.sum(jnp.where(okd[..., None], vp_sq, 0.0), 1) / jnp.maximum(jnp.sum(okd, 1), 1)[:, None]
-    nanmask = lambda x: jnp.where(ok[plot_index][:, None], x[plot_index], jnp.nan)
+    nanmask = lambda x: jnp.where(ok[plot_index][..., None], x[plot_index], jnp.nan)
     st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), vp_sq_data=mean_d, kept=jnp.sum(ok, 1),
                     dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
                     limit_hits=jnp.sum(hit & o.finite, 1),
                     plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq), plot_pool=use[plot_index])
-    return bank.replace(rls=state), st
+    return bank.replace(rls=by_ctrl(state)), st
 
-  def round_fn(bank: Bank, key, reset):
+  def round_fn(bank: Bank, key, reset, beta=None):
+    beta, u_clip = (spec.beta, spec.u_clip) if beta is None else (beta, spec.u_clip * spec.beta / beta)
     keys = jax.random.split(key, int(tcfg.blocks_per_round))
-    bank, stats = jax.lax.scan(block, bank, keys)
+    bank, stats = jax.lax.scan(lambda b, k: block(b, k, beta, u_clip), bank, keys)
     # covariance reset (after the round) where requested
     fresh = jax.vmap(lambda s: rls.reset_covariance(s, rcfg.reset_p0))(bank.rls)
     state = jax.tree.map(lambda a, b: jnp.where(reset, a, b), fresh, bank.rls)

@@ -32,6 +32,9 @@ def base() -> ml_collections.ConfigDict:
   c.t_crit = 0.25                  # PHM below, PWM above (s)
   c.sigma = 0.06                   # RBF spread on the normalised input cube
   c.beta = 0.8                     # squashing slope
+  c.backend = "jax"                # MJX implementation of the rollouts: jax | warp (CUDA GPU only)
+  c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
+  c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
 
   c.controls = ml_collections.ConfigDict()
   c.controls.height_frac = 1.0     # pulse heights up to this share of the joint torque bound
@@ -86,6 +89,31 @@ def base() -> ml_collections.ConfigDict:
   c.eval.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
   c.eval.seed = 12345
   c.eval.midpoints = False         # also evaluate at v_s midway between grid points
+
+  # gradient refinement (method rls+grad: after the RLS rounds; grad: instead of them)
+  c.grad = ml_collections.ConfigDict()
+  c.grad.steps = 200               # optimiser steps over the whole bank
+  c.grad.optimizer = "adam"        # adam (on the loss gradient) | gn (Gauss-Newton: SGD on the
+                                   #   RLS-covariance-preconditioned gradient of a GN surrogate)
+  c.grad.lr = 2e-3                 # peak learning rate (adam: on the weights; gn: 1 = full GN step)
+  c.grad.damping = 0.01            # gn: Levenberg-Marquardt damping (share of the mean eigenvalue)
+  c.grad.ridge = 1.0               # gn: ridge on the feature metric (x its mean eigenvalue)
+  c.grad.eps = 1e-8                # adam: epsilon
+  c.grad.du_max = 1.0              # gn: per-movement output correction bound (units of u)
+  c.grad.schedule = "cosine"       # constant | cosine | linear (decay to final_frac x lr)
+  c.grad.warmup = 10               # linear warm-up steps
+  c.grad.final_frac = 0.05
+  c.grad.batch = 256               # desired movements per controller per step
+  c.grad.chunk = 256               # trials per controller per rematerialised chunk (divides batch)
+  c.grad.mode = "fwd"              # rollout derivative: fwd (3x3 Jacobian per trial by forward mode) | rev
+  c.grad.remat = True              # rev: recompute each chunk's rollout in the backward pass
+  c.grad.jitter = 0.01             # v_d = pool outcome + jitter x span x N(0, 1)
+  c.grad.w_dtheta = 1.0            # loss weights per component (errors divided by the range span)
+  c.grad.w_dthetadot = 1.0
+  c.grad.w_T = 1.0
+  c.grad.steps_per_call = 10       # Adam steps per jitted call (one metrics row each)
+  c.grad.ckpt_every = 50           # steps between checkpoints (a multiple of steps_per_call)
+  c.grad.init = "zero"             # method grad only: start from zero | ls (least-squares) weights
   return c
 
 
@@ -139,8 +167,18 @@ def full():
   c.preset = "full"
   c.joints = ALL_JOINTS
   c.modes = "phm,pwm"
-  c.method = "rls"
+  c.method = "rls+grad"            # RLS rounds, then gradient refinement (issue 4)
   c.sigma = 0.06
+  c.grad.optimizer = "gn"          # few, large-batch steps: each step is a 537-step scan on the GPU
+  c.grad.lr = 0.5                  # x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
+  c.grad.schedule = "cosine"
+  c.grad.warmup = 0
+  c.grad.final_frac = 0.2
+  c.grad.steps = 60
+  c.grad.batch = 256
+  c.grad.chunk = 256
+  c.grad.steps_per_call = 10
+  c.grad.ckpt_every = 20
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
   c.init.n_trials = 16384
@@ -196,6 +234,8 @@ def validate(c) -> None:
   _req(c.sigma > 0 and math.isfinite(c.sigma), f"config.sigma={c.sigma} must be > 0")
   _req(c.sigma <= 1.0, f"config.sigma={c.sigma} must be in (0, 1]")
   _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")
+  _req(c.get("backend", "jax") in ("jax", "warp"), f"config.backend={c.get('backend')!r} must be jax or warp")
+  _req(c.get("devices", 0) >= 0, f"config.devices={c.get('devices')} must be >= 0 (0 = all local devices)")
   _req(0 < c.t_crit < 1.0, f"config.t_crit={c.t_crit} must be in (0, 1) s")
   k = c.controls
   _req(0 < k.height_frac <= 1, f"config.controls.height_frac={k.height_frac} must be in (0, 1]")
@@ -239,9 +279,77 @@ def validate(c) -> None:
        "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")
   _req(e.n_paper >= 1, "config.eval.n_paper must be >= 1")
   _req(e.reach_tol > 0, "config.eval.reach_tol must be > 0")
+  g = c.grad
+  _req(g.steps >= 1, f"config.grad.steps={g.steps} must be >= 1")
+  _req(g.lr > 0 and math.isfinite(g.lr), f"config.grad.lr={g.lr} must be > 0")
+  _req(g.schedule in ("constant", "cosine", "linear"),
+       f"config.grad.schedule={g.schedule!r} must be constant, cosine or linear")
+  _req(0 <= g.warmup < g.steps, f"config.grad.warmup={g.warmup} must be in [0, grad.steps)")
+  _req(0 <= g.final_frac <= 1, f"config.grad.final_frac={g.final_frac} must be in [0, 1]")
+  _req(g.batch >= 1 and 1 <= g.chunk, f"config.grad.batch={g.batch}, chunk={g.chunk} must be >= 1")
+  _req(g.batch % min(g.chunk, g.batch) == 0,
+       f"config.grad.chunk={g.chunk} must divide config.grad.batch={g.batch}")
+  _req(0 <= g.jitter <= 0.5, f"config.grad.jitter={g.jitter} must be in [0, 0.5]")
+  _req(min(g.w_dtheta, g.w_dthetadot, g.w_T) >= 0 and g.w_dtheta + g.w_dthetadot + g.w_T > 0,
+       "config.grad.w_dtheta, w_dthetadot, w_T must be >= 0 and not all 0")
+  _req(g.steps_per_call >= 1 and g.steps % g.steps_per_call == 0,
+       f"config.grad.steps_per_call={g.steps_per_call} must be >= 1 and divide grad.steps={g.steps}")
+  _req(g.ckpt_every >= 1 and g.ckpt_every % g.steps_per_call == 0,
+       f"config.grad.ckpt_every={g.ckpt_every} must be a positive multiple of grad.steps_per_call={g.steps_per_call}")
+  _req(g.optimizer in ("adam", "gn"), f"config.grad.optimizer={g.optimizer!r} must be adam or gn")
+  _req(g.damping >= 0 and g.du_max > 0, "config.grad.damping must be >= 0 and grad.du_max > 0")
+  _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
+  _req(g.mode in ("fwd", "rev"), f"config.grad.mode={g.mode!r} must be fwd or rev")
+  _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")
+  _req(c.method == "rls" or c.get("backend", "jax") == "jax",
+       f"config.method={c.method!r} needs config.backend=jax (gradients through the jax MJX rollout)")
   from diverjax import rbf
   try:
     n = rbf.count_centres(c.sigma)
   except ValueError as err:
     raise ConfigError(f"config.sigma={c.sigma}: {err}") from None
   _req(n >= 4, f"config.sigma={c.sigma} gives only {n} RBF centres; use sigma <= 0.5")
+
+
+# --------------------------------------------------------------------------- sweeps (experiments.sweep)
+def sweep_smoke() -> ml_collections.ConfigDict:
+  """2 sigma x 2 beta on the smoke bank (CPU minutes; used by tests)."""
+  s = ml_collections.ConfigDict()
+  s.preset = "smoke"
+  s.base = smoke()                 # the train_grid config of every point (--config.base.x=y)
+  s.sigmas = "0.2,0.3"             # comma lists; every (sigma, beta, seed) is one point
+  s.betas = "0.5,0.8"
+  s.seeds = "0"
+  s.stack = "auto"                 # betas of a job: auto (vmap on 1 device, map on several) | vmap | map (see sweep.py)
+  s.launcher = "local"             # local: points one after another here | slurm: submitit job array
+  s.distributed = False            # jax.distributed.initialize() in every job (multi-host Slurm)
+  s.slurm = ml_collections.ConfigDict()
+  s.slurm.partition = ""
+  s.slurm.timeout_min = 60
+  s.slurm.gpus_per_node = 1
+  s.slurm.cpus_per_task = 8
+  s.slurm.mem_gb = 32
+  s.slurm.nodes = 1                # > 1 only with distributed (one process per host)
+  s.slurm.array_parallelism = 16
+  s.slurm.folder = ""              # submitit logs (default OUT/slurm)
+  s.slurm.executor = "slurm"       # slurm | local (submitit's local executor: tests, no cluster)
+  return s
+
+
+def sweep_full() -> ml_collections.ConfigDict:
+  """4 sigma x 4 beta on the fig7 controller (one GPU, minutes)."""
+  s = sweep_smoke()
+  s.preset = "full"
+  s.base = fig7()
+  s.sigmas = "0.06,0.08,0.1,0.12"
+  s.betas = "0.4,0.8,1.2,1.6"
+  return s
+
+
+SWEEP_PRESETS = {"smoke": sweep_smoke, "full": sweep_full}
+
+
+def sweep_get(name: str) -> ml_collections.ConfigDict:
+  if name not in SWEEP_PRESETS:
+    raise ConfigError(f"unknown sweep preset {name!r}; allowed: {', '.join(SWEEP_PRESETS)}")
+  return SWEEP_PRESETS[name]()

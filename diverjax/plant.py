@@ -144,6 +144,23 @@ class OneDofTraj:
   tau: jax.Array
 
 
+IMPLS = ("jax", "warp")
+
+
+def _check_impl(impl: str) -> None:
+  """impl is 'jax' or 'warp'; warp needs a CUDA GPU and mujoco-warp (one-line error)."""
+  if impl not in IMPLS:
+    raise ValueError(f"impl={impl!r} must be one of {', '.join(IMPLS)}")
+  if impl == "warp":
+    platform = jax.devices()[0].platform
+    if platform != "gpu":
+      raise ValueError(f"impl='warp' needs a CUDA GPU (this process runs on {platform}); use impl='jax'")
+    try:
+      import warp  # noqa: F401
+    except ImportError as e:
+      raise ValueError(f"impl='warp' needs warp-lang ({e}); pip install 'mujoco-mjx[warp]'") from None
+
+
 def _stack(trees):
   return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
@@ -156,16 +173,23 @@ class SingleDofPlant:
   """
 
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
-               rise: float = 0.004, start_deg: Sequence[float] | None = None):
+               rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax"):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
+    _check_impl(impl)
+    if impl == "warp" and len(joints) > 1:
+      raise ValueError("impl='warp' runs one joint per SingleDofPlant (per-trial model "
+                       f"selection needs the stacked jax models); got {len(joints)} joints")
+    self.impl = impl
     idx = [J.joint_index(n) for n in joints]
     dec.validate_rise(rise, dt)
     self.joints = tuple(joints)
     self.idx = tuple(idx)
     self.dt, self.rise, self.pose = float(dt), float(rise), pose
     self.mj_models = [M.single_dof_model(n, pose, dt) for n in joints]
-    self.mx = _stack([mjx.put_model(m) for m in self.mj_models])
+    # jax: models stacked over joints (a trial picks its own); warp: the one model as is
+    self.mx = (_stack([mjx.put_model(m) for m in self.mj_models]) if impl == "jax"
+               else mjx.put_model(self.mj_models[0], impl=impl))
     law = TorqueLaw.from_table(idx)
     self.law = jax.tree.map(lambda x: x[:, None], law)          # (J, 1)
     if start_deg is None:
@@ -180,7 +204,7 @@ class SingleDofPlant:
         raise ValueError(f"start angle of {n} = {math.degrees(s):.1f} deg outside its range "
                          f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}]")
     self.theta_start = jnp.asarray(start, jnp.float32)
-    self.d0 = mjx.make_data(self.mj_models[0])
+    self.d0 = mjx.make_data(self.mj_models[0], impl=impl)
     # base velocity per unit joint velocity (zero total momentum) and the
     # joint's effective inertia in free flight, at the start pose
     gains, ieff = [], []
@@ -204,7 +228,7 @@ class SingleDofPlant:
 
   def trial(self, jidx, c, mode, thetadot0, tau_ext, n_steps: int, record: bool = False):
     """One trial: scaled controls c (3,) in mode on joint jidx; pure, vmap it."""
-    m = jax.tree.map(lambda x: x[jidx], self.mx)
+    m = jax.tree.map(lambda x: x[jidx], self.mx) if self.impl == "jax" else self.mx
     law = jax.tree.map(lambda x: x[jidx], self.law)
     th0 = self.theta_start[jidx]
     dt, rise = self.dt, self.rise
@@ -331,14 +355,19 @@ class DiveTraj:
 class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
-  def __init__(self, dt: float = 0.002, rise: float = 0.004):
+  def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax"):
     dec.validate_rise(rise, dt)
+    _check_impl(impl)
+    self.impl = impl
     self.dt, self.rise = float(dt), float(rise)
     self.mj_model = M.diver_model(dt)
-    self.mx = mjx.put_model(self.mj_model)
+    self.mx = mjx.put_model(self.mj_model, impl=impl)
     self.law = TorqueLaw.from_table()
     self.sites = jnp.asarray(M.site_ids(self.mj_model))
-    self.d0 = mjx.make_data(self.mj_model)
+    self.d0 = mjx.make_data(self.mj_model, impl=impl)
+    # setup-time kinematics (take-off momentum solve) always use the jax model
+    self.mx_jax = self.mx if impl == "jax" else mjx.put_model(self.mj_model, impl="jax")
+    self.d0_jax = self.d0 if impl == "jax" else mjx.make_data(self.mj_model, impl="jax")
     self.nj = J.NJ
 
   def takeoff(self, q, qd, v_com, L, com=None, trunk_quat=None) -> DiveState:
@@ -350,18 +379,20 @@ class DivePlant:
     q, qd = jnp.asarray(q, jnp.float32), jnp.asarray(qd, jnp.float32)
     com = jnp.array([0.0, 0.0, M.PLATFORM_Z + TAKEOFF_COM_HEIGHT]) if com is None else com
     quat = jnp.array([1.0, 0, 0, 0]) if trunk_quat is None else jnp.asarray(trunk_quat)
-    qpos = self.d0.qpos.at[3:7].set(quat).at[7:].set(q)
-    d = _positions(self.mx, self.d0.replace(qpos=qpos))
+    qpos = self.d0_jax.qpos.at[3:7].set(quat).at[7:].set(q)
+    d = _positions(self.mx_jax, self.d0_jax.replace(qpos=qpos))
     qpos = qpos.at[:3].add(jnp.asarray(com, jnp.float32) - d.subtree_com[1])
-    d = self.d0.replace(qpos=qpos, qvel=jnp.zeros(self.mj_model.nv).at[6:].set(qd))
-    mass = jnp.sum(self.mx.body_mass)
-    qvel = solve_base_velocity(self.mx, d, mass * jnp.asarray(v_com, jnp.float32),
+    d = self.d0_jax.replace(qpos=qpos, qvel=jnp.zeros(self.mj_model.nv).at[6:].set(qd))
+    mass = jnp.sum(self.mx_jax.body_mass)
+    qvel = solve_base_velocity(self.mx_jax, d, mass * jnp.asarray(v_com, jnp.float32),
                                jnp.asarray(L, jnp.float32))
-    d = _positions(self.mx, d.replace(qvel=qvel))
+    d = _positions(self.mx_jax, d.replace(qvel=qvel))
     R0 = enc.quat_to_mat(qpos[3:7])
     E, s = enc.reference_frame(jnp.asarray(L, jnp.float32), R0)
     ang = jnp.stack(enc.body_angles(R0, E, s))
     z = jnp.zeros((), jnp.float32)
+    if self.impl != "jax":      # hand the solved state to the warp data layout
+      d = self.d0.replace(qpos=d.qpos, qvel=d.qvel, site_xpos=d.site_xpos)
     return DiveState(d=d, t=z, target=q, E=E, s=jnp.asarray(s, jnp.float32),
                      track=enc.track_init(ang), energy=z, entered=jnp.array(False),
                      entry_time=z, entry_angles=ang * 0, entry_q=q * 0, entry_axis=z,
@@ -429,8 +460,8 @@ class DivePlant:
 
 
 @functools.lru_cache(maxsize=4)
-def default_dive_plant(dt: float = 0.002, rise: float = 0.004) -> DivePlant:
-  return DivePlant(dt, rise)
+def default_dive_plant(dt: float = 0.002, rise: float = 0.004, impl: str = "jax") -> DivePlant:
+  return DivePlant(dt, rise, impl)
 
 
 @functools.lru_cache(maxsize=16)
@@ -451,4 +482,4 @@ def takeoff_fn(plant: DivePlant):
 def angular_momentum_fn(plant: DivePlant):
   """Jitted (T, nq), (T, nv) -> (T, 3): whole-body angular momentum along a trajectory."""
   return jax.jit(jax.vmap(lambda qp, qv: momentum_of(
-      plant.mx, plant.d0.replace(qpos=qp, qvel=qv))[1]))
+      plant.mx_jax, plant.d0_jax.replace(qpos=qp, qvel=qv))[1]))

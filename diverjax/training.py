@@ -21,43 +21,49 @@ from diverjax import config as CF
 from diverjax import evaluation as EV
 from diverjax import plant as P
 from diverjax import rbf
+from diverjax import sharding as SH
 
 jax.config.update("jax_default_matmul_precision", "highest")
 
 
 class Setup:
-  """Everything static about a bank run: spec, controller table, plant, jitted fns."""
+  """Everything static about a bank run: spec, controller table, plant, jitted fns.
+
+  ``betas`` (sweeps): train several squashing slopes at once; the round and the
+  LS solve are then vmapped over a leading β axis of the bank (see sweep.py).
+  The plant, simulator and the jitted simulation are shared by every Setup
+  with the same plant-side fields (sigma and beta do not enter them), so sweep
+  points reuse compiled rollouts. ``mesh`` lays banks over controllers and
+  rollouts over controllers x trials on all local devices (sharding.py)."""
 
   def __init__(self, cfg):
     CF.validate(cfg)
+    SH.maybe_initialize(bool(cfg.get("distributed", False)))     # multi-host: before any computation
     self.cfg = cfg
     self.spec = BK.spec_from_config(cfg)
-    ndev = jax.device_count()
+    try:
+      ndev = len(SH.local_devices(int(cfg.get("devices", 0))))
+    except ValueError as e:
+      raise CF.ConfigError(str(e)) from None
     per_block = self.spec.n * int(cfg.rls.block)
     if per_block % ndev:
       raise CF.ConfigError(
           f"config.rls.block={cfg.rls.block}: {self.spec.n} controllers x {cfg.rls.block} trials "
           f"= {per_block} trials per block do not divide over the {ndev} devices")
     self.table = BK.controller_table(self.spec, cfg.controls)
-    self.plant = P.SingleDofPlant(self.spec.joints, self.spec.pose, self.spec.dt, self.spec.rise)
-    self.simulate = BK.make_simulator(self.plant, self.spec, cfg.controls)
+    shared = _plant_side(cfg, self.spec, self.table)
+    self.plant, self.simulate, self._sim, self.mesh = (shared[k] for k in ("plant", "simulate", "sim", "mesh"))
     self.plot_index = fig7_controller(self.spec)
     self._jit = {}
-    self._sim = jax.jit(self._chunked, static_argnums=(2, 4))
-
-  def _chunked(self, c, joint, mode, vs, chunk):
-    R, K = c.shape[:2]
-    if K <= chunk:
-      return self.simulate(c, joint, np.asarray(mode), vs)
-    nch = -(-K // chunk)
-    cp = jnp.pad(c, ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
-    cc = cp.reshape(R, nch, chunk, 3).transpose(1, 0, 2, 3)
-    o = jax.lax.map(lambda x: self.simulate(x, joint, np.asarray(mode), vs), cc)
-    return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((R, nch * chunk) + x.shape[3:])[:, :K], o)
 
   def sim(self, c, joint, mode, vs, chunk: int = 1024):
     """Jitted simulate, chunked over trials (mode is static: one compile per layout)."""
     return self._sim(c, joint, tuple(int(x) for x in np.asarray(mode)), vs, int(chunk))
+
+  def place(self, bank):
+    """The bank laid out over the mesh (controller axis split; vmapped β axes kept whole)."""
+    lead = bank.vlo.ndim - 2                       # 0, or 1 for a β-stacked bank
+    return SH.put(bank, self.mesh, *((None,) * lead), SH.ctrl_axes(self.mesh, self.spec.n))
 
   def jitted(self, name, make):
     if name not in self._jit:
@@ -88,6 +94,57 @@ def get_setup(cfg) -> Setup:
   return _SETUPS[key]
 
 
+_PLANT_SIDE: dict[str, dict] = {}
+
+
+def _plant_side(cfg, spec, table) -> dict:
+  """Plant, simulator, jitted chunked simulation and mesh, cached on the fields
+  that determine them (not sigma, beta, rls, train or eval)."""
+  key = json.dumps(dict(joints=spec.joints, modes=spec.modes, pose=spec.pose, dt=spec.dt,
+                        rise=spec.rise, grid=[spec.thetadot0, spec.tau_accel],
+                        controls=json.loads(cfg.controls.to_json_best_effort()),
+                        backend=str(cfg.get("backend", "jax")), devices=int(cfg.get("devices", 0))),
+                   sort_keys=True)
+  if key in _PLANT_SIDE:
+    return _PLANT_SIDE[key]
+  backend = str(cfg.get("backend", "jax"))
+  check_backend(backend)
+  mode = np.asarray(table["mode"])
+  mesh = SH.bank_mesh(spec.n, [int(np.sum(mode == m)) for m in spec.modes],
+                      SH.local_devices(int(cfg.get("devices", 0))))
+  plant = P.SingleDofPlant(spec.joints, spec.pose, spec.dt, spec.rise, impl=backend)
+  simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
+
+  def chunked(c, joint, mode, vs, chunk):
+    R, K = c.shape[:2]
+    if K <= chunk:
+      return simulate(c, joint, np.asarray(mode), vs)
+    nch = -(-K // chunk)
+    cp = jnp.pad(c, ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
+    cc = cp.reshape(R, nch, chunk, 3).transpose(1, 0, 2, 3)
+    o = jax.lax.map(lambda x: simulate(x, joint, np.asarray(mode), vs), cc)
+    return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((R, nch * chunk) + x.shape[3:])[:, :K], o)
+
+  out = dict(plant=plant, simulate=simulate, sim=jax.jit(chunked, static_argnums=(2, 4)), mesh=mesh)
+  _PLANT_SIDE[key] = out
+  return out
+
+
+def check_backend(backend: str) -> None:
+  """backend=warp needs MuJoCo Warp on a CUDA GPU: a one-line ConfigError otherwise."""
+  if backend == "jax":
+    return
+  platform = jax.devices()[0].platform
+  if platform != "gpu":
+    raise CF.ConfigError(f"config.backend=warp needs a CUDA GPU (this process runs on {platform}); "
+                         "use config.backend=jax here")
+  try:
+    import warp  # noqa: F401
+  except ImportError as e:
+    raise CF.ConfigError(f"config.backend=warp needs warp-lang installed ({e}); "
+                         "pip install 'mujoco-mjx[warp]' (warp-lang==1.18.0) or use config.backend=jax") from None
+
+
 def fig7_controller(spec: BK.BankSpec) -> int:
   """Index of the PHM shoulder-abduction controller at v_s nearest (0, 0), else 0."""
   if EV.FIG7_JOINT in spec.joints and 0 in spec.modes:
@@ -104,8 +161,13 @@ def bank_from_state(setup: Setup, state) -> BK.Bank:
 
 
 # --------------------------------------------------------------------------- initial dataset
-def initial_bank(setup: Setup, key, chunk: int = 1024):
-  """Random controls -> pruning -> effective ranges -> centres -> LS weights."""
+def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
+  """Random controls -> pruning -> effective ranges -> centres -> LS weights.
+
+  betas (sweeps): the scaled random controls, outcomes, ranges and centres do
+  not depend on beta, so they are computed once; only the LS targets u do.
+  Returns then a bank stacked over a leading beta axis, each slice equal to
+  the bank a run with that beta alone would start from."""
   cfg, spec, table = setup.cfg, setup.spec, setup.table
   ulo, uhi = jnp.asarray(table["ulo"]), jnp.asarray(table["uhi"])
   K = int(cfg.init.n_trials)
@@ -138,15 +200,25 @@ def initial_bank(setup: Setup, key, chunk: int = 1024):
   lattice = rbf.fcc_centres(spec.sigma)
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-  wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
   ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
       cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w))
-  state = ls(jnp.asarray(centres), z, u, keep, wt)
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
-  bank = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
-                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
-                 pool_n=jnp.sum(keep, 1).astype(jnp.int32))
+
+  def bank_for(beta, u):
+    wt = BK.sample_weight(u, beta, cfg.rls.weighting)
+    state = ls(jnp.asarray(centres), z, u, keep, wt)
+    return BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
+                   joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
+                   pool_n=jnp.sum(keep, 1).astype(jnp.int32))
+
+  if betas is None:
+    bank = bank_for(spec.beta, u)
+  else:
+    banks = [bank_for(float(b), BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, float(b))[1])
+             for b in betas]
+    bank = jax.tree.map(lambda *xs: jnp.stack(xs), *banks)
+  bank = setup.place(bank)
   info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
               centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
   return bank, info
@@ -208,13 +280,16 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   if start is not None:
     state, meta, start = CK.restore(ckdir, start)
     check_compatible(meta, spec)
-    bank = bank_from_state(setup, state["bank"])
+    bank = setup.place(bank_from_state(setup, state["bank"]))
     info = meta["info"]
     rows = [r for r in _read_jsonl(mpath) if r["round"] <= start]
     _write_jsonl(mpath, rows)
+    grad_step, opt_saved = int(meta.get("grad_step", 0)), state.get("opt")
     if progress:
-      print(f"resuming {workdir} from round {start}", flush=True)
+      print(f"resuming {workdir} from round {meta['round']}"
+            + (f", refinement step {grad_step}" if grad_step else ""), flush=True)
   else:
+    grad_step, opt_saved = 0, None
     t0 = time.time()
     bank, info = initial_bank(setup, jax.random.fold_in(base, 0))
     info["init_wall_s"] = time.time() - t0
@@ -222,12 +297,13 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     rows = []
     _write_jsonl(mpath, rows)
     CK.save(mngr, 0, {"bank": serialization.to_state_dict(bank)}, _meta(cfg, spec, info, 0))
-  R = int(cfg.train.rounds)
+  method = str(cfg.method)
+  R = int(cfg.train.rounds) if method != "grad" else 0   # grad: refinement instead of RLS rounds
   round_fn = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls,
-                                                         cfg.train, setup.plot_index))
+                                                         cfg.train, setup.plot_index, setup.mesh))
   per_round = spec.n * int(cfg.rls.block) * int(cfg.train.blocks_per_round)
   done_here = 0
-  bar = tqdm(total=R, initial=start, desc=f"train_grid[{cfg.preset}]", unit="round",
+  bar = tqdm(total=R, initial=min(start, R), desc=f"train_grid[{cfg.preset}]", unit="round",
              disable=not progress, dynamic_ncols=True)
   for r in range(start + 1, R + 1):
     reset = bool(cfg.rls.reset_every) and r % int(cfg.rls.reset_every) == 0
@@ -250,15 +326,73 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
       bar.close()
       return None
   bar.close()
+  if method != "rls":
+    bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
+                       None if stop_after is None else stop_after - done_here, callback)
+    if bank is None:
+      return None
   if not evaluate:
     return dict(bank=bank)
   res = finish(setup, bank, info, rows, workdir, time.time() - t_start)
   return res
 
 
-def _meta(cfg, spec, info, r):
-  return dict(round=r, spec=spec.to_dict(), config=json.loads(cfg.to_json_best_effort()), info=info,
-              kind="bank")
+def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, progress, stop_after,
+                callback):
+  """Gradient refinement after the RLS rounds (method rls+grad) or in their
+  place (method grad), resumable: Orbax step R + s holds the bank and the Adam
+  state after s refinement steps; step s draws its targets from
+  fold_in(key, s), so a resumed run repeats an uninterrupted one. Returns the
+  bank, or None when stopped early (stop_after calls done)."""
+  from tqdm.auto import tqdm
+  from diverjax import refine as RF
+  cfg, spec = setup.cfg, setup.spec
+  g = cfg.grad
+  S, K = int(g.steps), int(g.steps_per_call)
+  if s0 == 0 and cfg.method == "grad" and g.init == "zero":
+    # "no RLS start": the initial dataset only sets ranges, centres and the
+    # target pool; the weights start from zero (u = 0: mid-range controls)
+    bank = bank.replace(rls=bank.rls.replace(w=jnp.zeros_like(bank.rls.w)))
+  opt = RF.init_state(g, bank.rls.w)
+  if s0 > 0:
+    # restored leaves laid out like fresh ones (same shardings: no recompile)
+    opt = jax.tree.map(lambda x, t: jax.device_put(jnp.asarray(x, t.dtype), t.sharding),
+                       serialization.from_state_dict(opt, opt_saved), opt)
+  run = setup.jitted(("refine", g.to_json_best_effort(sort_keys=True)),
+                     lambda: RF.make_refine(setup.plant, spec, setup.table, cfg.controls, g))
+  key = jax.random.fold_in(base, 2 ** 31 - 1)
+  done = 0
+  bar = tqdm(total=S, initial=s0, desc=f"refine[{cfg.preset}]", unit="step", disable=not progress,
+             dynamic_ncols=True)
+  for s in range(s0, S, K):
+    t0 = time.time()
+    bank, opt, stats = run(bank, opt, key, jnp.int32(s))
+    jax.block_until_ready(bank)
+    row = RF.step_metrics(s, stats, time.time() - t0, spec.n, int(g.batch))
+    row["round"] = R + s + K            # the Orbax step this row leads to
+    rows.append(row)
+    with open(mpath, "a") as f:
+      f.write(json.dumps(row) + "\n")
+    bar.update(K)
+    bar.set_postfix(loss=f"{row['loss']:.3e}", dth2=f"{row['vp_sq'][0]:.2e}", dthd2=f"{row['vp_sq'][1]:.2e}",
+                    skip=row["skipped"], lr=f"{row['lr']:.2e}")
+    if callback is not None:
+      callback(row["round"], row)
+    if (s + K) % int(g.ckpt_every) == 0 or s + K == S:
+      CK.save(mngr, R + s + K, {"bank": serialization.to_state_dict(bank),
+                                "opt": serialization.to_state_dict(opt)},
+              _meta(cfg, spec, info, R, grad_step=s + K))
+    done += 1
+    if stop_after is not None and done >= stop_after and s + K < S:
+      bar.close()
+      return None
+  bar.close()
+  return bank
+
+
+def _meta(cfg, spec, info, r, grad_step: int = 0):
+  return dict(round=r, grad_step=grad_step, spec=spec.to_dict(),
+              config=json.loads(cfg.to_json_best_effort()), info=info, kind="bank")
 
 
 def check_compatible(meta, spec: BK.BankSpec):
@@ -282,9 +416,19 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
              wall_s=float(wall), device=device_name(), centres=info["centres_padded"],
              init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"],
                        wall_s=info.get("init_wall_s")))
+  rls_rows = [r for r in rows if r.get("phase") != "grad"]
+  grad_rows = [r for r in rows if r.get("phase") == "grad"]
+  res["method"] = str(setup.cfg.method)
+  res["phase_wall_s"] = dict(init=info.get("init_wall_s"), rls=float(sum(r["wall_s"] for r in rls_rows)),
+                             grad=float(sum(r["wall_s"] for r in grad_rows)))
+  if grad_rows:
+    from diverjax import refine as RF
+    res["grad"] = RF.summary(grad_rows)
   traj = res.get("fig7", {}).pop("traj", None) if "fig7" in res else None
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
-  plots.fig6(rows, os.path.join(workdir, "plots", "fig6.png"))
+  plots.fig6(rls_rows, os.path.join(workdir, "plots", "fig6.png"))
+  if grad_rows:
+    RF.plot(grad_rows, os.path.join(workdir, "plots", "refine.png"))
   if traj is not None:
     plots.fig7(traj, res["fig7"], os.path.join(workdir, "plots", "fig7.png"))
   with open(os.path.join(workdir, "metrics.json"), "w") as f:

@@ -4,11 +4,25 @@
       [--repeats 3] [--dive-steps 400] [--native-max-batch 16384]
       [--out runs/bench/bench.json]
 
-For each plant and batch size it times one jitted MJX rollout of the whole
+  python -m experiments.bench --mode round [--preset full] [--rounds 3]
+      [--round-batches 32,128,512] [--config.x=y ...] [--out runs/bench/round.json]
+
+Throughput mode (the default): for each plant and batch size it times one jitted MJX rollout of the whole
 batch and, on the same MjModel and horizon, ``mujoco.rollout`` with one thread
 per host core. The figure of merit is RK4 steps per second summed over the
 parallel worlds. The JSON goes to stdout and to ``--out``; a log-log plot
-``steps_per_s.png`` is written beside it. Progress goes to stderr.
+``steps_per_s.png`` is written beside it. Progress goes to stderr. Batches are
+split over all local devices (sharding.batch_mesh) where they divide.
+
+Round mode: one training round of a train_grid preset's bank (default
+``full``) end to end: set-up, initial dataset + LS (with compile), the jitted
+round's compile time, the median of --rounds timed rounds, host bookkeeping
+(round metrics, a checkpoint write), and a breakdown measured with separately
+jitted pieces at the round's shapes: rollouts of one block, the block-RLS
+update (with achieved FLOP/s), and the rest of the device work (features,
+predictions, statistics) as the remainder. It also times the bank's rollouts
+at --round-batches trials per controller and plots steps/s against the total
+batch (``round_steps_per_s.png``).
 """
 from __future__ import annotations
 
@@ -21,6 +35,7 @@ if "XLA_FLAGS" not in os.environ:
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import dataclasses  # noqa: E402
+import functools  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
@@ -40,10 +55,13 @@ with contextlib.redirect_stdout(sys.stderr):
   from diverjax import decoders as dec  # noqa: E402
   from diverjax import joints as J  # noqa: E402
   from diverjax import plant as P  # noqa: E402
+  from diverjax import sharding as SH  # noqa: E402
 
 PLANTS = ("single_dof", "dive")
 DEFAULT_OUT = os.path.join("runs", "bench", "bench.json")
+DEFAULT_ROUND_OUT = os.path.join("runs", "bench", "round.json")
 PNG_NAME = "steps_per_s.png"
+ROUND_PNG_NAME = "round_steps_per_s.png"
 
 # random PHM controls: heights within +-HEIGHT_FRAC * torque_max, widths in [PW_MIN, PW_MAX]
 HEIGHT_FRAC = 0.75          # 60 N m for the shoulders (torque_max 80 N m)
@@ -110,7 +128,15 @@ def build_parser() -> argparse.ArgumentParser:
   ap.add_argument("--joint", default="r_shoulder_abd", help="single-DOF joint")
   ap.add_argument("--t-max", default="0.3", help="single-DOF horizon bound (s)")
   ap.add_argument("--seed", default="0", help="numpy seed of the random controls")
-  ap.add_argument("--out", default=DEFAULT_OUT, help="JSON output path")
+  ap.add_argument("--out", default=None, help=f"JSON output path (default {DEFAULT_OUT}, "
+                  f"round mode {DEFAULT_ROUND_OUT})")
+  ap.add_argument("--mode", default="throughput", choices=("throughput", "round"))
+  ap.add_argument("--backend", default="jax", choices=("jax", "warp"),
+                  help="throughput mode: MJX implementation (warp: CUDA GPU + warp-lang)")
+  ap.add_argument("--preset", default="full", help="round mode: train_grid preset of the bank")
+  ap.add_argument("--rounds", default="3", help="round mode: timed rounds (median), after one warm-up")
+  ap.add_argument("--round-batches", default="32,128,512",
+                  help="round mode: trials per controller for the steps/s-vs-batch plot")
   return ap
 
 
@@ -123,8 +149,26 @@ def _int_flag(parser, flag: str, text: str) -> int:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
   """Parse and validate every flag; errors exit 2 before anything compiles."""
+  from experiments import _cli
   parser = build_parser()
+  argv = sys.argv[1:] if argv is None else list(argv)
+  argv, a_over = _cli.split_overrides(argv)
   a = parser.parse_args(argv)
+  a.overrides = a_over
+  if a_over and a.mode != "round":
+    parser.error("--config.x=y overrides apply to --mode round only")
+  a.rounds = _int_flag(parser, "--rounds", a.rounds)
+  try:
+    a.round_batches = parse_batches(a.round_batches)
+  except ValueError:
+    parser.error(f"--round-batches: expected comma-separated positive integers, got {a.round_batches!r}")
+  if a.out is None:
+    a.out = DEFAULT_ROUND_OUT if a.mode == "round" else DEFAULT_OUT
+  if a.backend != "jax":
+    try:
+      P._check_impl(a.backend)
+    except ValueError as e:
+      parser.error(f"--backend: {e}")
   try:
     a.batches = parse_batches(a.batches)
   except ValueError:
@@ -202,6 +246,12 @@ def native_state(m: mujoco.MjModel, qpos, qvel) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- plant cases
+@functools.lru_cache(maxsize=1)
+def _mesh():
+  """Batches are split over every local device where they divide."""
+  return SH.batch_mesh()
+
+
 @dataclasses.dataclass
 class Case:
   """One plant: its MJX entry point, its native model and how to build inputs."""
@@ -215,8 +265,8 @@ class Case:
   finite: Callable[[Any], float]         # MJX output -> fraction of finite worlds
 
 
-def single_dof_case(joint: str, t_max: float, seed: int) -> Case:
-  plant = P.SingleDofPlant([joint])
+def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax") -> Case:
+  plant = P.SingleDofPlant([joint], impl=impl)
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -224,8 +274,8 @@ def single_dof_case(joint: str, t_max: float, seed: int) -> Case:
   def args(b):
     c = random_phm(seed, b, tm)[:, 0]
     z = np.zeros(b, np.float32)
-    return tuple(jax.device_put(x) for x in (np.zeros(b, np.int32), c,
-                                             np.full(b, dec.PHM, np.int32), z, z))
+    return tuple(SH.put(x, _mesh(), SH.BATCH) for x in (np.zeros(b, np.int32), c,
+                                                     np.full(b, dec.PHM, np.int32), z, z))
 
   def ctrl(nb):
     return native_controls(random_phm(seed, nb, tm), 0.0, n, plant.dt, plant.rise)
@@ -238,8 +288,8 @@ def single_dof_case(joint: str, t_max: float, seed: int) -> Case:
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def dive_case(n_steps: int, seed: int) -> Case:
-  plant = P.DivePlant()
+def dive_case(n_steps: int, seed: int, impl: str = "jax") -> Case:
+  plant = P.DivePlant(impl=impl)
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)
@@ -258,7 +308,7 @@ def dive_case(n_steps: int, seed: int) -> Case:
     tile = lambda x: np.tile(x, (b, 1))
     xs = (tile(q0), np.zeros((b, nj), np.float32), tile(v0), tile(L0),
           random_phm(seed, b, tm), random_t0(seed, b, nj))
-    return tuple(jax.device_put(x) for x in xs)
+    return tuple(SH.put(x, _mesh(), SH.BATCH) for x in xs)
 
   def ctrl(nb):
     return native_controls(random_phm(seed, nb, tm), random_t0(seed, nb, nj), n_steps,
@@ -271,9 +321,10 @@ def dive_case(n_steps: int, seed: int) -> Case:
 
 
 def make_case(name: str, a: argparse.Namespace) -> Case:
+  impl = getattr(a, "backend", "jax")
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed)
-  return dive_case(a.dive_steps, a.seed)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl)
+  return dive_case(a.dive_steps, a.seed, impl)
 
 
 # --------------------------------------------------------------------------- timing
@@ -404,6 +455,7 @@ def run(a: argparse.Namespace) -> dict:
       device=device_info(), host_cores=os.cpu_count(), native_threads=a.native_threads,
       jax_version=jax.__version__, mujoco_version=mujoco.__version__,
       date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+      backend=a.backend,
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed,
@@ -414,8 +466,13 @@ def run(a: argparse.Namespace) -> dict:
 def main(argv: Sequence[str] | None = None) -> dict:
   """Command-line entry; returns the report (also printed and written to --out)."""
   a = parse_args(argv)
-  report = run(a)
-  write_outputs(report, a.out)
+  if a.mode == "round":
+    from experiments import bench_round
+    report = bench_round.run(a)
+    bench_round.write_outputs(report, a.out)
+  else:
+    report = run(a)
+    write_outputs(report, a.out)
   json.dump(report, sys.stdout, indent=2)
   sys.stdout.write("\n")
   sys.stdout.flush()

@@ -1,0 +1,112 @@
+"""The dive table: FINA codes, take-off conditions, desired outcomes y_d and the reward.
+
+A leaf module (numpy / jax.numpy only). Angles are radians in code, rotations
+in revolutions. Take-off angular momenta come from the planning table of
+``reference/diver-physics.md`` (section 2.2: about 44-47 kg m^2/s for a 103B with
+straight phases around a pike, about 59-65 kg m^2/s for a 5132D-like plan);
+the vertical take-off velocity of 3 m/s gives about 1.76 s to hand entry.
+
+Outcome measured at water entry (the first body point at the surface):
+  somersault_rev, twist_rev   unwrapped Yeadon angles / 2 pi
+  entry_from_vertical         trunk long axis from head-down vertical (rad)
+  hip_error                   largest |hip angle| (rad), 0 = straight body
+  arm_error                   largest |arm joint - overhead pose| (rad) over the 8 arm hinges
+The twist direction of a twisting dive is free (divers twist either way), so
+the reward and the targets use |twist_rev|.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Dive:
+  code: str
+  name: str
+  somersault_rev: float       # desired somersault rotation at entry
+  twist_rev: float            # desired |twist| at entry
+  L: float                    # take-off angular momentum about the somersault axis (kg m^2/s)
+  v_up: float = 3.0           # CoM vertical take-off velocity (m/s)
+  v_fwd: float = 0.5          # CoM horizontal velocity away from the platform (m/s)
+  som_tol: float = 0.03       # target tolerances (the issue's targets)
+  twist_tol: float = 0.03
+  vertical_tol_deg: float = 10.0
+  hip_tol_deg: float = 10.0
+  arm_tol_deg: float = 20.0
+
+
+DIVES: dict[str, Dive] = {
+    "103B": Dive("103B", "forward 1½ somersault pike", 1.5, 0.0, L=60.0),
+    "5132D": Dive("5132D", "forward 1½ somersault 1 twist free", 1.5, 1.0, L=84.0, twist_tol=0.05),
+    # stretch goals, same network
+    "5134D": Dive("5134D", "forward 1½ somersault 2 twists free", 1.5, 2.0, L=62.0, twist_tol=0.05),
+    "105B": Dive("105B", "forward 2½ somersault pike", 2.5, 0.0, L=70.0),
+}
+
+ENERGY_SCALE = 2000.0   # J; energy enters the reward with a small weight
+
+
+def get(code: str) -> Dive:
+  if code not in DIVES:
+    raise ValueError(f"unknown dive code {code!r}; allowed: {', '.join(DIVES)}")
+  return DIVES[code]
+
+
+def parse_codes(text: str) -> tuple[str, ...]:
+  codes = tuple(s.strip() for s in str(text).split(",") if s.strip())
+  if not codes:
+    raise ValueError(f"no dive codes given; allowed: {', '.join(DIVES)}")
+  for c in codes:
+    get(c)
+  if len(set(codes)) != len(codes):
+    raise ValueError(f"dive codes repeat: {text}")
+  return codes
+
+
+def desired(code: str) -> np.ndarray:
+  """y_d = (somersault rev, |twist| rev), the input that tells the coordinator which dive."""
+  d = get(code)
+  return np.array([d.somersault_rev, d.twist_rev], np.float32)
+
+
+def tolerances(code: str) -> np.ndarray:
+  """Scales (som rev, twist rev, vertical rad, hip rad, arm rad) for the reward distance."""
+  d = get(code)
+  return np.array([d.som_tol, d.twist_tol, math.radians(d.vertical_tol_deg),
+                   math.radians(d.hip_tol_deg), math.radians(d.arm_tol_deg)], np.float32)
+
+
+def distance_sq(y_p, y_d, tol, energy=0.0, energy_weight: float = 0.01):
+  """Squared distance of the outcome to the desired dive, each term in units of
+  its tolerance: y_p = (som, twist, from_vertical, hip_err, arm_err) (..., 5),
+  y_d (..., 2), tol (..., 5). Inside every tolerance each term is <= 1."""
+  y_p = jnp.asarray(y_p)
+  err = jnp.stack([y_p[..., 0] - y_d[..., 0], jnp.abs(y_p[..., 1]) - y_d[..., 1],
+                   y_p[..., 2], y_p[..., 3], y_p[..., 4]], -1) / tol
+  return jnp.sum(err ** 2, -1) + energy_weight * jnp.asarray(energy) / ENERGY_SCALE
+
+
+def reward(y_p, y_d, tol, energy, ok):
+  """R = -log(1 + d^2 / 4): 0 for a perfect dive, about -0.9 with every term at
+  its tolerance, slowly more negative far away. Dives that never reached the
+  water or went non-finite get the floor value."""
+  r = -jnp.log1p(distance_sq(y_p, y_d, tol, energy) / 4.0)
+  return jnp.where(ok, jnp.maximum(r, R_FLOOR), R_FLOOR)
+
+
+R_FLOOR = -12.0
+
+
+def targets_met(m: dict, code: str) -> dict[str, bool]:
+  """Which targets a dive's metrics (the metrics.json entry) meet."""
+  d = get(code)
+  return dict(
+      somersault=abs(m["somersault_rev"] - d.somersault_rev) <= d.som_tol,
+      twist=abs(abs(m["twist_rev"]) - d.twist_rev) <= d.twist_tol,
+      vertical=m["entry_from_vertical_deg"] <= d.vertical_tol_deg,
+      hips=m["hip_error_deg"] <= d.hip_tol_deg,
+      arms=m["arm_error_deg"] <= d.arm_tol_deg)

@@ -1,0 +1,206 @@
+"""``python -m experiments.bench --mode round``: one training round of a bank,
+end to end, and where its time goes (see experiments/bench.py for the flags).
+
+Block-RLS FLOPs per controller and block of k rows with N centres (dense, as
+executed): Phi P 2kN^2, (Phi P) Phi^T 2k^2N, Cholesky k^3/3, L^-1 (Phi P)
+k^2N, P - C^T C 2kN^2, weight terms ~12kN: 4kN^2 + 3k^2N + k^3/3 + 12kN.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def rls_flops(C: int, k: int, N: int) -> float:
+  return float(C) * (4.0 * k * N * N + 3.0 * k * k * N + k ** 3 / 3.0 + 12.0 * k * N)
+
+
+def _timed(fn, repeats):
+  fn()
+  ts = []
+  for _ in range(repeats):
+    t = time.perf_counter()
+    fn()
+    ts.append(time.perf_counter() - t)
+  return statistics.median(ts)
+
+
+def _compile(f, *args):
+  t = time.perf_counter()
+  c = jax.jit(f).lower(*args).compile()
+  return c, time.perf_counter() - t
+
+
+def run(a) -> dict:
+  from diverjax import bank as BK
+  from diverjax import checkpoint as CK
+  from diverjax import config as CF
+  from diverjax import rbf
+  from diverjax import rls
+  from diverjax import sharding as SH
+  from diverjax import training as TR
+  from experiments import _cli
+  from flax import serialization
+
+  try:
+    cfg = CF.get(a.preset)
+    _cli.apply_overrides(cfg, a.overrides)
+    CF.validate(cfg)
+  except CF.ConfigError as e:
+    _cli.fail(str(e))
+  log = lambda m: print(f"[bench round] {m}", file=sys.stderr, flush=True)
+  t0 = time.perf_counter()
+  try:
+    setup = TR.get_setup(cfg)
+  except CF.ConfigError as e:
+    _cli.fail(str(e))
+  spec, table = setup.spec, setup.table
+  setup_s = time.perf_counter() - t0
+  key = jax.random.PRNGKey(int(cfg.seed))
+  log(f"{spec.n} controllers, mesh {dict(setup.mesh.shape)}; initial dataset ...")
+  t = time.perf_counter()
+  bank, info = TR.initial_bank(setup, jax.random.fold_in(key, 0))
+  jax.block_until_ready(bank)
+  init_s = time.perf_counter() - t
+  C, N = spec.n, int(bank.centres.shape[1])
+  K, B = int(cfg.rls.block), int(cfg.train.blocks_per_round)
+  log(f"init {init_s:.1f} s, N = {N} centres (padded); compiling the round ...")
+  # the very jitted round train() uses (shared within a process); compile time =
+  # first call - the median of the later ones
+  rnd = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, table, cfg.rls, cfg.train,
+                                                    setup.plot_index, setup.mesh))
+  # the timed rounds chain the bank (as train() does); the first is a warm-up
+  times, stats = [], None
+  for r in range(a.rounds + 1):
+    t = time.perf_counter()
+    bank, stats = rnd(bank, jax.random.fold_in(key, r + 1), jnp.asarray(False))
+    jax.block_until_ready(bank)
+    times.append(time.perf_counter() - t)
+  round_s = statistics.median(times[1:])
+  round_compile_s = max(times[0] - round_s, 0.0)
+  per_round = C * K * B
+  t = time.perf_counter()
+  row = TR.round_metrics(1, stats, round_s, per_round)
+  metrics_s = time.perf_counter() - t
+  tmp = tempfile.mkdtemp(prefix="bench_round_ckpt_")
+  try:
+    t = time.perf_counter()
+    CK.save(CK.manager(tmp, 1), 1, {"bank": serialization.to_state_dict(bank)}, dict(kind="bench"))
+    ckpt_s = time.perf_counter() - t
+  finally:
+    shutil.rmtree(tmp, ignore_errors=True)
+  # ---- pieces at the round's shapes
+  mode_np = np.asarray(table["mode"])
+  kc = jax.random.fold_in(key, 10 ** 6)
+  c, _ = BK.random_controls(kc, bank.ulo, bank.uhi, K, cfg.controls.eps, spec.beta)
+  sim = lambda c: jax.block_until_ready(setup.sim(c, bank.joint, mode_np, bank.vs))   # jitted, cached per shape
+  log("compiling the pieces: rollouts of one block, block RLS ...")
+  t = time.perf_counter()
+  sim(c)
+  first = time.perf_counter() - t
+  rollout_s = _timed(lambda: sim(c), a.repeats)
+  sim_compile_s = max(first - rollout_s, 0.0)
+  steps_block = sum(int(np.sum(mode_np == m)) * K * setup.simulate.nsteps[m] for m in spec.modes)
+  z = jax.random.uniform(jax.random.fold_in(kc, 1), (C, K, 3))
+  y = jax.random.normal(jax.random.fold_in(kc, 2), (C, K, 3))
+  ok = jnp.ones((C, K), bool)
+  by_ctrl = lambda x: SH.constrain(x, setup.mesh, SH.ctrl_axes(setup.mesh, C))
+
+  def rls_step(state, z, y, ok):
+    phi = by_ctrl(BK.features(bank.centres, z, spec.sigma))
+    st = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, cfg.rls.lam))(state, phi, y, ok)
+    st, _ = jax.vmap(lambda s: rls.guard(s, cfg.rls.reset_p0, cfg.rls.max_trace))(st)
+    return by_ctrl(st)
+
+  def feat_only(z):
+    return by_ctrl(BK.features(bank.centres, z, spec.sigma))
+
+  rls_c, rls_compile_s = _compile(rls_step, bank.rls, z, y, ok)
+  rls_feat_s = _timed(lambda: jax.block_until_ready(rls_c(bank.rls, z, y, ok)), a.repeats)
+  feat_c, _ = _compile(feat_only, z)
+  feat_s = _timed(lambda: jax.block_until_ready(feat_c(z)), a.repeats)
+  rls_s = max(rls_feat_s - feat_s, 1e-9)
+  flops = rls_flops(C, K, N)
+  other_s = round_s - B * (rollout_s + rls_feat_s)
+  # ---- steps/s against batch (trials per controller)
+  batches = []
+  for kb in a.round_batches:
+    cb, _ = BK.random_controls(jax.random.fold_in(kc, kb), bank.ulo, bank.uhi, kb, cfg.controls.eps,
+                               spec.beta)
+    log(f"rollouts at {kb} trials per controller ({C * kb} in all) ...")
+    t = time.perf_counter()
+    sim(cb)
+    first = time.perf_counter() - t
+    sec = _timed(lambda: sim(cb), a.repeats)
+    cs = max(first - sec, 0.0)
+    st = sum(int(np.sum(mode_np == m)) * kb * setup.simulate.nsteps[m] for m in spec.modes)
+    batches.append(dict(trials_per_controller=kb, batch=C * kb, steps=st, seconds=sec,
+                        steps_per_s=st / sec, trials_per_s=C * kb / sec, compile_s=cs))
+  d = jax.devices()[0]
+  return dict(
+      mode="round", preset=a.preset, date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+      device=dict(kind=d.device_kind, platform=d.platform, count=jax.device_count()),
+      mesh=SH.describe(setup.mesh), jax_version=jax.__version__,
+      bank=dict(controllers=C, centres_padded=N, centres_full=info["centres_full"], block=K,
+                blocks_per_round=B, trials_per_round=per_round, rollout_steps_per_block=steps_block,
+                nsteps=dict((str(k), int(v)) for k, v in setup.simulate.nsteps.items())),
+      setup_s=setup_s, init_s_with_compile=init_s, round_compile_s=round_compile_s,
+      round_s=round_s, round_times_s=times, trials_per_s=per_round / round_s,
+      steps_per_s=B * steps_block / round_s,
+      breakdown_s=dict(rollouts=B * rollout_s, rls_update=B * rls_s, rls_features=B * feat_s,
+                       other_device=other_s, host_metrics=metrics_s, checkpoint_write=ckpt_s),
+      breakdown_share=dict(rollouts=B * rollout_s / round_s, rls_update=B * rls_s / round_s,
+                           rls_features=B * feat_s / round_s, other_device=other_s / round_s),
+      rls=dict(flops_per_block=flops, seconds_per_block=rls_s, tflops=flops / rls_s / 1e12,
+               seconds_per_block_with_features=rls_feat_s, compile_s=rls_compile_s,
+               precision=str(jax.config.jax_default_matmul_precision)),
+      rollout_block=dict(seconds=rollout_s, steps_per_s=steps_block / rollout_s, compile_s=sim_compile_s),
+      batches=batches, round_metrics=dict(kept=row["kept"], dropped=row["dropped"], nonfinite=row["nonfinite"]),
+      notes=["round_s: median wall of --rounds jitted rounds after a warm-up call; round_compile_s = "
+             "warm-up call - round_s (0 when this process had compiled the round already).",
+             "breakdown: rollouts and rls_* are separately jitted pieces at the round's shapes times "
+             "blocks_per_round; other_device = round_s - those (predictions, statistics, fusion "
+             "differences; may be negative when the fused round overlaps work).",
+             "rls tflops: dense FLOPs 4kN^2 + 3k^2N + k^3/3 + 12kN per controller per block over the "
+             "update time without the feature computation, fp32 at the default matmul precision shown."])
+
+
+def save_plot(report: dict, path: str) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  rows = report["batches"]
+  fig, ax = plt.subplots(figsize=(6, 4))
+  ax.plot([r["batch"] for r in rows], [r["steps_per_s"] for r in rows], "o-", label="bank rollouts")
+  ax.set_xscale("log")
+  ax.set_yscale("log")
+  ax.set_xlabel(f"batch (trials over all {report['bank']['controllers']} controllers)")
+  ax.set_ylabel("RK4 steps / s")
+  ax.set_title(f"{report['preset']} bank rollouts on {report['device']['kind']} x{report['device']['count']}")
+  ax.grid(True, which="both", alpha=0.3)
+  ax.legend(fontsize=8)
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  plt.close(fig)
+
+
+def write_outputs(report: dict, out: str) -> str:
+  folder = os.path.dirname(os.path.abspath(out))
+  os.makedirs(folder, exist_ok=True)
+  png = os.path.join(folder, "round_steps_per_s.png")
+  save_plot(report, png)
+  report["png"] = png
+  with open(out, "w") as f:
+    json.dump(report, f, indent=2)
+    f.write("\n")
+  return png

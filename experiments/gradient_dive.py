@@ -1,0 +1,85 @@
+"""Gradient baseline: the Q coordinator's greedy synergy sequence with continuous
+(amplitude, wait) parameters optimised by Adam through the whole MJX dive.
+
+  python -m experiments.gradient_dive --checkpoint checkpoints/dives --out runs/dives_grad --steps 30
+
+Writes metrics.json: per dive the baseline's best outcome (same keys as
+evaluate_dive), its reward next to the Q-learning greedy reward, compile and
+optimisation wall time, and the optimisation history.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from experiments import _cli
+
+
+def main(argv=None):
+  argv = sys.argv[1:] if argv is None else list(argv)
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--checkpoint", required=True)
+  ap.add_argument("--out", required=True)
+  ap.add_argument("--steps", type=int, default=30)
+  ap.add_argument("--lr", type=float, default=0.03)
+  ap.add_argument("--dives", default=None)
+  ap.add_argument("--init", default="neutral", choices=("neutral", "q"),
+                  help="start from mid-range parameters (neutral) or from the Q policy's own")
+  a = ap.parse_args(argv)
+  if not 1 <= a.steps <= 10000:
+    ap.error(f"--steps={a.steps} must be in [1, 10000]")
+  if not 0 < a.lr <= 1:
+    ap.error(f"--lr={a.lr} must be in (0, 1]")
+  import time
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+  from diverjax import coordinator as CO, dive_gradient as DG, dives as DV, episode as E
+  from diverjax.config import ConfigError
+  try:
+    trainer, qs, meta = CO.load(a.checkpoint)
+  except (FileNotFoundError, ValueError, ConfigError) as e:
+    _cli.fail(f"--checkpoint {a.checkpoint}: {e}")
+  codes = trainer.codes if a.dives is None else DV.parse_codes(a.dives)
+  spec = trainer.spec
+  q_res = CO.evaluate(trainer, qs)
+  runner = DG.make_runner(spec, trainer.bs)
+  out = dict(dives={}, device=str(jax.devices()[0].device_kind), steps=a.steps, lr=a.lr, init=a.init)
+  os.makedirs(a.out, exist_ok=True)
+  for code in codes:
+    qm = q_res[code]
+    names, cont0 = [], []
+    for x in qm["actions"]:
+      if x["action"] == "none":
+        break
+      nm = x["action"].split("(")[0]
+      amp = float(x["action"].split("a=")[1].split(",")[0])
+      wait = float(x["action"].split("wait=")[1].rstrip("s)"))
+      names.append(nm)
+      cont0.append((amp, wait) if a.init == "q" else (1.0 if spec.synergies.index(nm) else 0.0, 0.3))
+    K = spec.max_decisions
+    cont0 = np.asarray(cont0 + [(0.0, 0.0)] * (K - len(cont0)), np.float32)
+    t0 = time.time()
+    best, hist, tm = DG.optimise(runner, code, names, cont0, a.steps, a.lr, progress=True)
+    seq = jnp.asarray(DG.sequence_actions(spec, names))
+    to, _ = E.takeoffs([code], 1)
+    ep = jax.jit(lambda c: runner.episode(seq, jax.tree.map(lambda x: x[0], to), jnp.zeros(4),
+                                          jax.random.PRNGKey(0), cont=c))(jnp.asarray(best))
+    m = CO.dive_metrics(jax.tree.map(lambda x: np.asarray(x)[None], ep), 0, spec, code)
+    m["actions"] = [dict(synergy=n, amplitude=float(best[i, 0]), wait=float(best[i, 1]))
+                    for i, n in enumerate(names)]
+    out["dives"][code] = dict(baseline=m, q_learning_reward=qm["reward"], wall_s=time.time() - t0,
+                              compile_s=tm["compile_s"], optimise_s=tm["steps_s"], history=hist)
+    print(f"{code}: gradient baseline reward {m['reward']:.3f} (Q-learning {qm['reward']:.3f}); "
+          f"somersault {m['somersault_rev']:.3f}, twist {m['twist_rev']:.3f}, vertical "
+          f"{m['entry_from_vertical_deg']:.1f} deg, hips {m['hip_error_deg']:.1f}, arms {m['arm_error_deg']:.1f}; "
+          f"compile {tm['compile_s']:.0f} s, {a.steps} steps {tm['steps_s']:.0f} s")
+  with open(os.path.join(a.out, "metrics.json"), "w") as f:
+    json.dump(out, f, indent=2)
+  return out
+
+
+if __name__ == "__main__":
+  main()

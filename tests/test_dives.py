@@ -1,0 +1,257 @@
+"""Dive table, reward, episodes (end at the water), Q-learning TD updates, config errors,
+train_dive resume, and the shipped checkpoint meeting the 103B targets."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+BANK = "checkpoints/bank_dive"
+
+
+# --------------------------------------------------------------------------- dives + reward
+def test_dive_table_and_bad_codes():
+  from diverjax import dives as DV
+  assert DV.get("103B").somersault_rev == 1.5 and DV.get("103B").twist_rev == 0.0
+  assert DV.get("5132D").twist_rev == 1.0
+  np.testing.assert_allclose(DV.desired("5132D"), [1.5, 1.0])
+  with pytest.raises(ValueError, match="unknown dive code '999Z'"):
+    DV.get("999Z")
+  with pytest.raises(ValueError, match="unknown dive code"):
+    DV.parse_codes("103B,104X")
+  with pytest.raises(ValueError, match="no dive codes"):
+    DV.parse_codes(" , ")
+
+
+def test_reward_is_zero_for_the_desired_dive_and_falls_off():
+  import jax.numpy as jnp
+  from diverjax import dives as DV
+  yd, tol = jnp.asarray(DV.desired("5132D")), jnp.asarray(DV.tolerances("5132D"))
+  perfect = jnp.array([1.5, -1.0, 0.0, 0.0, 0.0])         # twist either way
+  assert float(DV.reward(perfect, yd, tol, 0.0, True)) == pytest.approx(0.0, abs=1e-6)
+  at_tol = jnp.array([1.53, 1.05, math.radians(10), math.radians(10), math.radians(20)])
+  assert float(DV.distance_sq(at_tol, yd, tol)) == pytest.approx(5.0, rel=1e-4)
+  rs = [float(DV.reward(jnp.array([1.5 + e, 1.0, 0.0, 0.0, 0.0]), yd, tol, 0.0, True))
+        for e in (0.0, 0.02, 0.1, 0.5)]
+  assert all(a > b for a, b in zip(rs, rs[1:]))
+  assert float(DV.reward(perfect, yd, tol, 0.0, False)) == DV.R_FLOOR
+  m = dict(somersault_rev=1.52, twist_rev=-0.97, entry_from_vertical_deg=4.0, hip_error_deg=3.0,
+           arm_error_deg=25.0)
+  met = DV.targets_met(m, "5132D")
+  assert met["somersault"] and met["twist"] and met["vertical"] and met["hips"] and not met["arms"]
+
+
+# --------------------------------------------------------------------------- config errors
+def test_dive_config_errors_are_one_line():
+  from diverjax import dive_config as DC
+  from diverjax.config import ConfigError
+  DC.validate(DC.get("default"))
+  DC.validate(DC.get("full"))
+  cases = [("dives", "103B,999X", "config.dives: unknown dive code '999X'"),
+           ("actions.synergies", "", "config.actions.synergies is empty"),
+           ("actions.wait_max", -0.2, "config.actions.wait_max=-0.2 must be >= 0 s"),
+           ("actions.pike_amplitudes", "", "config.actions.pike_amplitudes is empty"),
+           ("q.gamma", 1.5, "config.q.gamma=1.5 must be in (0, 1]")]
+  for field, value, msg in cases:
+    c = DC.get("smoke")
+    node = c
+    *path, leaf = field.split(".")
+    for p in path:
+      node = node[p]
+    node[leaf] = value
+    with pytest.raises(ConfigError) as e:
+      DC.validate(c)
+    assert msg in str(e.value) and "\n" not in str(e.value)
+  with pytest.raises(ConfigError, match="unknown preset"):
+    DC.get("huge")
+
+
+def test_train_dive_cli_bad_input_exits_before_compiling(capsys):
+  from experiments import train_dive
+  with pytest.raises(SystemExit) as e:
+    train_dive.main(["--preset", "smoke", "--config.dives=777Q", "--out", "/tmp/never"])
+  assert e.value.code != 0
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "unknown dive code '777Q'" in err[0]
+  with pytest.raises(SystemExit):
+    train_dive.main(["--preset", "smoke", "--config.bank=/nonexistent", "--out", "/tmp/never"])
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "config.bank" in err[0]
+
+
+# --------------------------------------------------------------------------- Q function
+def _fake_batch(rng, T, A):
+  from diverjax import episode as E
+  y = rng.normal(size=(T, E.NY)).astype(np.float32)
+  y[:, 5] = rng.uniform(0, 2, T)
+  y1 = y + 0.1 * rng.normal(size=y.shape).astype(np.float32)
+  return dict(y=y, yd=np.tile([[1.5, 0.0]], (T, 1)).astype(np.float32), a=rng.integers(0, A, T).astype(np.int32),
+              r=(-2.0 - np.tanh(y[:, 5] - 1.0)).astype(np.float32), y1=y1, term=rng.uniform(size=T) < 0.5,
+              valid=rng.uniform(size=T) < 0.9)
+
+
+def test_td_update_lowers_td_error_on_a_fixed_batch(rng):
+  import jax.numpy as jnp
+  from diverjax import qfunction as Q
+  A, T = 6, 300
+  b = _fake_batch(rng, T, A)
+  tr = {k: jnp.asarray(v) for k, v in b.items()}
+  cen = Q.farthest_points(np.asarray(Q.z_of(tr["y"], tr["yd"])), 24)
+  acts = [(1 + i // 3, 1.0, 0.2 * (i % 3)) for i in range(A)]
+  qs = Q.init(acts, cen, sigma=0.3, ridge=1.0, q_init=-3.0)
+  e0 = float(Q.mean_sq_td(qs, tr, 0.9))
+  qs1 = Q.td_update(qs, tr, gamma=0.9, lam=1.0)
+  e1 = float(Q.mean_sq_td(qs1, tr, 0.9))
+  qs2 = Q.td_update(qs1, tr, gamma=0.9, lam=0.5)
+  e2 = float(Q.mean_sq_td(qs2, tr, 0.9))
+  assert e1 < 0.5 * e0 and e2 < e0
+  # invalid rows are never trained on: NaN in an invalid row changes nothing
+  b2 = dict(b)
+  b2["y"] = b["y"].copy()
+  b2["y"][~b["valid"]] = np.nan
+  b2["r"] = np.where(b["valid"], b["r"], np.nan).astype(np.float32)
+  qs3 = Q.td_update(qs, {k: jnp.asarray(v) for k, v in b2.items()}, gamma=0.9, lam=1.0)
+  np.testing.assert_allclose(np.asarray(qs3.W), np.asarray(qs1.W), atol=1e-4)
+
+
+def test_mc_bound_targets_never_below_the_achieved_return(rng):
+  import jax.numpy as jnp
+  from diverjax import qfunction as Q
+  A, T = 4, 100
+  b = _fake_batch(rng, T, A)
+  b["ret"] = np.full(T, -0.5, np.float32)                  # better than the prior Q of -3
+  tr = {k: jnp.asarray(v) for k, v in b.items()}
+  qs = Q.init([(1, 1.0, 0.1 * i) for i in range(A)], Q.farthest_points(
+      np.asarray(Q.z_of(tr["y"], tr["yd"])), 8), 0.3, q_init=-3.0)
+  plain = np.asarray(Q.td_targets(qs, tr, 1.0))
+  bound = np.asarray(Q.td_targets(qs, tr, 1.0, mc_bound=True))
+  nt = ~b["term"]
+  assert np.allclose(plain[nt], -3.0, atol=1e-4) and np.allclose(bound[nt], -0.5)
+  assert np.array_equal(plain[b["term"]], bound[b["term"]])
+  assert float(Q.mean_sq_td(Q.td_update(qs, tr, 1.0, 1.0, True), tr, 1.0, True)) < float(
+      Q.mean_sq_td(qs, tr, 1.0, True))
+
+
+def test_select_greedy_and_exploring(rng):
+  import jax
+  import jax.numpy as jnp
+  from diverjax import qfunction as Q, episode as E
+  qs = Q.init([(k, 1.0, 0.0) for k in range(5)], np.full((3, Q.NZ), 0.5, np.float32), 0.3)
+  qs = qs.replace(W=qs.W.at[3, -1].set(2.0))       # action 3 has the largest Q everywhere
+  y, yd = jnp.zeros(E.NY), jnp.array([1.5, 0.0])
+  keys = jax.random.split(jax.random.PRNGKey(1), 200)
+  g = jax.vmap(lambda k: Q.select(qs, y, yd, k, 0.0, 0.0))(keys)
+  assert np.all(np.asarray(g) == 3)
+  x = np.asarray(jax.vmap(lambda k: Q.select(qs, y, yd, k, 1.0, 1.0))(keys))
+  assert len(np.unique(x)) == 5
+  # local exploration stays in the greedy action's group, near its wait
+  qs2 = Q.init([(1, 1.0, 0.04 * i) for i in range(10)] + [(2, 1.0, 0.0)],
+               np.full((3, Q.NZ), 0.5, np.float32), 0.3)
+  qs2 = qs2.replace(W=qs2.W.at[0, -1, 5].set(5.0))  # best near wait 0.2 s in group 0
+  g = int(jax.jit(lambda k: Q.select(qs2, y, yd, k, 0.0, 0.0))(keys[0]))
+  loc = np.asarray(jax.vmap(lambda k: Q.select(qs2, y, yd, k, 0.0, 0.0, 1.0, 0.08))(keys))
+  w = np.asarray(qs2.wait)
+  assert np.all(np.asarray(qs2.group)[loc] == 0) and np.all(np.abs(w[loc] - w[g]) <= 0.08 + 1e-6)
+  assert len(np.unique(loc)) > 1
+  with pytest.raises(ValueError, match="action set is empty"):
+    Q.init(np.zeros((0, 3)), np.zeros((3, Q.NZ)), 0.3)
+
+
+# --------------------------------------------------------------------------- episodes
+@pytest.fixture(scope="session")
+def scripted():
+  """A Runner with a scripted policy (params = action sequence per episode) and
+  one batch of 4 scripted 103B episodes (one compile for all episode tests)."""
+  import jax
+  import jax.numpy as jnp
+  from diverjax import episode as E, synergies as SY
+  bs = SY.load_bankset(BANK)
+  spec = E.make_spec(["pike", "open", "throw", "catch"], {}, {"pike": (1.0, 1.4), "throw": (1.0,)},
+                     (0.0, 0.16, 1.0), max_decisions=3, horizon=2.1)
+  r = E.Runner(spec, bs, lambda p, y, yd, key, k, ex: p[k])
+  r._run = jax.jit(jax.vmap(r.episode, in_axes=(0, 0, 0, 0)))
+  A = {spec.action_name(a): a for a in range(spec.n_actions)}
+  seq = [[A["pike(a=1.40, wait=0.16s)"], A["open(a=1.00, wait=1.00s)"], A["open(a=1.00, wait=0.00s)"]],
+         [0, 0, 0],
+         [A["pike(a=1.00, wait=0.00s)"], 0, 0],
+         [A["throw(a=1.00, wait=0.00s)"], 0, 0]]
+  to, _ = E.takeoffs(["103B"], 4)
+  ep = r.run(jnp.asarray(seq, jnp.int32), to, jnp.zeros((4, 4)), jax.random.split(jax.random.PRNGKey(0), 4))
+  return r, to, jax.tree.map(np.asarray, ep)
+
+
+def test_episode_ends_at_the_water(scripted):
+  from diverjax import episode as E
+  r, to, ep = scripted
+  spec = r.spec
+  assert ep.entered.all() and ep.finite.all()
+  # ~1.76 s to hand entry from a 3 m/s take-off (reference table 2.2)
+  assert np.all((ep.flight > 1.6) & (ep.flight < 1.95))
+  # the state sampled at entry is at the entry tick
+  assert np.all(np.abs(ep.y_entry[:, 5] - ep.flight) < spec.tick + 1e-6)
+  # decisions: 3 for the scripted pike/open/open, 1 ('none') for the glide
+  assert list(ep.n_dec[:2]) == [3, 1]
+  t = ep.dec_t[0]
+  assert t[0] == 0.0 and t[1] >= 0.16 + 0.2 - 1e-6 and t[2] >= t[1] + 1.0 + 0.2 - 1e-6
+  # pike speeds the somersault: the piked dive rotates more than the straight glide
+  assert ep.y_p[0, 0] > ep.y_p[1, 0] + 0.2
+  tr = E.transitions(ep, np.asarray(to.y_d), spec.max_decisions)
+  tr = {k: np.asarray(v) for k, v in tr.items()}
+  assert tr["valid"][:6].sum() == 4 and tr["term"][:6][tr["valid"][:6]].sum() == 2
+  assert np.all(tr["r"][tr["valid"] & ~tr["term"]] == 0.0)
+
+
+def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
+  """Pike and throw executed through the bank in a dive: sampled when the
+  synergy completes, the joints have moved in the synergy's ratios and the
+  others stayed put."""
+  from diverjax import joints as J
+  r, to, ep = scripted
+  rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
+  la, ra = J.joint_index("l_shoulder_abd"), J.joint_index("r_shoulder_abd")
+  pike = ep.ys[2, 1, 6:] - ep.ys[2, 0, 6:]
+  throw = ep.ys[3, 1, 6:] - ep.ys[3, 0, 6:]
+  assert pike[rh] > 0.5 and pike[lh] > 0.5                     # both hips flexed
+  assert pike[lh] / pike[rh] == pytest.approx(1.0, abs=0.15)  # alpha = 1
+  assert np.max(np.abs(np.delete(pike, [rh, lh]))) < 0.1 * pike[rh]
+  assert throw[la] < -0.5                                      # left arm lowered
+  assert 0.0 < throw[ra] / throw[la] < 0.5                    # alpha = 0.25, modest accuracy
+  assert np.max(np.abs(np.delete(throw, [la, ra]))) < 0.15 * abs(throw[la])
+
+
+# --------------------------------------------------------------------------- training loop
+def test_train_dive_resumes_to_the_same_result(tmp_path):
+  from diverjax import coordinator as CO, dive_config as DC, checkpoint as CK, qfunction as Q
+  cfg = DC.get("smoke")
+  cfg.bank = BANK
+  cfg.train.episodes_per_dive = 4
+  tr = CO.Trainer(cfg)
+  a = CO.train(cfg, str(tmp_path / "a"), progress=False, trainer=tr)
+  assert CO.train(cfg, str(tmp_path / "b"), progress=False, stop_after=1, trainer=tr) is None
+  b = CO.train(cfg, str(tmp_path / "b"), progress=False, trainer=tr)
+  sa, _, _ = CK.restore(str(tmp_path / "a" / "checkpoints"))
+  sb, _, _ = CK.restore(str(tmp_path / "b" / "checkpoints"))
+  np.testing.assert_array_equal(sa["q"]["W"], sb["q"]["W"])
+  assert a["dives"]["103B"] == b["dives"]["103B"]
+  for k in ("somersault_rev", "twist_rev", "tilt_deg_at_entry", "entry_from_vertical_deg",
+            "hip_error_deg", "arm_error_deg", "energy_J", "flight_s"):
+    assert math.isfinite(a["dives"]["103B"][k])
+  rows = [json.loads(l) for l in open(tmp_path / "b" / "metrics.jsonl")]
+  assert [r["iteration"] for r in rows] == [0, 1]
+  assert (tmp_path / "a" / "plots" / "learning_curve.png").exists()
+
+
+def test_shipped_checkpoint_meets_103B_targets():
+  from diverjax import coordinator as CO, dives as DV
+  trainer, qs, meta = CO.load("checkpoints/dives")
+  res = CO.evaluate(trainer, qs)
+  m = res["103B"]
+  d = DV.get("103B")
+  assert abs(m["somersault_rev"] - 1.5) <= d.som_tol
+  assert abs(m["twist_rev"]) <= d.twist_tol
+  assert m["entry_from_vertical_deg"] <= 10.0
+  assert m["hip_error_deg"] <= 10.0
+  assert m["arm_error_deg"] <= 20.0
+  assert m["entered"] and m["finite"]

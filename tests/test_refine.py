@@ -1,0 +1,210 @@
+"""Gradient refinement (issue 4): rollout gradients against finite differences,
+refinement of the smoke bank, resume, non-finite gradients skipped and counted."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# float64 rollout on the single-DOF model in a subprocess (x64 must be set
+# before JAX starts and would change this session's float32 arrays). The
+# plant's float32 constants are made float64 there by a module shim.
+_FD_SCRIPT = textwrap.dedent("""
+    import json, jax, jax.numpy as jnp, numpy as np
+    assert jax.config.jax_enable_x64
+    from diverjax import plant as P, bank as BK, grad as G
+    class _F64:
+      def __getattr__(self, k):
+        return jnp.float64 if k == "float32" else getattr(jnp, k)
+    P.jnp = _F64()
+    pl = P.SingleDofPlant(["r_shoulder_abd"])
+    n = pl.n_steps(0.075)
+    def f(c, mode, v0):
+      o = pl.trial(jnp.int32(0), c, mode, v0, jnp.asarray(0.4), n)
+      return BK.outcome_vector(o, False)
+    # PHM (ph1, ph2, pw) and PWM (pw1, pw2, ph): widths off the 2 ms step grid
+    c = jnp.asarray([[20.0, -15.0, 0.0313], [0.0213, -0.0191, 3.0]])
+    mode = jnp.asarray([0, 1])
+    v0 = jnp.asarray([0.3, -0.5])
+    fj = G.forward_jacobian(lambda c, m, v: f(c, m, v))
+    fwd = jax.jit(jax.vmap(jax.jacrev(fj)))(c, mode, v0)             # the refinement's path
+    fv = jax.jit(jax.vmap(f))
+    h = 1e-6
+    fd = np.stack([(np.asarray(fv(c.at[:, i].add(h), mode, v0)) - np.asarray(fv(c.at[:, i].add(-h), mode, v0)))
+                   / (2 * h) for i in range(3)], -1)
+    fin = bool(np.all(np.asarray(jax.vmap(lambda c, m, v: pl.trial(jnp.int32(0), c, m, v, jnp.asarray(0.4), n).finite)(c, mode, v0))))
+    print("RESULT " + json.dumps(dict(fd=fd.tolist(), fwd=np.asarray(fwd).tolist(),
+                                      dtype=str(fwd.dtype), finite=fin)))
+""")
+
+
+def test_rollout_gradient_matches_central_differences_float64():
+  env = dict(os.environ, JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
+  p = subprocess.run([sys.executable, "-c", _FD_SCRIPT], cwd=ROOT, env=env, capture_output=True,
+                     text=True, timeout=600)
+  line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+  assert p.returncode == 0 and line, p.stderr[-3000:]
+  r = json.loads(line[0][len("RESULT "):])
+  assert r["dtype"] == "float64" and r["finite"]
+  fd, fwd = (np.asarray(r[k]) for k in ("fd", "fwd"))
+  # entries that are exactly zero (T does not depend on heights) are compared
+  # against the scale of their output row
+  scale = np.maximum(np.abs(fd), 1e-3 * np.abs(fd).max(-1, keepdims=True))
+  assert np.abs(fd[:, :2, :]).max() > 1e-3
+  # reverse mode (jax.jacrev) of the rollout wrapped by grad.forward_jacobian:
+  # the path value_and_grad takes in the refinement
+  rel = np.abs(fwd - fd) / scale
+  assert rel.max() < 1e-4, (rel.max(), fwd, fd)
+
+
+def _cfg(method="rls+grad", **over):
+  from diverjax import config as CF
+  c = CF.get("smoke")
+  c.method = method
+  c.grad.steps = 40
+  c.grad.batch = 64
+  c.grad.chunk = 64
+  c.grad.steps_per_call = 10
+  c.grad.ckpt_every = 10
+  c.grad.warmup = 0
+  c.grad.lr = 0.01
+  for k, v in over.items():
+    node = c
+    parts = k.split(".")
+    for p in parts[:-1]:
+      node = node[p]
+    node[parts[-1]] = v
+  return c
+
+
+@pytest.fixture(scope="module")
+def refined(tmp_path_factory):
+  """An rls smoke run, and an rls+grad run resumed from its final checkpoint."""
+  from diverjax import training
+  base = tmp_path_factory.mktemp("refine")
+  a = str(base / "rls")
+  res_rls = training.train(_cfg("rls"), a, progress=False)
+  b = str(base / "rls_grad")
+  os.makedirs(b)
+  shutil.copytree(os.path.join(a, "checkpoints"), os.path.join(b, "checkpoints"))
+  shutil.copy(os.path.join(a, "metrics.jsonl"), os.path.join(b, "metrics.jsonl"))
+  res = training.train(_cfg(), b, progress=False)
+  return a, b, res_rls, res
+
+
+def test_refinement_lowers_plant_output_error_on_smoke(refined):
+  a, b, res_rls, res = refined
+  rows = [json.loads(l) for l in open(os.path.join(b, "metrics.jsonl"))]
+  g = [r for r in rows if r.get("phase") == "grad"]
+  assert [r["grad_step"] for r in g] == [10, 20, 30, 40] and [r["round"] for r in g] == [13, 23, 33, 43]
+  assert res["method"] == "rls+grad" and res["grad"]["steps"] == 40 and res["grad"]["skipped"] == 0
+  assert os.path.exists(os.path.join(b, "plots", "refine.png"))
+  # the same held-out movements (same eval seed) through both banks
+  h0, h1 = res_rls["heldout"], res["heldout"]
+  assert h0["n"] == h1["n"] > 50
+  assert h1["dtheta_err_median"] < h0["dtheta_err_median"]
+  assert h1["dthetadot_err_median"] < h0["dthetadot_err_median"]
+  # and the loss itself fell over the refinement
+  assert g[-1]["loss"] < g[0]["loss_first"]
+  assert res["trials"] == res_rls["trials"] + 40 * 64
+
+
+def test_resumed_refinement_equals_uninterrupted(refined):
+  """A run killed after refinement step 30 (its checkpoint 33 = 3 rounds + 30
+  steps) and resumed ends with the same weights and Adam state as the
+  uninterrupted run."""
+  from diverjax import checkpoint as CK, training
+  _, b, _, _ = refined
+  d = os.path.join(os.path.dirname(b), "resumed")
+  shutil.copytree(b, d)
+  shutil.rmtree(os.path.join(d, "checkpoints", "43"))
+  assert CK.latest_step(os.path.join(d, "checkpoints")) == 33
+  done = training.train(_cfg(), d, progress=False, evaluate=False)["bank"]
+  ref, meta, step = CK.restore(os.path.join(b, "checkpoints"))
+  assert step == 43 and meta["grad_step"] == 40 and meta["round"] == 3
+  np.testing.assert_array_equal(np.asarray(done.rls.w), ref["bank"]["rls"]["w"])
+  got, _, _ = CK.restore(os.path.join(d, "checkpoints"))
+  for x, y in zip(jax.tree.leaves(got["opt"]), jax.tree.leaves(ref["opt"])):
+    np.testing.assert_array_equal(x, y)
+  rows = [json.loads(l) for l in open(os.path.join(d, "metrics.jsonl"))]
+  assert [r["round"] for r in rows] == [1, 2, 3, 13, 23, 33, 43]
+
+
+def test_nonfinite_gradient_rows_skipped_and_counted():
+  from diverjax import grad as G
+  a = jnp.asarray([[1.0, 2.0], [3.0, 4.0]])
+
+  def loss(p, a):
+    # row 1 sits where sqrt has an infinite derivative: a non-finite gradient
+    return jnp.stack([jnp.sum((p[0] - 2 * a[0]) ** 2), jnp.sum(jnp.sqrt(jnp.abs(p[1] - a[1])))]), None
+
+  tx = G.adam(G.schedule("cosine", 0.1, 10))
+  step = jax.jit(G.make_step(loss, tx, rows=True))
+  p0 = a
+  s0 = tx.init(p0)
+  p1, s1, info, _ = step(p0, s0, a)
+  assert info.skipped.tolist() == [False, True]
+  assert np.all(np.isfinite(np.asarray(p1)))
+  np.testing.assert_array_equal(np.asarray(p1[1]), np.asarray(p0[1]))
+  assert not np.allclose(np.asarray(p1[0]), np.asarray(p0[0]))
+  np.testing.assert_array_equal(np.asarray(s1[0].mu[1]), 0.0)      # row 1's moments untouched
+  assert np.any(np.asarray(s1[0].mu[0]) != 0.0)
+  # scalar form: the whole step is skipped
+  step1 = jax.jit(G.make_step(lambda p, a: (jnp.sum(jnp.sqrt(jnp.abs(p - a))), None), tx))
+  q, _, info1, _ = step1(p0, s0, a)
+  assert bool(info1.skipped)
+  np.testing.assert_array_equal(np.asarray(q), np.asarray(p0))
+
+
+def test_refinement_skips_and_counts_a_nonfinite_controller(refined):
+  """A NaN desired movement (injected into the bank's pool) makes the rollouts
+  non-finite and the gradient NaN: the step is skipped and counted, the weights
+  and Adam state stay as they were."""
+  from diverjax import checkpoint as CK, refine as RF, training
+  cfg = _cfg()
+  setup = training.get_setup(cfg)
+  _, b, _, _ = refined
+  state, _, _ = CK.restore(os.path.join(b, "checkpoints"))
+  bank = setup.place(training.bank_from_state(setup, state["bank"]))
+  bad = bank.replace(pool=jnp.full_like(bank.pool, jnp.nan))
+  run = setup.jitted(("refine", cfg.grad.to_json_best_effort(sort_keys=True)),
+                     lambda: RF.make_refine(setup.plant, setup.spec, setup.table, cfg.controls, cfg.grad))
+  opt = RF.init_state(cfg.grad, bank.rls.w)
+  out, opt2, st = run(bad, opt, jax.random.PRNGKey(3), jnp.int32(0))
+  assert np.asarray(st.skipped).all()
+  np.testing.assert_array_equal(np.asarray(out.rls.w), np.asarray(bank.rls.w))
+  for x, y in zip(jax.tree.leaves(opt2), jax.tree.leaves(opt)):
+    if np.ndim(x) >= 1:
+      np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+  row = RF.step_metrics(0, st, 1.0, setup.spec.n, int(cfg.grad.batch))
+  assert row["skipped"] == 10 * setup.spec.n and row["nonfinite"] == 10 * 64
+  # (the healthy bank moves on the same function: test_refinement_lowers_...)
+
+
+def test_gauss_newton_refinement_runs_finite_and_moves(refined):
+  """grad.optimizer=gn: forward-mode Jacobians, LM corrections, the damped
+  covariance metric; one call of 10 steps on the refined smoke bank."""
+  from diverjax import checkpoint as CK, refine as RF, training
+  cfg = _cfg(**{"grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0})
+  setup = training.get_setup(cfg)
+  _, b, _, _ = refined
+  state, _, _ = CK.restore(os.path.join(b, "checkpoints"))
+  bank = setup.place(training.bank_from_state(setup, state["bank"]))
+  run = jax.jit(RF.make_refine(setup.plant, setup.spec, setup.table, cfg.controls, cfg.grad))
+  out, _, st = run(bank, RF.init_state(cfg.grad, bank.rls.w), jax.random.PRNGKey(5), jnp.int32(0))
+  loss = np.asarray(st.loss)
+  assert np.all(np.isfinite(loss)) and not np.asarray(st.skipped).any()
+  assert np.all(np.isfinite(np.asarray(out.rls.w)))
+  assert not np.array_equal(np.asarray(out.rls.w), np.asarray(bank.rls.w))
+  # a damped step does not blow the plant-output error up
+  assert loss[-3:].mean() < 3 * loss[:3].mean()
