@@ -190,6 +190,22 @@ def full():
   return c
 
 
+def from_saved(d: dict) -> ml_collections.ConfigDict:
+  """A bank config read back from a checkpoint, laid over today's defaults, so a
+  checkpoint written before a field existed (e.g. ``grad``) still loads."""
+  c = base()
+
+  def merge(dst, src):
+    for k, v in src.items():
+      if isinstance(v, dict) and isinstance(dst.get(k), ml_collections.ConfigDict):
+        merge(dst[k], v)
+      else:
+        dst[k] = v
+
+  merge(c, dict(d))
+  return c
+
+
 PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
 
 

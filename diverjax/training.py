@@ -445,7 +445,7 @@ def export(workdir: str, path: str) -> str:
   """Write the latest bank of a run as a compact .npz (+ meta JSON inside)."""
   state, meta, step = CK.restore(os.path.join(workdir, "checkpoints"))
   import ml_collections
-  setup = get_setup(ml_collections.ConfigDict(meta["config"]))
+  setup = get_setup(CF.from_saved(meta["config"]))
   bank = bank_from_state(setup, state["bank"])
   arrays = BK.export_arrays(bank, setup.spec)
   meta = dict(meta, step=step)

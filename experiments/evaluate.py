@@ -31,7 +31,7 @@ def load(checkpoint: str, over=()):
   state, meta, step = CK.restore(d)
   if meta.get("kind") != "bank":
     _cli.fail(f"--checkpoint {checkpoint}: not a single-DOF bank checkpoint (kind={meta.get('kind')!r})")
-  cfg = ml_collections.ConfigDict(meta["config"])
+  cfg = CF.from_saved(meta["config"])
   _cli.apply_overrides(cfg, [(k, v) for k, v in over if k.startswith("eval.")])
   bad = [k for k, _ in over if not k.startswith("eval.")]
   if bad:
