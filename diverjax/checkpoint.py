@@ -43,6 +43,32 @@ def latest_step(directory: str):
   return manager(directory).latest_step()
 
 
+def resolve(path: str) -> str:
+  """The checkpoint directory of path: path/checkpoints when path is a run
+  directory, else path itself (a checkpoints/ dir or a shipped checkpoint dir)."""
+  sub = os.path.join(path, "checkpoints")
+  return sub if os.path.isdir(sub) else path
+
+
+def restore_latest(path: str, label: str | None = None, kind: str | None = None,
+                   kind_name: str | None = None):
+  """(state, meta, step) of the latest checkpoint under path (see resolve).
+
+  Raises FileNotFoundError("{label}: no checkpoint found") when there is none and,
+  when kind is given, ValueError("{label}: not a {kind_name} (kind=...)") when
+  meta["kind"] differs; label defaults to path, kind_name to "{kind} checkpoint".
+  """
+  label = path if label is None else label
+  d = resolve(path)
+  step = latest_step(d)
+  if step is None:
+    raise FileNotFoundError(f"{label}: no checkpoint found")
+  state, meta, step = restore(d, step)
+  if kind is not None and meta.get("kind") != kind:
+    raise ValueError(f"{label}: not a {kind_name or kind + ' checkpoint'} (kind={meta.get('kind')!r})")
+  return state, meta, step
+
+
 def _to_numpy(tree):
   import jax
   return jax.tree.map(lambda x: np.asarray(x), tree)

@@ -173,8 +173,7 @@ def ship(workdir: str, directory: str) -> str:
   """Copy a run's latest Q state into a small checkpoint for evaluation only:
   the RLS information matrices (the bulk) become size-1 placeholders, and
   training cannot resume from it."""
-  ckdir = os.path.join(workdir, "checkpoints") if os.path.isdir(os.path.join(workdir, "checkpoints")) else workdir
-  state, meta, step = CK.restore(ckdir)
+  state, meta, step = CK.restore(CK.resolve(workdir))
   q = dict(state["q"])
   n = np.asarray(q["G"]).shape[0]
   q["G"] = np.zeros((n, 1, 1), np.float32)
@@ -272,14 +271,7 @@ def finish(trainer: Trainer, qs, rows, workdir, wall) -> dict:
 def load(checkpoint: str, bank: str | None = None):
   """(Trainer, QState, meta) from a dive run dir or checkpoint dir."""
   import ml_collections
-  d = checkpoint
-  if os.path.isdir(os.path.join(d, "checkpoints")):
-    d = os.path.join(d, "checkpoints")
-  if CK.latest_step(d) is None:
-    raise FileNotFoundError(f"{checkpoint}: no checkpoint found")
-  state, meta, step = CK.restore(d)
-  if meta.get("kind") != "dives":
-    raise ValueError(f"{checkpoint}: not a dive checkpoint (kind={meta.get('kind')!r})")
+  state, meta, step = CK.restore_latest(checkpoint, kind="dives", kind_name="dive checkpoint")
   cfg = ml_collections.ConfigDict(meta["config"])
   if bank is not None:
     cfg.bank = bank

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from typing import Sequence
 
 import jax
@@ -153,7 +154,9 @@ def _check_impl(impl: str) -> None:
     raise ValueError(f"impl={impl!r} must be one of {', '.join(IMPLS)}")
   if impl == "warp":
     platform = jax.devices()[0].platform
-    if platform != "gpu":
+    # Warp also runs its kernels on the CPU (slowly): DIVERJAX_WARP_CPU=1 allows
+    # that, for debugging the warp code paths on a machine without a GPU
+    if platform != "gpu" and os.environ.get("DIVERJAX_WARP_CPU") != "1":
       raise ValueError(f"impl='warp' needs a CUDA GPU (this process runs on {platform}); use impl='jax'")
     try:
       import warp  # noqa: F401

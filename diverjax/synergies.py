@@ -23,7 +23,6 @@ hinge axes are mirrored so positive angles mean the same movement).
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import jax
 import jax.numpy as jnp
@@ -122,14 +121,8 @@ def load_bankset(directory: str) -> BankSet:
   """A BankSet from a bank checkpoint (a run dir or its checkpoints/ dir)."""
   from diverjax import checkpoint as CK
   from diverjax import rls
-  d = directory
-  if os.path.isdir(os.path.join(d, "checkpoints")):
-    d = os.path.join(d, "checkpoints")
-  if CK.latest_step(d) is None:
-    raise FileNotFoundError(f"bank checkpoint {directory}: no checkpoint found")
-  state, meta, _ = CK.restore(d)
-  if meta.get("kind") != "bank":
-    raise ValueError(f"bank checkpoint {directory}: not a single-DOF bank (kind={meta.get('kind')!r})")
+  state, meta, _ = CK.restore_latest(directory, f"bank checkpoint {directory}", kind="bank",
+                                     kind_name="single-DOF bank")
   b = state["bank"]
   r = b["rls"]
   f = lambda x: jnp.asarray(x)

@@ -135,7 +135,7 @@ def check_backend(backend: str) -> None:
   if backend == "jax":
     return
   platform = jax.devices()[0].platform
-  if platform != "gpu":
+  if platform != "gpu" and os.environ.get("DIVERJAX_WARP_CPU") != "1":   # see plant._check_impl
     raise CF.ConfigError(f"config.backend=warp needs a CUDA GPU (this process runs on {platform}); "
                          "use config.backend=jax here")
   try:
@@ -326,6 +326,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
       bar.close()
       return None
   bar.close()
+  if method == "rls+grad" and evaluate:
+    _evaluate_rls_stage(setup, bank, workdir)
   if method != "rls":
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
                        None if stop_after is None else stop_after - done_here, callback)
@@ -335,6 +337,23 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     return dict(bank=bank)
   res = finish(setup, bank, info, rows, workdir, time.time() - t_start)
   return res
+
+
+RLS_STAGE = "rls_stage.json"
+
+
+def _evaluate_rls_stage(setup, bank, workdir):
+  """method rls+grad: the same held-out evaluation of the bank after the RLS
+  rounds, before refinement (side by side in metrics.json as ``rls_stage``).
+  Written once; a resumed run keeps the file."""
+  path = os.path.join(workdir, RLS_STAGE)
+  if os.path.exists(path):
+    return
+  t0 = time.time()
+  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False)
+  res["eval_wall_s"] = time.time() - t0
+  with open(path, "w") as f:
+    json.dump(res, f, indent=2)
 
 
 def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, progress, stop_after,
@@ -424,6 +443,14 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   if grad_rows:
     from diverjax import refine as RF
     res["grad"] = RF.summary(grad_rows)
+  stage = os.path.join(workdir, RLS_STAGE)
+  if os.path.exists(stage) and setup.cfg.method == "rls+grad":
+    with open(stage) as f:
+      before = json.load(f)
+    res["rls_stage"] = {k: before[k] for k in ("heldout", "paper_set", "midpoint", "fig7", "eval_wall_s")
+                        if k in before}
+    res["rls_stage"]["per_controller_dtheta_median"] = {
+        n: p["dtheta_err_median"] for n, p in before.get("per_controller", {}).items()}
   traj = res.get("fig7", {}).pop("traj", None) if "fig7" in res else None
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots.fig6(rls_rows, os.path.join(workdir, "plots", "fig6.png"))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import sys
 
 
@@ -64,3 +65,50 @@ def apply_overrides(cfg, over):
 def fail(msg: str, code: int = 2):
   print(f"error: {msg}", file=sys.stderr)
   sys.exit(code)
+
+
+def parse(ap: argparse.ArgumentParser, argv=None):
+  """(namespace, overrides): argv (default sys.argv[1:]) less its --config.x=y, parsed by ap."""
+  argv = sys.argv[1:] if argv is None else list(argv)
+  rest, over = split_overrides(argv)
+  return ap.parse_args(rest), over
+
+
+@contextlib.contextmanager
+def config_errors():
+  """A diverjax ConfigError raised inside exits with its one-line message (code 2)."""
+  from diverjax.config import ConfigError
+  try:
+    yield
+  except ConfigError as e:
+    fail(str(e))
+
+
+def preset_config(get, validate, preset: str, over):
+  """get(preset) with the --config overrides applied, then validate(cfg); any
+  error exits with one line, before anything compiles."""
+  with config_errors():
+    cfg = get(preset)
+    apply_overrides(cfg, over)
+    validate(cfg)
+  return cfg
+
+
+def train_parser(doc: str, out_help: str) -> argparse.ArgumentParser:
+  """The flags every training script shares: --preset, --out, --no-progress, --stop-after."""
+  ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--preset", default="default")
+  ap.add_argument("--out", default=None, help=out_help)
+  ap.add_argument("--no-progress", action="store_true")
+  ap.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+  return ap
+
+
+def run_training(train, cfg, out: str, a: argparse.Namespace):
+  """train(cfg, out, progress=..., stop_after=...) with a ConfigError as a one-line
+  exit; None (after saying how to resume) when stopped early by --stop-after."""
+  with config_errors():
+    res = train(cfg, out, progress=not a.no_progress, stop_after=a.stop_after)
+  if res is None:
+    print(f"stopped early; resume with the same --out {out}")
+  return res

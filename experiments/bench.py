@@ -36,9 +36,7 @@ import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import dataclasses  # noqa: E402
 import functools  # noqa: E402
-import datetime  # noqa: E402
 import json  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from typing import Any, Callable, Sequence  # noqa: E402
@@ -49,6 +47,10 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 from tqdm import tqdm  # noqa: E402
+
+from experiments import _benchio  # noqa: E402
+from experiments import bench_round  # noqa: E402
+from experiments._benchio import device_info, median_seconds  # noqa: E402,F401
 
 # mujoco.mjx prints optional-backend import failures to stdout; stdout is the JSON
 with contextlib.redirect_stdout(sys.stderr):
@@ -61,7 +63,7 @@ PLANTS = ("single_dof", "dive")
 DEFAULT_OUT = os.path.join("runs", "bench", "bench.json")
 DEFAULT_ROUND_OUT = os.path.join("runs", "bench", "round.json")
 PNG_NAME = "steps_per_s.png"
-ROUND_PNG_NAME = "round_steps_per_s.png"
+ROUND_PNG_NAME = bench_round.PNG_NAME
 
 # random PHM controls: heights within +-HEIGHT_FRAC * torque_max, widths in [PW_MIN, PW_MAX]
 HEIGHT_FRAC = 0.75          # 60 N m for the shoulders (torque_max 80 N m)
@@ -328,17 +330,6 @@ def make_case(name: str, a: argparse.Namespace) -> Case:
 
 
 # --------------------------------------------------------------------------- timing
-def median_seconds(fn: Callable[[], Any], repeats: int) -> float:
-  """Median wall time of fn() over repeats calls, after one untimed warm-up."""
-  fn()
-  times = []
-  for _ in range(repeats):
-    t = time.perf_counter()
-    fn()
-    times.append(time.perf_counter() - t)
-  return statistics.median(times)
-
-
 def time_mjx(case: Case, batch: int, repeats: int) -> dict:
   args = case.mjx_args(batch)
   t = time.perf_counter()
@@ -383,11 +374,6 @@ def measure(case: Case, batch: int, a: argparse.Namespace, native_cache: dict) -
 
 
 # --------------------------------------------------------------------------- report
-def device_info() -> dict:
-  d = jax.devices()[0]
-  return dict(kind=d.device_kind, platform=d.platform, count=jax.device_count())
-
-
 def best_ratio(results: dict) -> tuple[dict, dict]:
   """Per plant: the largest MJX/native ratio and the batch where it occurred."""
   ratio, batch = {}, {}
@@ -399,40 +385,19 @@ def best_ratio(results: dict) -> tuple[dict, dict]:
 
 def save_plot(results: dict, path: str) -> None:
   """MJX (solid) and native (dashed) steps/s against batch size, log-log."""
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
-
-  fig, ax = plt.subplots(figsize=(6, 4))
-  for k, (name, rows) in enumerate(results.items()):
-    color = f"C{k}"
-    b = [r["batch"] for r in rows]
-    ax.plot(b, [r["mjx_steps_per_s"] for r in rows], "o-", color=color, label=f"{name} MJX")
-    ax.plot(b, [r["native_steps_per_s"] for r in rows], "s--", color=color,
-            label=f"{name} native")
-  ax.set_xscale("log")
-  ax.set_yscale("log")
-  ax.set_xlabel("batch (parallel worlds)")
-  ax.set_ylabel("RK4 steps / s")
-  ax.set_title(f"throughput on {device_info()['kind']}")
-  ax.grid(True, which="both", alpha=0.3)
-  ax.legend(fontsize=8)
-  fig.tight_layout()
-  fig.savefig(path, dpi=120)
-  plt.close(fig)
+  def draw(ax):
+    for k, (name, rows) in enumerate(results.items()):
+      color = f"C{k}"
+      b = [r["batch"] for r in rows]
+      ax.plot(b, [r["mjx_steps_per_s"] for r in rows], "o-", color=color, label=f"{name} MJX")
+      ax.plot(b, [r["native_steps_per_s"] for r in rows], "s--", color=color,
+              label=f"{name} native")
+  _benchio.loglog_plot(path, draw, "batch (parallel worlds)", f"throughput on {device_info()['kind']}")
 
 
 def write_outputs(report: dict, out: str) -> str:
   """Write the PNG and the JSON (which records the PNG's path); returns the PNG path."""
-  folder = os.path.dirname(os.path.abspath(out))
-  os.makedirs(folder, exist_ok=True)
-  png = os.path.join(folder, PNG_NAME)
-  save_plot(report["results"], png)
-  report["png"] = png
-  with open(out, "w") as f:
-    json.dump(report, f, indent=2)
-    f.write("\n")
-  return png
+  return _benchio.write_outputs(report, out, PNG_NAME, lambda png: save_plot(report["results"], png))
 
 
 def run(a: argparse.Namespace) -> dict:
@@ -454,7 +419,7 @@ def run(a: argparse.Namespace) -> dict:
   return dict(
       device=device_info(), host_cores=os.cpu_count(), native_threads=a.native_threads,
       jax_version=jax.__version__, mujoco_version=mujoco.__version__,
-      date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+      date=_benchio.utc_now(),
       backend=a.backend,
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
@@ -467,7 +432,6 @@ def main(argv: Sequence[str] | None = None) -> dict:
   """Command-line entry; returns the report (also printed and written to --out)."""
   a = parse_args(argv)
   if a.mode == "round":
-    from experiments import bench_round
     report = bench_round.run(a)
     bench_round.write_outputs(report, a.out)
   else:

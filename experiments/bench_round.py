@@ -7,9 +7,6 @@ k^2N, P - C^T C 2kN^2, weight terms ~12kN: 4kN^2 + 3k^2N + k^3/3 + 12kN.
 """
 from __future__ import annotations
 
-import datetime
-import json
-import os
 import shutil
 import statistics
 import sys
@@ -20,19 +17,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import _benchio
+
+PNG_NAME = "round_steps_per_s.png"
+
 
 def rls_flops(C: int, k: int, N: int) -> float:
   return float(C) * (4.0 * k * N * N + 3.0 * k * k * N + k ** 3 / 3.0 + 12.0 * k * N)
 
 
-def _timed(fn, repeats):
-  fn()
-  ts = []
-  for _ in range(repeats):
-    t = time.perf_counter()
-    fn()
-    ts.append(time.perf_counter() - t)
-  return statistics.median(ts)
+_timed = _benchio.median_seconds
 
 
 def _compile(f, *args):
@@ -52,18 +46,11 @@ def run(a) -> dict:
   from experiments import _cli
   from flax import serialization
 
-  try:
-    cfg = CF.get(a.preset)
-    _cli.apply_overrides(cfg, a.overrides)
-    CF.validate(cfg)
-  except CF.ConfigError as e:
-    _cli.fail(str(e))
+  cfg = _cli.preset_config(CF.get, CF.validate, a.preset, a.overrides)
   log = lambda m: print(f"[bench round] {m}", file=sys.stderr, flush=True)
   t0 = time.perf_counter()
-  try:
+  with _cli.config_errors():
     setup = TR.get_setup(cfg)
-  except CF.ConfigError as e:
-    _cli.fail(str(e))
   spec, table = setup.spec, setup.table
   setup_s = time.perf_counter() - t0
   key = jax.random.PRNGKey(int(cfg.seed))
@@ -146,10 +133,9 @@ def run(a) -> dict:
     st = sum(int(np.sum(mode_np == m)) * kb * setup.simulate.nsteps[m] for m in spec.modes)
     batches.append(dict(trials_per_controller=kb, batch=C * kb, steps=st, seconds=sec,
                         steps_per_s=st / sec, trials_per_s=C * kb / sec, compile_s=cs))
-  d = jax.devices()[0]
   return dict(
-      mode="round", preset=a.preset, date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-      device=dict(kind=d.device_kind, platform=d.platform, count=jax.device_count()),
+      mode="round", preset=a.preset, date=_benchio.utc_now(),
+      device=_benchio.device_info(),
       mesh=SH.describe(setup.mesh), jax_version=jax.__version__,
       bank=dict(controllers=C, centres_padded=N, centres_full=info["centres_full"], block=K,
                 blocks_per_round=B, trials_per_round=per_round, rollout_steps_per_block=steps_block,
@@ -176,31 +162,14 @@ def run(a) -> dict:
 
 
 def save_plot(report: dict, path: str) -> None:
-  import matplotlib
-  matplotlib.use("Agg")
-  import matplotlib.pyplot as plt
   rows = report["batches"]
-  fig, ax = plt.subplots(figsize=(6, 4))
-  ax.plot([r["batch"] for r in rows], [r["steps_per_s"] for r in rows], "o-", label="bank rollouts")
-  ax.set_xscale("log")
-  ax.set_yscale("log")
-  ax.set_xlabel(f"batch (trials over all {report['bank']['controllers']} controllers)")
-  ax.set_ylabel("RK4 steps / s")
-  ax.set_title(f"{report['preset']} bank rollouts on {report['device']['kind']} x{report['device']['count']}")
-  ax.grid(True, which="both", alpha=0.3)
-  ax.legend(fontsize=8)
-  fig.tight_layout()
-  fig.savefig(path, dpi=120)
-  plt.close(fig)
+  draw = lambda ax: ax.plot([r["batch"] for r in rows], [r["steps_per_s"] for r in rows], "o-",
+                            label="bank rollouts")
+  _benchio.loglog_plot(path, draw, f"batch (trials over all {report['bank']['controllers']} controllers)",
+                       f"{report['preset']} bank rollouts on {report['device']['kind']} "
+                       f"x{report['device']['count']}")
 
 
 def write_outputs(report: dict, out: str) -> str:
-  folder = os.path.dirname(os.path.abspath(out))
-  os.makedirs(folder, exist_ok=True)
-  png = os.path.join(folder, "round_steps_per_s.png")
-  save_plot(report, png)
-  report["png"] = png
-  with open(out, "w") as f:
-    json.dump(report, f, indent=2)
-    f.write("\n")
-  return png
+  """Write round_steps_per_s.png and the JSON (which records the PNG's path); returns the PNG path."""
+  return _benchio.write_outputs(report, out, PNG_NAME, lambda png: save_plot(report, png))

@@ -117,7 +117,7 @@ def main(argv=None):
   with contextlib.redirect_stdout(sys.stderr):
     import jax
     from diverjax import plant as P
-  if jax.devices()[0].platform != "gpu":
+  if jax.devices()[0].platform != "gpu" and os.environ.get("DIVERJAX_WARP_CPU") != "1":
     _fail(f"check_warp needs a CUDA GPU (this process runs on {jax.devices()[0].platform})")
   try:
     P._check_impl("warp")

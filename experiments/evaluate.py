@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 
 from experiments import _cli
 
@@ -23,23 +22,18 @@ def load(checkpoint: str, over=()):
   """(Setup, bank, meta) from a run directory or a checkpoint directory."""
   import ml_collections
   from diverjax import checkpoint as CK, config as CF, training
-  d = checkpoint
-  if os.path.isdir(os.path.join(d, "checkpoints")):
-    d = os.path.join(d, "checkpoints")
-  if CK.latest_step(d) is None:
-    _cli.fail(f"--checkpoint {checkpoint}: no checkpoint found")
-  state, meta, step = CK.restore(d)
-  if meta.get("kind") != "bank":
-    _cli.fail(f"--checkpoint {checkpoint}: not a single-DOF bank checkpoint (kind={meta.get('kind')!r})")
+  try:
+    state, meta, step = CK.restore_latest(checkpoint, f"--checkpoint {checkpoint}", kind="bank",
+                                          kind_name="single-DOF bank checkpoint")
+  except (FileNotFoundError, ValueError) as e:
+    _cli.fail(str(e))
   cfg = CF.from_saved(meta["config"])
   _cli.apply_overrides(cfg, [(k, v) for k, v in over if k.startswith("eval.")])
   bad = [k for k, _ in over if not k.startswith("eval.")]
   if bad:
     _cli.fail(f"--config.{bad[0]}: only eval.* fields can be changed at evaluation")
-  try:
+  with _cli.config_errors():
     setup = training.get_setup(cfg)
-  except CF.ConfigError as e:
-    _cli.fail(str(e))
   bank = training.bank_from_state(setup, state["bank"])
   meta["step"] = step
   return setup, bank, meta
@@ -58,14 +52,12 @@ def table(res) -> str:
 
 
 def main(argv=None):
-  argv = sys.argv[1:] if argv is None else list(argv)
-  rest, over = _cli.split_overrides(argv)
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--checkpoint", required=True)
   ap.add_argument("--out", default=None)
   ap.add_argument("--query", default=None, help="joint,dtheta,dthetadot,T")
   ap.add_argument("--vs", default="0,0", help="thetadot0,tau for --query")
-  a = ap.parse_args(rest)
+  a, over = _cli.parse(ap, argv)
   q = None
   if a.query is not None:
     parts = a.query.split(",")

@@ -12,38 +12,18 @@ plots/learning_curve.png and checkpoints/.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-
 from experiments import _cli
 
 
 def main(argv=None):
-  argv = sys.argv[1:] if argv is None else list(argv)
-  rest, over = _cli.split_overrides(argv)
-  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  ap.add_argument("--preset", default="default")
-  ap.add_argument("--out", default=None, help="run directory (default runs/dives_PRESET)")
-  ap.add_argument("--no-progress", action="store_true")
-  ap.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
-  a = ap.parse_args(rest)
+  ap = _cli.train_parser(__doc__, "run directory (default runs/dives_PRESET)")
+  a, over = _cli.parse(ap, argv)
   from diverjax import dive_config as DC
-  from diverjax.config import ConfigError
-  try:
-    cfg = DC.get(a.preset)
-    _cli.apply_overrides(cfg, over)
-    DC.validate(cfg)
-  except ConfigError as e:
-    _cli.fail(str(e))
+  cfg = _cli.preset_config(DC.get, DC.validate, a.preset, over)
   out = a.out or f"runs/dives_{a.preset}"
   from diverjax import coordinator as CO
-  try:
-    res = CO.train(cfg, out, progress=not a.no_progress, stop_after=a.stop_after)
-  except ConfigError as e:
-    _cli.fail(str(e))
+  res = _cli.run_training(CO.train, cfg, out, a)
   if res is None:
-    print(f"stopped early; resume with the same --out {out}")
     return None
   print(report(res))
   print(f"wrote {out}/metrics.json, {out}/metrics.jsonl, {out}/plots/, {out}/checkpoints/")

@@ -10,38 +10,19 @@ from the last checkpoint.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-
 from experiments import _cli
 
 
 def main(argv=None):
-  argv = sys.argv[1:] if argv is None else list(argv)
-  rest, over = _cli.split_overrides(argv)
-  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  ap.add_argument("--preset", default="default")
-  ap.add_argument("--out", default=None, help="run directory (default runs/train_grid_PRESET)")
-  ap.add_argument("--no-progress", action="store_true")
-  ap.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+  ap = _cli.train_parser(__doc__, "run directory (default runs/train_grid_PRESET)")
   ap.add_argument("--export", default=None, help="also write the trained bank, compact (.npz + meta)")
-  a = ap.parse_args(rest)
+  a, over = _cli.parse(ap, argv)
   from diverjax import config as CF
-  try:
-    cfg = CF.get(a.preset)
-    _cli.apply_overrides(cfg, over)
-    CF.validate(cfg)
-  except CF.ConfigError as e:
-    _cli.fail(str(e))
+  cfg = _cli.preset_config(CF.get, CF.validate, a.preset, over)
   out = a.out or f"runs/train_grid_{a.preset}"
   from diverjax import training
-  try:
-    res = training.train(cfg, out, progress=not a.no_progress, stop_after=a.stop_after)
-  except CF.ConfigError as e:
-    _cli.fail(str(e))
+  res = _cli.run_training(training.train, cfg, out, a)
   if res is None:
-    print(f"stopped early; resume with the same --out {out}")
     return None
   print(report(res))
   print(f"wrote {out}/metrics.json, {out}/plots/, {out}/checkpoints/")

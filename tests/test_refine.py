@@ -114,6 +114,12 @@ def test_refinement_lowers_plant_output_error_on_smoke(refined):
   assert h0["n"] == h1["n"] > 50
   assert h1["dtheta_err_median"] < h0["dtheta_err_median"]
   assert h1["dthetadot_err_median"] < h0["dthetadot_err_median"]
+  # rls+grad also reports its bank before refinement: the rls run's bank
+  st = res["rls_stage"]["heldout"]
+  assert st["n"] == h0["n"]
+  assert st["dtheta_err_median"] == pytest.approx(h0["dtheta_err_median"], rel=1e-5)
+  assert st["dthetadot_err_median"] == pytest.approx(h0["dthetadot_err_median"], rel=1e-5)
+  assert set(res["rls_stage"]["per_controller_dtheta_median"]) == set(res["per_controller"])
   # and the loss itself fell over the refinement
   assert g[-1]["loss"] < g[0]["loss_first"]
   assert res["trials"] == res_rls["trials"] + 40 * 64
