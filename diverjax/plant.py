@@ -164,6 +164,14 @@ def _check_impl(impl: str) -> None:
       raise ValueError(f"impl='warp' needs warp-lang ({e}); pip install 'mujoco-mjx[warp]'") from None
 
 
+def _check_unroll(unroll) -> int:
+  """Time steps per iteration of the rollout's lax.scan (XLA fuses across
+  them: fewer, larger GPU kernels; same results). An integer >= 1."""
+  if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or unroll < 1:
+    raise ValueError(f"unroll={unroll!r} must be an integer >= 1")
+  return int(unroll)
+
+
 def _stack(trees):
   return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
@@ -176,10 +184,12 @@ class SingleDofPlant:
   """
 
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
-               rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax"):
+               rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
+               unroll: int = 1):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
+    self.unroll = _check_unroll(unroll)
     if impl == "warp" and len(joints) > 1:
       raise ValueError("impl='warp' runs one joint per SingleDofPlant (per-trial model "
                        f"selection needs the stacked jax models); got {len(joints)} joints")
@@ -272,7 +282,7 @@ class SingleDofPlant:
     z = jnp.zeros((), jnp.float32)
     init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True))
     (d, _, found, q_T, qd_T, over, a1, a2, fin), rec = jax.lax.scan(
-        step, init, jnp.arange(n_steps, dtype=jnp.float32))
+        step, init, jnp.arange(n_steps, dtype=jnp.float32), unroll=self.unroll)
     ie = self.i_eff[jidx]
     ok = fin & found & jnp.isfinite(q_T) & jnp.isfinite(qd_T)
     safe = lambda x: jnp.where(ok, x, 0.0)
@@ -358,9 +368,10 @@ class DiveTraj:
 class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
-  def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax"):
+  def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1):
     dec.validate_rise(rise, dt)
     _check_impl(impl)
+    self.unroll = _check_unroll(unroll)
     self.impl = impl
     self.dt, self.rise = float(dt), float(rise)
     self.mj_model = M.diver_model(dt)
@@ -445,7 +456,7 @@ class DivePlant:
                      lowest_z=z1) if record else None
       return st, out
 
-    st, traj = jax.lax.scan(step, st, None, length=n_steps)
+    st, traj = jax.lax.scan(step, st, None, length=n_steps, unroll=self.unroll)
     return (st, traj) if record else st
 
   def outcome(self, st: DiveState, q_entry) -> enc.DiveOutcome:

@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
   ap.add_argument("--mode", default="throughput", choices=("throughput", "round"))
   ap.add_argument("--backend", default="jax", choices=("jax", "warp"),
                   help="throughput mode: MJX implementation (warp: CUDA GPU + warp-lang)")
+  ap.add_argument("--unroll", default="1",
+                  help="throughput mode: comma list of time steps per lax.scan iteration to compare "
+                       "(rows named PLANT@unrollK when more than one)")
   ap.add_argument("--preset", default="full", help="round mode: train_grid preset of the bank")
   ap.add_argument("--rounds", default="3", help="round mode: timed rounds (median), after one warm-up")
   ap.add_argument("--round-batches", default="32,128,512",
@@ -180,6 +183,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
   if bad or not a.plants:
     parser.error(f"--plants: unknown plant(s) {bad}; allowed: {', '.join(PLANTS)}")
   a.plants = list(dict.fromkeys(a.plants))
+  try:
+    a.unroll = parse_batches(a.unroll)
+  except ValueError:
+    parser.error(f"--unroll: expected comma-separated positive integers, got {a.unroll!r}")
+  a.unroll = list(dict.fromkeys(a.unroll))
   a.repeats = _int_flag(parser, "--repeats", a.repeats)
   a.dive_steps = _int_flag(parser, "--dive-steps", a.dive_steps)
   a.native_max_batch = _int_flag(parser, "--native-max-batch", a.native_max_batch)
@@ -267,8 +275,8 @@ class Case:
   finite: Callable[[Any], float]         # MJX output -> fraction of finite worlds
 
 
-def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax") -> Case:
-  plant = P.SingleDofPlant([joint], impl=impl)
+def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1) -> Case:
+  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll)
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -290,8 +298,8 @@ def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax") -> C
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def dive_case(n_steps: int, seed: int, impl: str = "jax") -> Case:
-  plant = P.DivePlant(impl=impl)
+def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1) -> Case:
+  plant = P.DivePlant(impl=impl, unroll=unroll)
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)
@@ -322,11 +330,11 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax") -> Case:
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def make_case(name: str, a: argparse.Namespace) -> Case:
+def make_case(name: str, a: argparse.Namespace, unroll: int = 1) -> Case:
   impl = getattr(a, "backend", "jax")
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, impl)
-  return dive_case(a.dive_steps, a.seed, impl)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll)
+  return dive_case(a.dive_steps, a.seed, impl, unroll)
 
 
 # --------------------------------------------------------------------------- timing
@@ -403,17 +411,20 @@ def write_outputs(report: dict, out: str) -> str:
 def run(a: argparse.Namespace) -> dict:
   """All measurements of the validated arguments; returns the report."""
   results: dict[str, list] = {}
-  bar = tqdm(total=len(a.plants) * len(a.batches), file=sys.stderr, desc="bench")
+  unrolls = list(getattr(a, "unroll", [1]))
+  bar = tqdm(total=len(a.plants) * len(a.batches) * len(unrolls), file=sys.stderr, desc="bench")
   for name in a.plants:
-    bar.set_description(f"{name} setup")
-    case = make_case(name, a)
-    cache: dict[int, dict] = {}
-    rows = results.setdefault(name, [])
-    for b in a.batches:
-      bar.set_description(f"{name} B={b}")
-      rows.append(measure(case, b, a, cache))
-      bar.set_postfix(ratio=f"{rows[-1]['ratio']:.3g}")
-      bar.update(1)
+    cache: dict[int, dict] = {}          # native timings: the same for every unroll
+    for u in unrolls:
+      key = name if len(unrolls) == 1 else f"{name}@unroll{u}"
+      bar.set_description(f"{key} setup")
+      case = make_case(name, a, u)
+      rows = results.setdefault(key, [])
+      for b in a.batches:
+        bar.set_description(f"{key} B={b}")
+        rows.append(dict(measure(case, b, a, cache), unroll=u))
+        bar.set_postfix(ratio=f"{rows[-1]['ratio']:.3g}")
+        bar.update(1)
   bar.close()
   ratio, batch = best_ratio(results)
   return dict(
@@ -423,7 +434,7 @@ def run(a: argparse.Namespace) -> dict:
       backend=a.backend,
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
-                  joint=a.joint, t_max=a.t_max, seed=a.seed,
+                  joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch, notes=NOTES)
 

@@ -32,6 +32,17 @@ def _fail(msg):
   sys.exit(2)
 
 
+def spread(diff, both, tol):
+  """Per-world |jax - warp| (worlds finite in both): max, median, p99 and the
+  share within tol. A few chaotic worlds (near-singular poses in the dive stress
+  test) can diverge over hundreds of float32 steps while the rest agree."""
+  d = np.asarray(diff)[np.asarray(both)]
+  if d.size == 0:
+    return dict(max=float("nan"), p50=float("nan"), p99=float("nan"), within_tol_share=0.0, n=0)
+  return dict(max=float(d.max()), p50=float(np.median(d)), p99=float(np.percentile(d, 99)),
+              within_tol_share=float(np.mean(d <= tol)), n=int(d.size))
+
+
 def _median(fn, repeats):
   fn()
   ts = []
@@ -137,7 +148,10 @@ def main(argv=None):
       d1 = float(np.max(np.abs(np.asarray(oj.dthetadot) - np.asarray(ow.dthetadot))[both])) if both.any() else float("nan")
       ok = bool(d0 <= TOL_SINGLE["dtheta"] and d1 <= TOL_SINGLE["dthetadot"])
       row.update(jax=rj, warp=rw, speedup=rj["seconds"] / rw["seconds"], max_abs_dtheta=d0,
-                 max_abs_dthetadot=d1, agree=ok)
+                 max_abs_dthetadot=d1, agree=ok,
+                 dtheta=spread(np.abs(np.asarray(oj.dtheta) - np.asarray(ow.dtheta)), both, TOL_SINGLE["dtheta"]),
+                 dthetadot=spread(np.abs(np.asarray(oj.dthetadot) - np.asarray(ow.dthetadot)), both,
+                                  TOL_SINGLE["dthetadot"]))
     except Exception as e:        # report and carry on with the dive
       row.update(error=f"{type(e).__name__}: {e}"[:2000])
       ok = False
@@ -154,14 +168,15 @@ def main(argv=None):
       dv = float(np.max(np.abs(vj - vw)[both])) if both.any() else float("nan")
       ok = bool(dq <= TOL_DIVE["qpos"] and dv <= TOL_DIVE["qvel"])
       row.update(jax=rj, warp=rw, speedup=rj["seconds"] / rw["seconds"], max_abs_qpos=dq, max_abs_qvel=dv,
-                 agree=ok)
+                 agree=ok, qpos=spread(np.abs(qj - qw).max(-1), both, TOL_DIVE["qpos"]),
+                 qvel=spread(np.abs(vj - vw).max(-1), both, TOL_DIVE["qvel"]))
     except Exception as e:
       row.update(error=f"{type(e).__name__}: {e}"[:2000])
       ok = False
     ok_all &= ok
     rep["dive"].append(row)
     print(json.dumps(row), file=sys.stderr, flush=True)
-  rep["agree"] = bool(ok_all)
+  rep["agree"] = bool(ok_all)      # strict: every world finite in both within tolerance
   os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
   with open(a.out, "w") as f:
     json.dump(rep, f, indent=2)

@@ -46,6 +46,14 @@ def test_bad_batches_exit_2(bad, capsys):
   assert "--batches" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("bad", ["0", "2,x"])
+def test_bad_unroll_exit_2(bad, capsys):
+  with pytest.raises(SystemExit) as e:
+    bench.main(["--unroll", bad, "--out", "/nonexistent/never.json"])
+  assert e.value.code == 2
+  assert "--unroll" in capsys.readouterr().err
+
+
 def test_round_mode_times_one_round_with_breakdown(tmp_path):
   """--mode round on the smoke bank: end-to-end round time, its breakdown,
   block-RLS FLOP/s and the steps/s-vs-batch plot (100 trials shares the

@@ -9,7 +9,7 @@ import pytest
 
 from diverjax import joints as J
 from diverjax import model as M
-from tests.conftest import ONE_DOF_BATCH
+from tests.conftest import ONE_DOF_BATCH, ONE_DOF_TMAX
 
 
 def _com_inertia(m, qpos):
@@ -171,3 +171,23 @@ def test_plant_demo_cli(tmp_path, capsys, demo):
     plant_demo.main(["--seconds", "-1"])
   assert e.value.code == 2
   assert "--seconds" in capsys.readouterr().err
+
+
+def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
+  """unroll (time steps per lax.scan iteration, a GPU speed knob) changes
+  nothing but the compiled program."""
+  from diverjax import plant as P
+  pl, ro = one_dof
+  B = ONE_DOF_BATCH                   # the fixture's compiled shape
+  c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
+  v0 = rng.uniform(-2, 2, B)
+  args = (np.zeros(B, int), c, np.zeros(B, int), v0, np.zeros(B))
+  out, _ = ro(*args)
+  pl3 = P.SingleDofPlant(["r_shoulder_abd"], unroll=3)
+  out3, _ = P.make_single_dof_rollout(pl3, ONE_DOF_TMAX, record=True)(*args)
+  for f in ("dtheta", "dthetadot", "T", "overshoot"):
+    np.testing.assert_allclose(np.asarray(getattr(out3, f)), np.asarray(getattr(out, f)),
+                               rtol=1e-5, atol=1e-6)
+  for bad in (0, -1, 1.5, True):
+    with pytest.raises(ValueError, match="unroll"):
+      P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
