@@ -190,11 +190,8 @@ def full():
   return c
 
 
-def from_saved(d: dict) -> ml_collections.ConfigDict:
-  """A bank config read back from a checkpoint, laid over today's defaults, so a
-  checkpoint written before a field existed (e.g. ``grad``) still loads."""
-  c = base()
-
+def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.ConfigDict:
+  """``d`` (a config read back from a checkpoint) laid over ``defaults``, in place."""
   def merge(dst, src):
     for k, v in src.items():
       if isinstance(v, dict) and isinstance(dst.get(k), ml_collections.ConfigDict):
@@ -202,8 +199,14 @@ def from_saved(d: dict) -> ml_collections.ConfigDict:
       else:
         dst[k] = v
 
-  merge(c, dict(d))
-  return c
+  merge(defaults, dict(d))
+  return defaults
+
+
+def from_saved(d: dict) -> ml_collections.ConfigDict:
+  """A bank config read back from a checkpoint, laid over today's defaults, so a
+  checkpoint written before a field existed (e.g. ``grad``) still loads."""
+  return overlay(base(), d)
 
 
 PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}

@@ -24,6 +24,7 @@ from diverjax import dive_config as DC
 from diverjax import dives as DV
 from diverjax import episode as E
 from diverjax import qfunction as Q
+from diverjax import sharding as SH
 from diverjax import synergies as SY
 from diverjax.config import ConfigError
 
@@ -66,6 +67,14 @@ class Trainer:
     self.to, self.which = E.takeoffs(self.codes, n)
     self.greedy_rows = np.arange(len(self.codes)) * n
     self.to1, _ = E.takeoffs(self.codes, 1)
+    # episodes split over a 1-D mesh of the local devices (sharding.py); the
+    # Q function is replicated and its block-RLS update reduces across them.
+    # A batch the device count does not divide stays whole (one device: a 1-mesh)
+    try:
+      self.mesh = SH.batch_mesh(SH.local_devices(int(cfg.devices)))
+    except ValueError as e:
+      raise ConfigError(str(e)) from None
+    self.to = SH.put(self.to, self.mesh, SH.BATCH)
     mc = bool(cfg.q.mc_bound)
     self._td = jax.jit(lambda qs, tr: Q.td_update(qs, tr, float(cfg.q.gamma), float(cfg.q.lam), mc))
     self._mse = jax.jit(lambda qs, tr: Q.mean_sq_td(qs, tr, float(cfg.q.gamma), mc))
@@ -94,7 +103,11 @@ class Trainer:
   def batch(self, qs: Q.QState, it: int) -> E.Episodes:
     key = jax.random.fold_in(jax.random.PRNGKey(int(self.cfg.seed)), it)
     keys = jax.random.split(key, len(self.which))
-    return self.runner.run(qs, self.to, self.explore(it), keys)
+    return self.runner.run(SH.replicate(qs, self.mesh), self.to, self._put(self.explore(it)),
+                           self._put(keys))
+
+  def _put(self, x):
+    return SH.put(x, self.mesh, SH.BATCH)
 
   def transitions(self, ep: E.Episodes):
     return E.transitions(ep, self.to.y_d, self.spec.max_decisions)
@@ -110,8 +123,9 @@ class Trainer:
 
   def greedy(self, qs: Q.QState) -> E.Episodes:
     """Greedy episodes, row k = dive k (runs the training batch shape: no extra compile)."""
-    ex = jnp.zeros((len(self.which), 4))
-    ep = self.runner.run(qs, self.to, ex, jax.random.split(jax.random.PRNGKey(0), len(self.which)))
+    ex = self._put(jnp.zeros((len(self.which), 4)))
+    ep = self.runner.run(SH.replicate(qs, self.mesh), self.to, ex,
+                         self._put(jax.random.split(jax.random.PRNGKey(0), len(self.which))))
     return jax.tree.map(lambda x: x[self.greedy_rows], ep)
 
 
@@ -270,9 +284,8 @@ def finish(trainer: Trainer, qs, rows, workdir, wall) -> dict:
 
 def load(checkpoint: str, bank: str | None = None):
   """(Trainer, QState, meta) from a dive run dir or checkpoint dir."""
-  import ml_collections
   state, meta, step = CK.restore_latest(checkpoint, kind="dives", kind_name="dive checkpoint")
-  cfg = ml_collections.ConfigDict(meta["config"])
+  cfg = DC.from_saved(meta["config"])
   if bank is not None:
     cfg.bank = bank
   cfg.train.episodes_per_dive = 2      # evaluation runs greedy episodes only

@@ -22,6 +22,7 @@ def base() -> ml_collections.ConfigDict:
   c.bank = "checkpoints/bank_dive"          # single-DOF bank checkpoint the synergies run on
   c.dt = 0.002
   c.rise = 0.004
+  c.devices = 0                             # local devices to shard the episodes over (0 = all)
 
   c.episode = ml_collections.ConfigDict()
   c.episode.tick_steps = 10                 # decisions are checked every tick (10 x 2 ms)
@@ -104,6 +105,13 @@ def full():
 PRESETS = {"smoke": smoke, "default": default, "full": full}
 
 
+def from_saved(d: dict) -> ml_collections.ConfigDict:
+  """A dive config read back from a checkpoint over today's defaults (a
+  checkpoint written before a field existed, e.g. ``devices``, still loads)."""
+  from diverjax.config import overlay
+  return overlay(base(), d)
+
+
 def get(name: str) -> ml_collections.ConfigDict:
   if name not in PRESETS:
     raise ConfigError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
@@ -154,6 +162,8 @@ def validate(c) -> None:
   dive_codes(c)
   _req(isinstance(c.bank, str) and c.bank != "", "config.bank must name a bank checkpoint directory")
   _req(0 < c.dt <= 0.005, f"config.dt={c.dt} must be in (0, 0.005] s")
+  _req(isinstance(c.devices, int) and c.devices >= 0,
+       f"config.devices={c.devices} must be an integer >= 0 (0 = all local devices)")
   _req(0 < c.rise <= 0.05, f"config.rise={c.rise} must be in (0, 0.05] s")
   e = c.episode
   _req(1 <= e.tick_steps <= 100, f"config.episode.tick_steps={e.tick_steps} must be in [1, 100]")

@@ -53,7 +53,8 @@ def test_dive_config_errors_are_one_line():
            ("actions.synergies", "", "config.actions.synergies is empty"),
            ("actions.wait_max", -0.2, "config.actions.wait_max=-0.2 must be >= 0 s"),
            ("actions.pike_amplitudes", "", "config.actions.pike_amplitudes is empty"),
-           ("q.gamma", 1.5, "config.q.gamma=1.5 must be in (0, 1]")]
+           ("q.gamma", 1.5, "config.q.gamma=1.5 must be in (0, 1]"),
+           ("devices", -1, "config.devices=-1 must be an integer >= 0")]
   for field, value, msg in cases:
     c = DC.get("smoke")
     node = c
@@ -255,3 +256,16 @@ def test_shipped_checkpoint_meets_103B_targets():
   assert m["hip_error_deg"] <= 10.0
   assert m["arm_error_deg"] <= 20.0
   assert m["entered"] and m["finite"]
+
+
+def test_saved_dive_config_from_before_a_field_existed_loads():
+  """Checkpoints written before ``devices`` existed (checkpoints/dives) load
+  over today's defaults."""
+  import json
+  from diverjax import dive_config as DC
+  d = json.loads(DC.get("smoke").to_json())
+  del d["devices"]
+  d["q"]["gamma"] = 0.9
+  c = DC.from_saved(d)
+  assert c.devices == 0 and c.q.gamma == 0.9 and c.preset == "smoke"
+  DC.validate(c)
