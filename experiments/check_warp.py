@@ -17,11 +17,12 @@ import contextlib
 import datetime
 import json
 import os
-import statistics
 import sys
 import time
 
 import numpy as np
+
+from experiments import _benchio
 
 TOL_SINGLE = dict(dtheta=2e-3, dthetadot=2e-2)      # rad, rad/s (float32, 150 RK4 steps)
 TOL_DIVE = dict(qpos=5e-3, qvel=5e-2)
@@ -43,14 +44,7 @@ def spread(diff, both, tol):
               within_tol_share=float(np.mean(d <= tol)), n=int(d.size))
 
 
-def _median(fn, repeats):
-  fn()
-  ts = []
-  for _ in range(repeats):
-    t = time.perf_counter()
-    fn()
-    ts.append(time.perf_counter() - t)
-  return statistics.median(ts)
+_median = _benchio.median_seconds      # warm-up call, then the median of repeats
 
 
 def single_dof(impl, batch, repeats, seed=0):
