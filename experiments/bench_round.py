@@ -91,13 +91,18 @@ def run(a) -> dict:
   kc = jax.random.fold_in(key, 10 ** 6)
   c, _ = BK.random_controls(kc, bank.ulo, bank.uhi, K, cfg.controls.eps, spec.beta)
   sim = lambda c: jax.block_until_ready(setup.sim(c, bank.joint, mode_np, bank.vs))   # jitted, cached per shape
+
+  def time_sim(c, k):
+    """(compile s = first call - median, median s, RK4 steps) of k trials per controller."""
+    t = time.perf_counter()
+    sim(c)
+    first = time.perf_counter() - t
+    sec = _timed(lambda: sim(c), a.repeats)
+    steps = sum(int(np.sum(mode_np == m)) * k * setup.simulate.nsteps[m] for m in spec.modes)
+    return max(first - sec, 0.0), sec, steps
+
   log("compiling the pieces: rollouts of one block, block RLS ...")
-  t = time.perf_counter()
-  sim(c)
-  first = time.perf_counter() - t
-  rollout_s = _timed(lambda: sim(c), a.repeats)
-  sim_compile_s = max(first - rollout_s, 0.0)
-  steps_block = sum(int(np.sum(mode_np == m)) * K * setup.simulate.nsteps[m] for m in spec.modes)
+  sim_compile_s, rollout_s, steps_block = time_sim(c, K)
   z = jax.random.uniform(jax.random.fold_in(kc, 1), (C, K, 3))
   y = jax.random.normal(jax.random.fold_in(kc, 2), (C, K, 3))
   ok = jnp.ones((C, K), bool)
@@ -125,12 +130,7 @@ def run(a) -> dict:
     cb, _ = BK.random_controls(jax.random.fold_in(kc, kb), bank.ulo, bank.uhi, kb, cfg.controls.eps,
                                spec.beta)
     log(f"rollouts at {kb} trials per controller ({C * kb} in all) ...")
-    t = time.perf_counter()
-    sim(cb)
-    first = time.perf_counter() - t
-    sec = _timed(lambda: sim(cb), a.repeats)
-    cs = max(first - sec, 0.0)
-    st = sum(int(np.sum(mode_np == m)) * kb * setup.simulate.nsteps[m] for m in spec.modes)
+    cs, sec, st = time_sim(cb, kb)
     batches.append(dict(trials_per_controller=kb, batch=C * kb, steps=st, seconds=sec,
                         steps_per_s=st / sec, trials_per_s=C * kb / sec, compile_s=cs))
   return dict(
