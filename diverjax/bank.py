@@ -39,7 +39,7 @@ class Bank:
   ulo: jax.Array           # (C, 3) scaled control bounds
   uhi: jax.Array
   joint: jax.Array         # (C,) index into BankSpec.joints
-  mode: jax.Array          # (C,) 0 = PHM, 1 = PWM
+  mode: jax.Array          # (C,) 0 = PHM, 1 = PWM, 2 = PWMP (polar PWM)
   vs: jax.Array            # (C, 2) (θ̇_0, τ)
   pool: jax.Array          # (C, Kp, 3) kept initial outcomes (reachable v_d for online training)
   pool_n: jax.Array        # (C,) valid rows of pool
@@ -417,9 +417,11 @@ def interp_controls(bank: Bank, spec: BankSpec, joint: int, mode: int, vs, v):
 
 
 def select_mode(spec: BankSpec, T_d: float) -> int:
-  """PWM above T_crit, PHM below (falls back to the one mode the bank has)."""
-  want = dec.PWM if T_d > spec.t_crit else dec.PHM
-  return want if want in spec.modes else spec.modes[0]
+  """PWM (or PWMP) above T_crit, PHM below (falls back to the one mode the bank has)."""
+  if T_d > spec.t_crit:
+    slow = [m for m in spec.modes if m in dec.SLOW]
+    return slow[0] if slow else spec.modes[0]
+  return dec.PHM if dec.PHM in spec.modes else spec.modes[0]
 
 
 def strip(bank: Bank) -> Bank:

@@ -25,7 +25,7 @@ def base() -> ml_collections.ConfigDict:
   c.seed = 0
   c.method = "rls"                 # rls | rls+grad | grad (gradient refinement: issue 4)
   c.joints = "r_shoulder_abd"      # comma-separated joint names
-  c.modes = "phm"                  # comma-separated: phm, pwm
+  c.modes = "phm"                  # comma-separated: phm, pwm | pwmp (PWM in polar form)
   c.pose = "neutral"               # pose of the locked joints
   c.dt = 0.002
   c.rise = 0.004                   # decoder edge rise time (s)
@@ -149,7 +149,7 @@ def default():
   c = base()
   c.preset = "default"
   c.joints = "r_shoulder_abd,r_elbow,r_hip"
-  c.modes = "phm,pwm"
+  c.modes = "phm,pwmp"
   c.sigma = 0.12
   c.init.n_trials = 2048
   c.rls.block = 128
@@ -166,7 +166,7 @@ def full():
   c = base()
   c.preset = "full"
   c.joints = ALL_JOINTS
-  c.modes = "phm,pwm"
+  c.modes = "phm,pwmp"
   c.method = "rls+grad"            # RLS rounds, then gradient refinement (issue 4)
   c.sigma = 0.06
   c.grad.optimizer = "gn"          # few, large-batch steps: each step is a 537-step scan on the GPU
@@ -232,9 +232,12 @@ def joint_list(c) -> list[str]:
 
 def mode_list(c) -> list[int]:
   names = [s.strip().lower() for s in str(c.modes).split(",") if s.strip()]
-  if not names or any(n not in ("phm", "pwm") for n in names) or len(set(names)) != len(names):
-    raise ConfigError(f"config.modes={c.modes!r} must be a comma list of distinct phm, pwm")
-  return [0 if n == "phm" else 1 for n in names]
+  allowed = ("phm", "pwm", "pwmp")
+  if not names or any(n not in allowed for n in names) or len(set(names)) != len(names):
+    raise ConfigError(f"config.modes={c.modes!r} must be a comma list of distinct phm, pwm, pwmp")
+  if "pwm" in names and "pwmp" in names:
+    raise ConfigError(f"config.modes={c.modes!r}: pwm and pwmp are two forms of the slow mode; pick one")
+  return [allowed.index(n) for n in names]
 
 
 def _req(cond, msg):
@@ -259,7 +262,7 @@ def validate(c) -> None:
   k = c.controls
   _req(0 < k.height_frac <= 1, f"config.controls.height_frac={k.height_frac} must be in (0, 1]")
   _req(0 < k.pw_min < k.pw_max_phm, "config.controls.pw_min must be in (0, pw_max_phm)")
-  _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or "pwm" not in c.modes,
+  _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or not ({"pwm", "pwmp"} & {m.strip().lower() for m in str(c.modes).split(",")}),
        "config.controls.pw_max_phm: PHM movements must end by t_crit + t_margin")
   _req(0 < k.pw_max_pwm <= 1.0, f"config.controls.pw_max_pwm={k.pw_max_pwm} must be in (0, 1] s")
   _req(k.phm_accel_max > 0 and k.pwm_accel_max > 0,

@@ -4,6 +4,15 @@ A movement is stored in a mode-free form, two pulses back to back:
   pulse 1: height h1 on [t0, t0 + w1];  pulse 2: height h2 on [t0 + w1, t0 + w1 + w2].
 PHM, u = (ph1, ph2, pw):  w1 = w2 = pw, h1 = ph1, h2 = ph2 (signed heights).
 PWM, u = (pw1, pw2, ph):  w1 = |pw1|, w2 = |pw2|, h1 = sign(pw1) ph, h2 = sign(pw2) ph.
+PWMP ("pwmp", PWM in polar form), u = (p, q, T): one height magnitude
+  h = max(|p|, |q|) and a position phi = atan2(q, p) around the loop of
+  opposite-sign pulse pairs: phi in [0, pi] is (+h, -h) with w1 = T phi / pi,
+  phi in (-pi, 0) is (-h, +h) with w1 = T (1 + phi / pi); w2 = T - w1. Both ends
+  of each half are single pulses, so the torque profile is continuous in
+  (p, q) and the outcome (for a linear joint) is one-to-one in them: unlike
+  PWM, whose same-sign pairs all give the single pulse of their total width,
+  the inverse map has no jumps. Widths are modulated at a common height, as in
+  PWM.
 The movement time T is the end of the second pulse, w1 + w2.
 
 Edges rise smoothly over ``rise`` seconds (a C1 cubic centred on the nominal
@@ -20,8 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-PHM, PWM = 0, 1
-MODES = ("phm", "pwm")
+PHM, PWM, PWMP = 0, 1, 2
+MODES = ("phm", "pwm", "pwmp")
+SLOW = (PWM, PWMP)          # the modes for T_d above T_crit
 
 
 @struct.dataclass
@@ -80,18 +90,34 @@ def control_bounds(mode: int, torque_max: float, inertia: float, *, pw_min: floa
     h = min(height_frac * torque_max, inertia * pwm_accel_max)
     return (np.array([-pw_max_pwm, -pw_max_pwm, pwm_min_frac * h], np.float32),
             np.array([pw_max_pwm, pw_max_pwm, h], np.float32))
-  raise ValueError(f"mode={mode} must be 0 (phm) or 1 (pwm)")
+  if mode == PWMP:  # (p, q, T): heights up to the PWM bound, total width up to 2 pw_max_pwm
+    h = min(height_frac * torque_max, inertia * pwm_accel_max)
+    return (np.array([-h, -h, 2 * pw_min], np.float32),
+            np.array([h, h, 2 * pw_max_pwm], np.float32))
+  raise ValueError(f"mode={mode} must be 0 (phm), 1 (pwm) or 2 (pwmp)")
 
 
 def controls_to_pulses(c, mode, t0=0.0) -> Pulses:
   """Scaled controls c (..., 3) of a mode (int, may be traced) to Pulses."""
   c = jnp.asarray(c)
   a, b, x = c[..., 0], c[..., 1], c[..., 2]
-  is_pwm = jnp.asarray(mode) == PWM
+  mode = jnp.asarray(mode)
+  is_pwm = mode == PWM
+  is_pwmp = mode == PWMP
   w1 = jnp.where(is_pwm, jnp.abs(a), x)
   w2 = jnp.where(is_pwm, jnp.abs(b), x)
   h1 = jnp.where(is_pwm, jnp.sign(a) * x, a)
   h2 = jnp.where(is_pwm, jnp.sign(b) * x, b)
+  # polar PWM: (p, q, T) = (a, b, x)
+  h = jnp.maximum(jnp.abs(a), jnp.abs(b))
+  upper = b >= 0
+  phi = jnp.arctan2(b, jnp.where((a == 0) & (b == 0), 1.0, a))   # 0 at the origin (h = 0 there)
+  frac = jnp.where(upper, phi / jnp.pi, 1.0 + phi / jnp.pi)
+  s1 = jnp.where(upper, 1.0, -1.0)
+  w1 = jnp.where(is_pwmp, x * frac, w1)
+  w2 = jnp.where(is_pwmp, x * (1.0 - frac), w2)
+  h1 = jnp.where(is_pwmp, s1 * h, h1)
+  h2 = jnp.where(is_pwmp, -s1 * h, h2)
   t0 = jnp.broadcast_to(jnp.asarray(t0, w1.dtype), w1.shape)
   return Pulses(t0=t0, w1=w1, h1=h1, w2=w2, h2=h2)
 

@@ -151,6 +151,8 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
     (["--config.joints=r_knee"], "config.joints"),
     (["--config.joints="], "config.joints"),
     (["--config.rls.lam=1.5"], "config.rls.lam"),
+    (["--config.modes=pwx"], "config.modes"),
+    (["--config.modes=pwm,pwmp"], "config.modes"),
     (["--config.nosuchfield=1"], "nosuchfield"),
     (["--preset", "nosuch"], "preset"),
 ])

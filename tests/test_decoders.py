@@ -68,3 +68,60 @@ def test_bad_rise_time():
     dec.validate_rise(0.0, 0.002)
   with pytest.raises(ValueError, match="rise"):
     dec.validate_rise(-1.0, 0.002)
+
+
+def _free_joint_outcome(p: "dec.Pulses"):
+  """(Δθ̇, Δθ) at the end of the pulses for a unit-inertia joint at rest (no rise)."""
+  w1, w2, h1, h2 = (np.asarray(x, np.float64) for x in (p.w1, p.w2, p.h1, p.h2))
+  return np.stack([h1 * w1 + h2 * w2, h1 * w1 ** 2 / 2 + h1 * w1 * w2 + h2 * w2 ** 2 / 2], -1)
+
+
+def test_pwmp_pulses_are_an_opposite_sign_pair_of_the_given_total_width():
+  rng = np.random.default_rng(0)
+  c = np.concatenate([rng.uniform(-3, 3, (200, 2)), rng.uniform(0.2, 0.8, (200, 1))], 1).astype(np.float32)
+  p = dec.controls_to_pulses(jnp.asarray(c), dec.PWMP)
+  h = np.maximum(np.abs(c[:, 0]), np.abs(c[:, 1]))
+  np.testing.assert_allclose(np.asarray(p.duration), c[:, 2], rtol=1e-6)
+  np.testing.assert_allclose(np.abs(np.asarray(p.h1)), h, rtol=1e-6)
+  np.testing.assert_allclose(np.asarray(p.h2), -np.asarray(p.h1), rtol=1e-6)
+  assert np.all(np.asarray(p.w1) >= 0) and np.all(np.asarray(p.w2) >= 0)
+
+
+def test_pwmp_profile_is_continuous_around_the_loop():
+  # around a circle of (p, q), including both seams (phi = 0 and phi = +-pi)
+  # where one pulse's width goes to zero, the torque profile changes smoothly
+  ang = np.linspace(-np.pi, np.pi, 2001)
+  c = np.stack([2 * np.cos(ang), 2 * np.sin(ang), np.full_like(ang, 0.5)], -1).astype(np.float32)
+  p = dec.controls_to_pulses(jnp.asarray(c), dec.PWMP)
+  t = jnp.linspace(0.0, 0.6, 6001)[:, None]
+  tau = np.asarray(dec.torque(t, p, 0.004))            # (6001, 2001)
+  # the L1 change of the profile between neighbouring angles is that of the
+  # middle edge moving by T dphi / pi and of h = max(|p|, |q|) changing along
+  # the circle, about 0.002-0.004 here; a pulse flipping sign would be ~2 h T = 2
+  l1 = np.abs(np.diff(tau, axis=1)).sum(0) * 1e-4
+  dphi = 2 * np.pi / 2000
+  assert l1.max() < 3 * (2 * 2.0) * 0.5 * dphi / np.pi
+  out = _free_joint_outcome(p)
+  assert np.abs(np.diff(out, axis=0)).max() < 0.01 * np.abs(out).max()
+  # the two ends (phi = -pi and +pi) are the same movement
+  np.testing.assert_allclose(tau[:, 0], tau[:, -1], atol=1e-3)
+
+
+def test_pwmp_outcomes_are_one_to_one_where_pwm_folds():
+  # PWM: two same-sign pulses of total width T give the same outcome for any split
+  a = dec.controls_to_pulses(jnp.array([[0.1, 0.3, 2.0], [0.3, 0.1, 2.0]]), dec.PWM)
+  oa = _free_joint_outcome(a)
+  np.testing.assert_allclose(oa[0], oa[1], rtol=1e-6)
+  # PWMP at fixed T: distinct (p, q) on a grid give distinct outcomes, and nearby
+  # outcomes come from nearby controls (no fold, no jump in the inverse)
+  g = np.linspace(-2, 2, 41)
+  P, Q = np.meshgrid(g, g)
+  c = np.stack([P.ravel(), Q.ravel(), np.full(P.size, 0.4)], -1).astype(np.float32)
+  o = _free_joint_outcome(dec.controls_to_pulses(jnp.asarray(c), dec.PWMP))
+  o = o / np.abs(o).max(0)
+  d_out = np.sqrt(((o[:, None] - o[None]) ** 2).sum(-1))
+  d_in = np.sqrt(((c[:, None, :2] - c[None, :, :2]) ** 2).sum(-1))
+  np.fill_diagonal(d_out, np.inf)
+  near = d_out < 0.02
+  assert near.any()
+  assert d_in[near].max() < 0.5                     # 0.1 is the grid spacing; a fold would pair far controls
