@@ -214,7 +214,8 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
     pm, _ = summarise(errm, okm, [str(i) for i in range(len(mid["joint"]))])
     pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(pooled["dtheta_err_median"], 1e-12)
     res["midpoint"] = pm
-  f7 = fig7_query(plant, bank, spec)
+  # the Fig. 7 movement is a PHM one (T_d = 0.15 s): a bank without PHM has no answer
+  f7 = fig7_query(plant, bank, spec) if BK.select_mode(spec, FIG7_VD[2]) == dec.PHM else None
   if f7 is not None:
     if not with_traj:
       f7.pop("traj")

@@ -31,3 +31,7 @@ def test_split_covers_every_kept_pwm_movement(tmp_path):
       assert np.isfinite(r[k]) and r[k] >= 0
   # n counts kept movements out of 400 draws for the one controller
   assert sum(r["n"] for r in res.values()) <= 400
+  # a bank without PHM gets no Fig. 7 (a PHM movement) entry, but its held-out set
+  from diverjax import evaluation as EV
+  m = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
+  assert "fig7" not in m and np.isfinite(m["heldout"]["dtheta_err_median"])
