@@ -262,7 +262,9 @@ def validate(c) -> None:
   k = c.controls
   _req(0 < k.height_frac <= 1, f"config.controls.height_frac={k.height_frac} must be in (0, 1]")
   _req(0 < k.pw_min < k.pw_max_phm, "config.controls.pw_min must be in (0, pw_max_phm)")
-  _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or not ({"pwm", "pwmp"} & {m.strip().lower() for m in str(c.modes).split(",")}),
+  from diverjax.decoders import SLOW
+  slow = any(m in SLOW for m in mode_list(c))             # pwm or pwmp in the bank
+  _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or not slow,
        "config.controls.pw_max_phm: PHM movements must end by t_crit + t_margin")
   _req(0 < k.pw_max_pwm <= 1.0, f"config.controls.pw_max_pwm={k.pw_max_pwm} must be in (0, 1] s")
   _req(k.phm_accel_max > 0 and k.pwm_accel_max > 0,
