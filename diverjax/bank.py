@@ -32,7 +32,8 @@ FAR = 10.0     # padded (unused) centres sit here: their features are exactly 0
 @struct.dataclass
 class Bank:
   """Stacked controllers (leading axis C)."""
-  rls: rls.RLSState        # w (C, N, 3), P (C, N, N) or (C, 0, 0) when stripped
+  rls: rls.RLSState        # w (C, N + T, 3), P (C, N + T, N + T) or (C, 1, 1) when stripped
+                           #   (T = rbf.n_tail(spec.tail) polynomial-tail features)
   centres: jax.Array       # (C, N, 3) normalised, padded with FAR
   vlo: jax.Array           # (C, 3) effective range of v = (Δθ, Δθ̇, T)
   vhi: jax.Array
@@ -59,6 +60,7 @@ class BankSpec:
   dt: float = 0.002
   rise: float = 0.004
   u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
+  tail: str = "none"          # polynomial tail of the RBF features (rbf.TAILS)
 
   @property
   def n(self) -> int:
@@ -92,7 +94,8 @@ def spec_from_config(c) -> BankSpec:
                   thetadot0=tuple(float(x) for x in td), tau_accel=tuple(float(x) for x in tf),
                   sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
                   pose=c.pose, dt=float(c.dt), rise=float(c.rise),
-                  u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta))
+                  u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta),
+                  tail=str(c.rbf.tail))
 
 
 def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
@@ -200,17 +203,17 @@ def in_range(v, lo, hi):
   return jnp.all((v >= lo[:, None]) & (v <= hi[:, None]), axis=-1)
 
 
-def features(bank_centres, z, sigma):
-  """Per-controller features: centres (C, N, 3), z (C, K, 3) -> (C, K, N)."""
-  return jax.vmap(rbf.features, in_axes=(0, 0, None))(z, bank_centres, sigma)
+def features(bank_centres, z, sigma, tail: str = "none"):
+  """Per-controller features: centres (C, N, 3), z (C, K, 3) -> (C, K, N + T)."""
+  return jax.vmap(lambda zz, cc: rbf.features(zz, cc, sigma, tail))(z, bank_centres)
 
 
-def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9):
+def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9, tail: str = "none"):
   """Network outputs u (C, K, 3) for desired movements v (C, K, 3), clipped to
   |u| <= u_clip: the controls the plant then receives are exactly those of the
   clipped u, so every (v_p, u) pair stays consistent (no saturated targets)."""
   z = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
-  phi = features(bank.centres, z, sigma)
+  phi = features(bank.centres, z, sigma, tail)
   return jnp.clip(jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI), -u_clip, u_clip)
 
 
@@ -245,12 +248,13 @@ def sample_weight(u, beta, kind: str):
   return jnp.sqrt(jnp.mean(4.0 * h * (1.0 - h), axis=-1))
 
 
-def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None):
+def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None,
+            tail: str = "none"):
   """Least-squares initial RLS states from the kept initial data, per controller.
 
   Moments are accumulated over chunks of trials so Phi is never held whole."""
   C, K, _ = z.shape
-  N = centres.shape[1]
+  N = centres.shape[1] + rbf.n_tail(tail)
   nch = -(-K // chunk)
   pad = nch * chunk - K
   zp = jnp.pad(z, ((0, 0), (0, pad), (0, 0)))
@@ -262,7 +266,7 @@ def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, wei
     G, B = acc
     sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk, axis=1)
     zc, uc, kc, wc = sl(zp), sl(up), sl(kp), sl(wp)
-    phi = jnp.where(kc[..., None], features(centres, zc, sigma) * wc[..., None], 0.0)
+    phi = jnp.where(kc[..., None], features(centres, zc, sigma, tail) * wc[..., None], 0.0)
     uc = jnp.where(kc[..., None], uc * wc[..., None], 0.0)
     G = G + jnp.einsum("ckn,ckm->cnm", phi, phi, precision=_HI)
     B = B + jnp.einsum("ckn,cko->cno", phi, uc, precision=_HI)
@@ -326,7 +330,7 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=Non
       vd = jnp.where(use[..., None], vp0, vd)
     else:
       use = jnp.zeros((C, K), bool)
-    u = predict_u(bank, vd, sigma, u_clip)
+    u = predict_u(bank, vd, sigma, u_clip, spec.tail)
     o = simulate(u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
     o, u, vd, use = by_ctrl((o, u, vd, use))
     hit = o.overshoot > 0.0
@@ -335,7 +339,7 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=Non
     if not virtual:
       ok = ok & ~hit
     z = rbf.normalise(vp, bank.vlo[:, None], bank.vhi[:, None])
-    phi = jnp.where(ok[..., None], features(bank.centres, z, sigma), 0.0)
+    phi = jnp.where(ok[..., None], features(bank.centres, z, sigma, spec.tail), 0.0)
     pred = jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI)
     u_sq = (u - pred) ** 2
     vp_sq = (vp - vd) ** 2
@@ -367,10 +371,10 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=Non
 
 
 # --------------------------------------------------------------------------- querying
-def controller_u(bank: Bank, c: int | jax.Array, v, sigma):
+def controller_u(bank: Bank, c: int | jax.Array, v, sigma, tail: str = "none"):
   """u for desired v (K, 3) from controller c."""
   z = rbf.normalise(v, bank.vlo[c], bank.vhi[c])
-  phi = rbf.features(z, bank.centres[c], sigma)
+  phi = rbf.features(z, bank.centres[c], sigma, tail)
   return jnp.matmul(phi, bank.rls.w[c], precision=_HI)
 
 
@@ -398,14 +402,14 @@ def interp_weights(spec: BankSpec, joint: int, mode: int, thetadot0, tau):
   return idx, w
 
 
-def blend_u(bank: Bank, idx, w, v, sigma):
+def blend_u(bank: Bank, idx, w, v, sigma, tail: str = "none"):
   """Bilinear blend of the corner controllers' outputs: idx, w (4,), v (K, 3) -> u (K, 3)."""
-  us = jax.vmap(lambda c: controller_u(bank, c, v, sigma))(idx)      # (4, K, 3)
+  us = jax.vmap(lambda c: controller_u(bank, c, v, sigma, tail))(idx)      # (4, K, 3)
   return jnp.einsum("i,iko->ko", w, us, precision=_HI)
 
 
 def blend_u_clipped(bank: Bank, idx, w, v, spec: "BankSpec"):
-  return jnp.clip(blend_u(bank, idx, w, v, spec.sigma), -spec.u_clip, spec.u_clip)
+  return jnp.clip(blend_u(bank, idx, w, v, spec.sigma, spec.tail), -spec.u_clip, spec.u_clip)
 
 
 def interp_controls(bank: Bank, spec: BankSpec, joint: int, mode: int, vs, v):

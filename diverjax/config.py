@@ -63,6 +63,7 @@ def base() -> ml_collections.ConfigDict:
   c.rbf = ml_collections.ConfigDict()
   c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
   c.rbf.prune_radius = 2.0
+  c.rbf.tail = "none"              # polynomial tail of the features: none | linear | quadratic
 
   c.rls = ml_collections.ConfigDict()
   c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
@@ -121,6 +122,7 @@ def smoke():
   c = base()
   c.preset = "smoke"
   c.sigma = 0.2
+  c.rbf.tail = "quadratic"         # the tests exercise the polynomial tail end to end
   c.init.n_trials = 512
   c.rls.block = 64
   c.train.rounds = 3
@@ -151,6 +153,7 @@ def default():
   c.joints = "r_shoulder_abd,r_elbow,r_hip"
   c.modes = "phm,pwmp"
   c.sigma = 0.12
+  c.rbf.tail = "quadratic"
   c.init.n_trials = 2048
   c.rls.block = 128
   c.train.rounds = 8
@@ -169,6 +172,7 @@ def full():
   c.modes = "phm,pwmp"
   c.method = "rls+grad"            # RLS rounds, then gradient refinement (issue 4)
   c.sigma = 0.06
+  c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cuts T error 4x on CPU)
   c.grad.optimizer = "gn"          # few, large-batch steps: each step is a 537-step scan on the GPU
   c.grad.lr = 0.5                  # x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
   c.grad.schedule = "cosine"
@@ -286,6 +290,8 @@ def validate(c) -> None:
   _req(0 <= i.range_pct < 50, f"config.init.range_pct={i.range_pct} must be in [0, 50)")
   _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
   _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
+  _req(c.rbf.tail in ("none", "linear", "quadratic"),
+       f"config.rbf.tail={c.rbf.tail!r} must be none, linear or quadratic")
   r = c.rls
   _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
   _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")

@@ -123,10 +123,42 @@ def sq_distances(z, centres) -> jax.Array:
   return jnp.maximum(d2, 0.0)
 
 
-def features(z, centres, sigma) -> jax.Array:
-  """Gaussian RBF activations exp(-|z - c|^2 / (2 sigma^2)), shape (..., N)."""
+# Polynomial tails: low-order terms of the centred input appended to the
+# Gaussian features, so the smooth global trend of the inverse map is carried
+# by a few exact terms and the bumps only model what is left.
+TAILS = {"none": 0, "linear": 4, "quadratic": 10}
+
+
+def n_tail(tail: str) -> int:
+  """Number of extra features of a polynomial tail ("none", "linear", "quadratic")."""
+  if tail not in TAILS:
+    raise ValueError(f"rbf tail={tail!r} must be one of {', '.join(TAILS)}")
+  return TAILS[tail]
+
+
+def tail_features(z, tail: str) -> jax.Array:
+  """(..., n_tail(tail)) features 1, z - 1/2 and (quadratic) the products
+  (z_i - 1/2)(z_j - 1/2), i <= j, of normalised inputs z (..., 3)."""
+  n = n_tail(tail)
+  z = _float(z)
+  if n == 0:
+    return jnp.zeros(z.shape[:-1] + (0,), z.dtype)
+  zc = z - 0.5
+  cols = [jnp.ones_like(zc[..., :1]), zc]
+  if tail == "quadratic":
+    d = z.shape[-1]
+    cols.append(jnp.stack([zc[..., i] * zc[..., j] for i in range(d) for j in range(i, d)], -1))
+  return jnp.concatenate(cols, -1)
+
+
+def features(z, centres, sigma, tail: str = "none") -> jax.Array:
+  """Gaussian RBF activations exp(-|z - c|^2 / (2 sigma^2)), shape (..., N),
+  followed by the polynomial tail's n_tail(tail) columns when there is one."""
   d2 = sq_distances(z, centres)
-  return jnp.exp(-d2 / (2.0 * jnp.asarray(sigma, d2.dtype) ** 2))
+  phi = jnp.exp(-d2 / (2.0 * jnp.asarray(sigma, d2.dtype) ** 2))
+  if n_tail(tail):
+    phi = jnp.concatenate([phi, tail_features(z, tail).astype(phi.dtype)], -1)
+  return phi
 
 
 def normalise(v, lo, hi) -> jax.Array:
@@ -145,7 +177,7 @@ def denormalise(z, lo, hi) -> jax.Array:
   return lo + z * (hi - lo)
 
 
-def apply(weights, z, centres, sigma) -> jax.Array:
-  """Network output features(z) @ weights; weights (N, n_out) -> (..., n_out)."""
-  phi = features(z, centres, sigma)
+def apply(weights, z, centres, sigma, tail: str = "none") -> jax.Array:
+  """Network output features(z) @ weights; weights (N + n_tail, n_out) -> (..., n_out)."""
+  phi = features(z, centres, sigma, tail)
   return jnp.matmul(phi, jnp.asarray(weights, phi.dtype), precision=_HIGHEST)

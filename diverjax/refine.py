@@ -129,7 +129,7 @@ def make_loss(outcome, spec: BK.BankSpec, gcfg):
     C = vd.shape[0]
 
     def one(vdc):                                   # (C, chunk, 3) -> sums per controller
-      u = BK.predict_u(bank_w, vdc, spec.sigma, spec.u_clip)
+      u = BK.predict_u(bank_w, vdc, spec.sigma, spec.u_clip, spec.tail)
       vp, fin = outcome(BK.u_to_controls(bank_w, u, spec.beta), bank.joint, bank.vs)
       e = vp - vdc
       ok = fin[..., None]
@@ -202,7 +202,7 @@ def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
   def loss(w, bank: BK.Bank, vd):
     bank_w = bank.replace(rls=bank.rls.replace(w=w))
     span = (bank.vhi - bank.vlo)[:, None]
-    u = BK.predict_u(bank_w, vd, spec.sigma, spec.u_clip)
+    u = BK.predict_u(bank_w, vd, spec.sigma, spec.u_clip, spec.tail)
     us = jax.lax.stop_gradient(u)
     v, J, fin = outcome_jac(us, bank)
     e = v - vd
@@ -225,7 +225,8 @@ def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
   return loss
 
 
-def gn_metric(bank: BK.Bank, sigma: float, ridge: float, batch: int, n_probe: int = 256):
+def gn_metric(bank: BK.Bank, sigma: float, ridge: float, batch: int, n_probe: int = 256,
+              tail: str = "none"):
   """M = (P^-1 / n + rho I)^-1 = (I + rho n P)^-1 n P per controller, n = samples
   RLS absorbed: the inverse per-sample feature covariance, ridge-damped so
   feature directions the data barely constrain (P ~ p0 there) are not
@@ -237,13 +238,13 @@ def gn_metric(bank: BK.Bank, sigma: float, ridge: float, batch: int, n_probe: in
   times its correction, so lr = 1 is then one full correction there."""
   n = jnp.maximum(bank.rls.count, 1).astype(bank.rls.P.dtype)
   N = bank.rls.P.shape[-1]
-  n_real = jnp.maximum(jnp.sum(bank.centres[..., 0] < BK.FAR / 2, -1), 1)
+  n_real = jnp.maximum(jnp.sum(bank.centres[..., 0] < BK.FAR / 2, -1), 1) + rbf.n_tail(tail)
   scale = batch / n_real
   if ridge <= 0:
     return bank.rls.P * (n * scale)[:, None, None]
   k = min(n_probe, bank.pool.shape[1])
   z = rbf.normalise(bank.pool[:, :k], bank.vlo[:, None], bank.vhi[:, None])
-  phi = BK.features(bank.centres, z, sigma)                       # (C, k, N)
+  phi = BK.features(bank.centres, z, sigma, tail)                 # (C, k, N)
   valid = (jnp.arange(k)[None] < bank.pool_n[:, None])[..., None]
   e_phi2 = jnp.sum(jnp.where(valid, phi ** 2, 0.0), (1, 2)) / jnp.maximum(jnp.sum(valid, (1, 2)), 1)
   rho = ridge * e_phi2 / n_real
@@ -285,7 +286,7 @@ def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | 
   ridge = float(gcfg.ridge)
 
   def run(bank: BK.Bank, opt_state, key, step0):
-    extra = (gn_metric(bank, spec.sigma, ridge, B),) if gn_mode else ()
+    extra = (gn_metric(bank, spec.sigma, ridge, B, tail=spec.tail),) if gn_mode else ()
 
     def body(carry, s):
       w, opt = carry

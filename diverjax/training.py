@@ -201,7 +201,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
   ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
-      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w))
+      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w, tail=spec.tail))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
 
@@ -417,10 +417,11 @@ def _meta(cfg, spec, info, r, grad_step: int = 0):
 def check_compatible(meta, spec: BK.BankSpec):
   old = BK.BankSpec.from_dict(meta["spec"])
   for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "pose", "dt", "rise",
-                "t_crit"):
+                "t_crit", "tail"):
     a, b = getattr(old, field), getattr(spec, field)
     if a != b:
-      raise CF.ConfigError(f"config.{field}={b!r} differs from the checkpoint's {a!r}; "
+      name = {"tail": "rbf.tail"}.get(field, field)
+      raise CF.ConfigError(f"config.{name}={b!r} differs from the checkpoint's {a!r}; "
                            "use a new --out directory or the checkpoint's value")
 
 

@@ -109,13 +109,13 @@ def run(a) -> dict:
   by_ctrl = lambda x: SH.constrain(x, setup.mesh, SH.ctrl_axes(setup.mesh, C))
 
   def rls_step(state, z, y, ok):
-    phi = by_ctrl(BK.features(bank.centres, z, spec.sigma))
+    phi = by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
     st = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, cfg.rls.lam))(state, phi, y, ok)
     st, _ = jax.vmap(lambda s: rls.guard(s, cfg.rls.reset_p0, cfg.rls.max_trace))(st)
     return by_ctrl(st)
 
   def feat_only(z):
-    return by_ctrl(BK.features(bank.centres, z, spec.sigma))
+    return by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
 
   rls_c, rls_compile_s = _compile(rls_step, bank.rls, z, y, ok)
   rls_feat_s = _timed(lambda: jax.block_until_ready(rls_c(bank.rls, z, y, ok)), a.repeats)

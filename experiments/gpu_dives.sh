@@ -29,7 +29,7 @@ case "$stage" in
     cp "$R/dives_full/plots/learning_curve.png" "$OUT/dives_full_learning_curve.png" 2>/dev/null
     cp "$R/dives_full_eval/metrics.json" "$OUT/dives_full_eval.json" 2>/dev/null ;;
   grad)
-    timeout "${LIMIT:-420}" python3 -m experiments.gradient_dive --checkpoint checkpoints/dives --out "$R/dives_grad" \
+    MUJOCO_GL=disable timeout "${LIMIT:-420}" python3 -m experiments.gradient_dive --checkpoint checkpoints/dives --out "$R/dives_grad" \
       --steps "${STEPS:-100}" "$@" 2>&1 | tr '\r' '\n' | grep -v 'it/s\]$' | tee "$OUT/dives_grad.log" | tail -8
     cp "$R/dives_grad/metrics.json" "$OUT/dives_grad.json" ;;
   *) echo "unknown stage $stage (full | grad)"; exit 2 ;;

@@ -131,6 +131,16 @@ def test_checkpoint_with_other_sigma_is_refused(smoke_run, capsys):
   assert len(err) == 1 and "config.sigma=0.3" in err[0] and "checkpoint" in err[0]
 
 
+def test_checkpoint_with_other_tail_is_refused(smoke_run, capsys):
+  from experiments import train_grid
+  out, _ = smoke_run
+  with pytest.raises(SystemExit) as e:
+    train_grid.main(["--preset", "smoke", "--out", out, "--config.rbf.tail=none", "--no-progress"])
+  assert e.value.code == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "config.rbf.tail='none'" in err[0] and "checkpoint" in err[0]
+
+
 def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
   from experiments import evaluate
   out, res = smoke_run
@@ -153,6 +163,7 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
     (["--config.rls.lam=1.5"], "config.rls.lam"),
     (["--config.modes=pwx"], "config.modes"),
     (["--config.modes=pwm,pwmp"], "config.modes"),
+    (["--config.rbf.tail=cubic"], "config.rbf.tail"),
     (["--config.nosuchfield=1"], "nosuchfield"),
     (["--preset", "nosuch"], "preset"),
 ])

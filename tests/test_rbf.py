@@ -162,3 +162,39 @@ def test_prune_centres_matches_brute_force():
   assert len(rbf.prune_centres(c, data, sigma, 4.0)) > len(kept)
   # data everywhere keeps every centre
   assert len(rbf.prune_centres(c, c, sigma)) == len(c)
+
+
+def test_tail_features_columns():
+  z = np.array([[0.1, 0.7, 0.4], [0.5, 0.5, 0.5]], np.float32)
+  lin = np.asarray(rbf.tail_features(z, "linear"))
+  quad = np.asarray(rbf.tail_features(z, "quadratic"))
+  assert lin.shape == (2, 4) and quad.shape == (2, 10)
+  zc = z - 0.5
+  np.testing.assert_allclose(lin, np.concatenate([np.ones((2, 1)), zc], 1), atol=1e-7)
+  prods = np.stack([zc[:, i] * zc[:, j] for i in range(3) for j in range(i, 3)], 1)
+  np.testing.assert_allclose(quad[:, 4:], prods, atol=1e-7)
+  # the tail sits after the Gaussian columns, which are unchanged
+  cen = rbf.fcc_centres(0.5)
+  full = np.asarray(rbf.features(z, cen, 0.5, "quadratic"))
+  np.testing.assert_allclose(full[:, :len(cen)], np.asarray(rbf.features(z, cen, 0.5)), atol=1e-7)
+  np.testing.assert_allclose(full[:, len(cen):], quad, atol=1e-7)
+  with pytest.raises(ValueError, match="tail"):
+    rbf.n_tail("cubic")
+
+
+def test_quadratic_tail_fits_a_quadratic_map():
+  """A quadratic map of the input is fitted almost exactly with the tail and
+  markedly worse by the Gaussians alone (same centres, same ridge)."""
+  rng = np.random.default_rng(0)
+  z = rng.uniform(size=(2000, 3)).astype(np.float32)
+  y = 3.0 + 2.0 * z[:, 0] - 4.0 * z[:, 1] * z[:, 2] + 1.5 * z[:, 0] ** 2
+  cen = rbf.fcc_centres(0.25)
+  err = {}
+  for tail in ("none", "quadratic"):
+    F = np.asarray(rbf.features(z, cen, 0.25, tail), np.float64)
+    w = np.linalg.solve(F.T @ F + 1e-2 * np.eye(F.shape[1]), F.T @ y)
+    zt = rng.uniform(size=(500, 3)).astype(np.float32)
+    yt = 3.0 + 2.0 * zt[:, 0] - 4.0 * zt[:, 1] * zt[:, 2] + 1.5 * zt[:, 0] ** 2
+    err[tail] = np.sqrt(np.mean((np.asarray(rbf.features(zt, cen, 0.25, tail)) @ w - yt) ** 2))
+  assert err["quadratic"] < 1e-2          # measured 0.004 (the ridge shares the fit with the bumps)
+  assert err["none"] > 10 * err["quadratic"]  # measured 0.085

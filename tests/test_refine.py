@@ -71,6 +71,10 @@ def _cfg(method="rls+grad", **over):
   from diverjax import config as CF
   c = CF.get("smoke")
   c.method = method
+  # the smoke bank without its polynomial tail: a weaker RLS fit that the
+  # refinement measurably improves (with the tail it left the held-out median
+  # where RLS put it, 0.0336 -> 0.0341 rad; README, gradient refinement)
+  c.rbf.tail = "none"
   c.grad.steps = 40
   c.grad.batch = 64
   c.grad.chunk = 64

@@ -7,14 +7,15 @@ import numpy as np
 from diverjax import evaluation as EV
 from experiments import evaluate as E
 
-GPU_METRICS = "docs/results/full_bank_metrics_h100_2026-12-14.json"
+GPU_METRICS = "docs/results/full_bank_pwmp_metrics_h100_2026-12-14.json"
 
 
 def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu():
   setup, bank, meta = E.load("checkpoints/bank_full", [])
   spec = setup.spec
-  assert spec.n == 500 and len(spec.joints) == 10 and spec.modes == (0, 1)
+  assert spec.n == 500 and len(spec.joints) == 10 and spec.modes == (0, 2)   # PHM and polar PWM
   assert len(spec.thetadot0) == 5 and len(spec.tau_accel) == 5 and spec.sigma == 0.06
+  assert spec.tail == "quadratic" and bank.rls.w.shape[1] == bank.centres.shape[1] + 10
   assert bank.rls.w.shape[0] == 500 and bool(np.all(np.isfinite(np.asarray(bank.rls.w))))
   with open(GPU_METRICS) as f:
     gpu = json.load(f)["fig7"]
