@@ -185,7 +185,7 @@ def full():
   c.grad.ckpt_every = 20
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
-  c.init.n_trials = 16384
+  c.init.n_trials = 32768          # data, not centres, limited the 16K bank (README)
   c.rls.block = 256
   c.train.rounds = 8
   c.train.blocks_per_round = 8
