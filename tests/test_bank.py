@@ -121,24 +121,18 @@ def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
   assert not np.allclose(np.asarray(other.vlo), ref["bank"]["vlo"])
 
 
-def test_checkpoint_with_other_sigma_is_refused(smoke_run, capsys):
+@pytest.mark.parametrize("override, named", [
+    ("--config.sigma=0.3", "config.sigma=0.3"),
+    ("--config.rbf.tail=none", "config.rbf.tail='none'"),
+])
+def test_checkpoint_with_other_sigma_or_tail_is_refused(smoke_run, capsys, override, named):
   from experiments import train_grid
   out, _ = smoke_run
   with pytest.raises(SystemExit) as e:
-    train_grid.main(["--preset", "smoke", "--out", out, "--config.sigma=0.3", "--no-progress"])
+    train_grid.main(["--preset", "smoke", "--out", out, override, "--no-progress"])
   assert e.value.code == 2
   err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "config.sigma=0.3" in err[0] and "checkpoint" in err[0]
-
-
-def test_checkpoint_with_other_tail_is_refused(smoke_run, capsys):
-  from experiments import train_grid
-  out, _ = smoke_run
-  with pytest.raises(SystemExit) as e:
-    train_grid.main(["--preset", "smoke", "--out", out, "--config.rbf.tail=none", "--no-progress"])
-  assert e.value.code == 2
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "config.rbf.tail='none'" in err[0] and "checkpoint" in err[0]
+  assert len(err) == 1 and named in err[0] and "checkpoint" in err[0]
 
 
 def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
