@@ -172,7 +172,7 @@ def full():
   c.modes = "phm,pwmp"
   c.method = "rls+grad"            # RLS rounds, then gradient refinement (issue 4)
   c.sigma = 0.06
-  c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cuts T error 4x on CPU)
+  c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
   c.grad.optimizer = "gn"          # few, large-batch steps: each step is a 537-step scan on the GPU
   c.grad.lr = 0.5                  # x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
   c.grad.schedule = "cosine"
@@ -290,8 +290,8 @@ def validate(c) -> None:
   _req(0 <= i.range_pct < 50, f"config.init.range_pct={i.range_pct} must be in [0, 50)")
   _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
   _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
-  _req(c.rbf.tail in ("none", "linear", "quadratic"),
-       f"config.rbf.tail={c.rbf.tail!r} must be none, linear or quadratic")
+  from diverjax.rbf import TAILS
+  _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")
   r = c.rls
   _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
   _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")

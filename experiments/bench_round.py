@@ -1,7 +1,7 @@
 """``python -m experiments.bench --mode round``: one training round of a bank,
 end to end, and where its time goes (see experiments/bench.py for the flags).
 
-Block-RLS FLOPs per controller and block of k rows with N centres (dense, as
+Block-RLS FLOPs per controller and block of k rows with N features (centres + tail; dense, as
 executed): Phi P 2kN^2, (Phi P) Phi^T 2k^2N, Cholesky k^3/3, L^-1 (Phi P)
 k^2N, P - C^T C 2kN^2, weight terms ~12kN: 4kN^2 + 3k^2N + k^3/3 + 12kN.
 """
@@ -60,6 +60,7 @@ def run(a) -> dict:
   jax.block_until_ready(bank)
   init_s = time.perf_counter() - t
   C, N = spec.n, int(bank.centres.shape[1])
+  NF = int(bank.rls.w.shape[1])          # features: the centres and the polynomial tail
   K, B = int(cfg.rls.block), int(cfg.train.blocks_per_round)
   log(f"init {init_s:.1f} s, N = {N} centres (padded); compiling the round ...")
   # the very jitted round train() uses (shared within a process); compile time =
@@ -122,7 +123,7 @@ def run(a) -> dict:
   feat_c, _ = _compile(feat_only, z)
   feat_s = _timed(lambda: jax.block_until_ready(feat_c(z)), a.repeats)
   rls_s = max(rls_feat_s - feat_s, 1e-9)
-  flops = rls_flops(C, K, N)
+  flops = rls_flops(C, K, NF)
   other_s = round_s - B * (rollout_s + rls_feat_s)
   # ---- steps/s against batch (trials per controller)
   batches = []
@@ -137,7 +138,7 @@ def run(a) -> dict:
       mode="round", preset=a.preset, date=_benchio.utc_now(),
       device=_benchio.device_info(),
       mesh=SH.describe(setup.mesh), jax_version=jax.__version__,
-      bank=dict(controllers=C, centres_padded=N, centres_full=info["centres_full"], block=K,
+      bank=dict(controllers=C, centres_padded=N, features=NF, centres_full=info["centres_full"], block=K,
                 blocks_per_round=B, trials_per_round=per_round, rollout_steps_per_block=steps_block,
                 nsteps=dict((str(k), int(v)) for k, v in setup.simulate.nsteps.items())),
       setup_s=setup_s, init_s_with_compile=init_s, round_compile_s=round_compile_s,

@@ -69,7 +69,9 @@ def test_round_mode_times_one_round_with_breakdown(tmp_path):
   assert b["rollouts"] > 0 and b["rls_update"] > 0 and b["host_metrics"] >= 0 and b["checkpoint_write"] > 0
   assert b["rollouts"] + b["rls_update"] + b["rls_features"] + b["other_device"] == pytest.approx(r["round_s"])
   assert r["rls"]["tflops"] > 0 and r["rls"]["precision"] == "highest"
-  assert r["rls"]["flops_per_block"] == pytest.approx(bench_round.rls_flops(1, 64, r["bank"]["centres_padded"]))
+  # FLOPs count every feature: the centres and the smoke preset's quadratic tail (10 terms)
+  assert r["bank"]["features"] == r["bank"]["centres_padded"] + 10
+  assert r["rls"]["flops_per_block"] == pytest.approx(bench_round.rls_flops(1, 64, r["bank"]["features"]))
   (row,) = r["batches"]
   assert row["batch"] == 100 and row["steps_per_s"] > 0
   assert r["round_metrics"]["kept"] > 0
