@@ -40,7 +40,7 @@ class Bank:
   ulo: jax.Array           # (C, 3) scaled control bounds
   uhi: jax.Array
   joint: jax.Array         # (C,) index into BankSpec.joints
-  mode: jax.Array          # (C,) 0 = PHM, 1 = PWM, 2 = PWMP (polar PWM)
+  mode: jax.Array          # (C,) decoders.MODES index: 0 phm, 1 pwm, 2 pwmp, 3 phml, 4 pwml
   vs: jax.Array            # (C, 2) (θ̇_0, τ)
   pool: jax.Array          # (C, Kp, 3) kept initial outcomes (reachable v_d for online training)
   pool_n: jax.Array        # (C,) valid rows of pool
@@ -127,7 +127,7 @@ def mode_groups(spec: BankSpec, mode: np.ndarray) -> list[tuple[int, np.ndarray]
 
 def horizon(spec: BankSpec, mode: int, controls) -> float:
   """Longest movement time of a mode (s)."""
-  if mode == dec.PHM:
+  if dec.is_fast(mode):
     return 2 * controls.pw_max_phm + spec.rise
   return 2 * controls.pw_max_pwm + spec.rise
 
@@ -165,11 +165,24 @@ def make_simulator(plant: P.SingleDofPlant, spec: BankSpec, controls, mesh=None)
   return simulate
 
 
-def random_controls(key, ulo, uhi, K: int, eps: float, beta: float):
-  """Uniform scaled controls inside the bounds and the u that produces them."""
+def random_controls(key, ulo, uhi, K: int, eps: float, beta: float, mode=None):
+  """Uniform scaled controls inside the bounds and the u that produces them.
+
+  Rows of a linear-plant mode (mode (C,) given) draw their pulses uniformly in
+  the base family's controls (PHM, PWMP) and carry them in linear coordinates,
+  so both kinds of bank see the same random movements."""
   C = ulo.shape[0]
   c01 = jax.random.uniform(key, (C, K, 3), minval=eps, maxval=1 - eps)
-  return dec.scale(c01, ulo[:, None], uhi[:, None]), dec.unsquash(c01, beta)
+  c = dec.scale(c01, ulo[:, None], uhi[:, None])
+  if mode is None or not any(int(m) in dec.LINEAR for m in np.unique(np.asarray(mode))):
+    return c, dec.unsquash(c01, beta)
+  mode = jnp.asarray(mode)
+  blo, bhi = dec.base_bounds(mode[:, None], ulo[:, None], uhi[:, None])
+  cb = dec.scale(c01, blo, bhi)
+  for lin, base in dec.LINEAR.items():
+    c = jnp.where((mode == lin)[:, None, None], dec.to_linear(cb, base), c)
+  c01 = (c - ulo[:, None]) / (uhi - ulo)[:, None]
+  return c, dec.unsquash(c01, beta)
 
 
 def outcome_vector(o: P.OneDofOutcome, virtual: bool):
@@ -186,7 +199,7 @@ def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
   if init_cfg.vel_prune:
     keep = keep & (jnp.abs(o.dthetadot) <= init_cfg.vel_max)
   m = jnp.asarray(mode)[:, None]
-  tw = jnp.where(m == dec.PHM, o.T <= t_crit + init_cfg.t_margin, o.T >= t_crit - init_cfg.t_margin)
+  tw = jnp.where(dec.is_fast(m), o.T <= t_crit + init_cfg.t_margin, o.T >= t_crit - init_cfg.t_margin)
   return keep & tw
 
 
@@ -421,11 +434,12 @@ def interp_controls(bank: Bank, spec: BankSpec, joint: int, mode: int, vs, v):
 
 
 def select_mode(spec: BankSpec, T_d: float) -> int:
-  """PWM (or PWMP) above T_crit, PHM below (falls back to the one mode the bank has)."""
+  """The slow mode (PWM, PWMP or PWML) above T_crit, the fast one (PHM, PHML) below (falls back to the one mode the bank has)."""
   if T_d > spec.t_crit:
     slow = [m for m in spec.modes if m in dec.SLOW]
     return slow[0] if slow else spec.modes[0]
-  return dec.PHM if dec.PHM in spec.modes else spec.modes[0]
+  fast = [m for m in spec.modes if m in dec.FAST]
+  return fast[0] if fast else spec.modes[0]
 
 
 def strip(bank: Bank) -> Bank:

@@ -25,7 +25,8 @@ def base() -> ml_collections.ConfigDict:
   c.seed = 0
   c.method = "rls"                 # rls | rls+grad | grad (gradient refinement: issue 4)
   c.joints = "r_shoulder_abd"      # comma-separated joint names
-  c.modes = "phm"                  # comma-separated: phm, pwm | pwmp (PWM in polar form)
+  c.modes = "phm"                  # comma-separated: a fast mode phm | phml and a slow mode pwm | pwmp
+                                   #   (PWM in polar form) | pwml; phml, pwml: linear-plant coordinates
   c.pose = "neutral"               # pose of the locked joints
   c.dt = 0.002
   c.rise = 0.004                   # decoder edge rise time (s)
@@ -151,7 +152,7 @@ def default():
   c = base()
   c.preset = "default"
   c.joints = "r_shoulder_abd,r_elbow,r_hip"
-  c.modes = "phm,pwmp"
+  c.modes = "phml,pwml"            # linear-plant coordinates (README: ~10x lower errors than phm,pwmp)
   c.sigma = 0.12
   c.rbf.tail = "quadratic"
   c.init.n_trials = 2048
@@ -169,7 +170,7 @@ def full():
   c = base()
   c.preset = "full"
   c.joints = ALL_JOINTS
-  c.modes = "phm,pwmp"
+  c.modes = "phml,pwml"            # linear-plant coordinates: the inverse map is near-linear (README)
   c.method = "rls+grad"            # RLS rounds, then gradient refinement (issue 4)
   c.sigma = 0.06
   c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
@@ -187,7 +188,8 @@ def full():
   c.grid.n_tau = 5
   c.init.n_trials = 32768          # data, not centres, limited the 16K bank (README)
   c.rls.block = 256
-  c.train.rounds = 8
+  c.train.rounds = 0               # least squares on the random data only: the online rounds
+                                   #   raised the held-out error of the fig7 controller (README)
   c.train.blocks_per_round = 8
   c.train.ckpt_every = 2
   c.eval.midpoints = True
@@ -236,11 +238,14 @@ def joint_list(c) -> list[str]:
 
 def mode_list(c) -> list[int]:
   names = [s.strip().lower() for s in str(c.modes).split(",") if s.strip()]
-  allowed = ("phm", "pwm", "pwmp")
+  allowed = ("phm", "pwm", "pwmp", "phml", "pwml")
   if not names or any(n not in allowed for n in names) or len(set(names)) != len(names):
-    raise ConfigError(f"config.modes={c.modes!r} must be a comma list of distinct phm, pwm, pwmp")
-  if "pwm" in names and "pwmp" in names:
-    raise ConfigError(f"config.modes={c.modes!r}: pwm and pwmp are two forms of the slow mode; pick one")
+    raise ConfigError(f"config.modes={c.modes!r} must be a comma list of distinct phm, pwm, pwmp, "
+                      "phml, pwml")
+  if sum(n in ("pwm", "pwmp", "pwml") for n in names) > 1:
+    raise ConfigError(f"config.modes={c.modes!r}: pwm, pwmp and pwml are forms of the slow mode; pick one")
+  if sum(n in ("phm", "phml") for n in names) > 1:
+    raise ConfigError(f"config.modes={c.modes!r}: phm and phml are forms of the fast mode; pick one")
   return [allowed.index(n) for n in names]
 
 

@@ -15,6 +15,21 @@ PWMP ("pwmp", PWM in polar form), u = (p, q, T): one height magnitude
   PWM.
 The movement time T is the end of the second pulse, w1 + w2.
 
+Linear-plant coordinates ("phml", "pwml"): the same pulse families, PHM and
+polar PWM, addressed by what they would do to a rigid free joint, u = (A, B, x):
+B = h1 w1 + h2 w2 is the commanded impulse (N m s) and A = h1 w1 (w1 + w2 -
+w1/2) + h2 w2 w2/2 its moment about the movement's end (N m s^2), so a joint of
+inertia I would move by dtheta = (A + B rise/2) / I + thetadot0 T and end
+dthetadot = B / I faster. x is the pulse width (phml) or the total width (pwml).
+The decoder solves the pulse heights (phml: a 2 x 2 linear system at the common
+width) or the polar-PWM height and split (pwml: the gauge of (A/W^2, B/W) with
+respect to the convex loop of opposite-sign pairs, in closed form) from (A, B).
+For a rigid joint the inverse map a network must learn is then linear in the
+desired movement, whatever the pulse family's own geometry (the fold of PWM, the
+1/T^2 of heights): the network only learns the plant's departures from a rigid
+joint. Heights are not clipped: a control past the random-control budget gives
+a taller pulse.
+
 Edges rise smoothly over ``rise`` seconds (a C1 cubic centred on the nominal
 edge). Because each ramp is antisymmetric about its edge, a pulse's integral is
 exactly height x width for any rise time, and the profile is differentiable in
@@ -29,9 +44,17 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-PHM, PWM, PWMP = 0, 1, 2
-MODES = ("phm", "pwm", "pwmp")
-SLOW = (PWM, PWMP)          # the modes for T_d above T_crit
+PHM, PWM, PWMP, PHML, PWML = 0, 1, 2, 3, 4
+MODES = ("phm", "pwm", "pwmp", "phml", "pwml")
+SLOW = (PWM, PWMP, PWML)    # the modes for T_d above T_crit
+FAST = (PHM, PHML)          # the modes for T_d below it
+LINEAR = {PHML: PHM, PWML: PWMP}   # linear-plant coordinates over a base pulse family
+LIN_BOX = 1.25              # linear-mode control boxes: this x the base family's reach
+
+
+def is_fast(mode):
+  """True for the PHM family (works on ints, numpy and traced arrays)."""
+  return (mode == PHM) | (mode == PHML)
 
 
 @struct.dataclass
@@ -94,7 +117,47 @@ def control_bounds(mode: int, torque_max: float, inertia: float, *, pw_min: floa
     h = min(height_frac * torque_max, inertia * pwm_accel_max)
     return (np.array([-h, -h, 2 * pw_min], np.float32),
             np.array([h, h, 2 * pw_max_pwm], np.float32))
-  raise ValueError(f"mode={mode} must be 0 (phm), 1 (pwm) or 2 (pwmp)")
+  if mode == PHML:  # (A, B, pw): |A| <= 2 h pw^2, |B| <= 2 h pw at the PHM height budget
+    h = min(height_frac * torque_max, inertia * phm_accel_max)
+    a, b = LIN_BOX * 2 * h * pw_max_phm ** 2, LIN_BOX * 2 * h * pw_max_phm
+    return (np.array([-a, -b, pw_min], np.float32), np.array([a, b, pw_max_phm], np.float32))
+  if mode == PWML:  # (A, B, W): |A| <= h W^2 / 2, |B| <= h W at the PWM height budget
+    h = min(height_frac * torque_max, inertia * pwm_accel_max)
+    W = 2 * pw_max_pwm
+    a, b = LIN_BOX * h * W ** 2 / 2, LIN_BOX * h * W
+    return (np.array([-a, -b, 2 * pw_min], np.float32), np.array([a, b, W], np.float32))
+  raise ValueError(f"mode={mode} must be 0 (phm), 1 (pwm), 2 (pwmp), 3 (phml) or 4 (pwml)")
+
+
+def base_bounds(mode, lo, hi):
+  """The base pulse family's control bounds behind a linear mode's (lo, hi) (..., 3)
+  (control_bounds' boxes inverted); other modes' bounds come back unchanged."""
+  mode, lo, hi = jnp.asarray(mode), jnp.asarray(lo), jnp.asarray(hi)
+  x_max = hi[..., 2]
+  h = jnp.where(mode == PHML, hi[..., 1] / (LIN_BOX * 2 * x_max), hi[..., 1] / (LIN_BOX * x_max))
+  lin = ((mode == PHML) | (mode == PWML))[..., None]
+  return (jnp.where(lin, jnp.stack([-h, -h, lo[..., 2]], -1), lo),
+          jnp.where(lin, jnp.stack([h, h, hi[..., 2]], -1), hi))
+
+
+def linear_coordinates(p: "Pulses"):
+  """(A, B) of a two-pulse movement: impulse and its moment about the pulses' end."""
+  W = p.w1 + p.w2
+  B = p.h1 * p.w1 + p.h2 * p.w2
+  A = p.h1 * p.w1 * (W - 0.5 * p.w1) + p.h2 * p.w2 * (0.5 * p.w2)
+  return A, B
+
+
+def to_linear(c, base_mode):
+  """Controls c (..., 3) of PHM or PWMP to the matching linear mode's (A, B, x)."""
+  p = controls_to_pulses(c, base_mode)
+  A, B = linear_coordinates(p)
+  return jnp.stack([A, B, jnp.asarray(c)[..., 2]], -1)
+
+
+def _safe_sqrt(x):
+  pos = x > 0
+  return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
 def controls_to_pulses(c, mode, t0=0.0) -> Pulses:
@@ -118,6 +181,29 @@ def controls_to_pulses(c, mode, t0=0.0) -> Pulses:
   w2 = jnp.where(is_pwmp, x * (1.0 - frac), w2)
   h1 = jnp.where(is_pwmp, s1 * h, h1)
   h2 = jnp.where(is_pwmp, -s1 * h, h2)
+  # phml: (A, B, pw) -> heights at the common width pw (A = 1.5 h1 pw^2 + 0.5 h2 pw^2)
+  is_phml = mode == PHML
+  pw = jnp.maximum(x, 1e-6)
+  l1 = (a - 0.5 * pw * b) / pw ** 2
+  w1 = jnp.where(is_phml, x, w1)
+  w2 = jnp.where(is_phml, x, w2)
+  h1 = jnp.where(is_phml, l1, h1)
+  h2 = jnp.where(is_phml, b / pw - l1, h2)
+  # pwml: (A, B, W) -> (X, Y) = (A / W^2, B / W); the loop at height h is
+  # X = h (1 + 2s - s^2) / 4 (s1 = +1) or h (s^2 + 2s - 1) / 4 (s1 = -1), Y = h s
+  is_pwml = mode == PWML
+  W = jnp.maximum(x, 1e-6)
+  X, Y = a / W ** 2, b / W
+  D = 4.0 * X - 2.0 * Y
+  hl = 0.5 * (jnp.abs(D) + _safe_sqrt(D * D + 4.0 * Y * Y))
+  s = jnp.clip(Y / jnp.where(hl > 0, hl, 1.0), -1.0, 1.0)
+  up = D >= 0
+  fl = jnp.where(up, 0.5 * (1.0 + s), 0.5 * (1.0 - s))
+  sl = jnp.where(up, 1.0, -1.0)
+  w1 = jnp.where(is_pwml, x * fl, w1)
+  w2 = jnp.where(is_pwml, x * (1.0 - fl), w2)
+  h1 = jnp.where(is_pwml, sl * hl, h1)
+  h2 = jnp.where(is_pwml, -sl * hl, h2)
   t0 = jnp.broadcast_to(jnp.asarray(t0, w1.dtype), w1.shape)
   return Pulses(t0=t0, w1=w1, h1=h1, w2=w2, h2=h2)
 

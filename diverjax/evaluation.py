@@ -2,6 +2,7 @@
 the paper-style set (Δθ̇_d = 0), on grid points and (optionally) midway between."""
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -39,7 +40,7 @@ def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None,
   uhi = bank.uhi if uhi is None else uhi
   vlo = bank.vlo if vlo is None else vlo
   vhi = bank.vhi if vhi is None else vhi
-  c, _ = BK.random_controls(key, ulo, uhi, int(cfg.eval.n_fresh), cfg.controls.eps, spec.beta)
+  c, _ = BK.random_controls(key, ulo, uhi, int(cfg.eval.n_fresh), cfg.controls.eps, spec.beta, mode)
   o = simulate(c, joint, mode, vs)
   v = BK.outcome_vector(o, False)
   keep = BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, vlo, vhi)
@@ -157,6 +158,30 @@ def midpoint_rows(spec, table, bank):
               ulo=np.asarray(bank.ulo)[idx[:, 0]], uhi=np.asarray(bank.uhi)[idx[:, 0]])
 
 
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _reachable(zp, zf, keep, reach_tol: float, n_sub: int = 1000):
+  """Which paper-style targets zp (C, n, 3) lie near the fresh kept outcomes zf (C, K, 3).
+
+  The fresh outcomes sample the reachable set with some spacing (the median
+  nearest-neighbour distance among the first n_sub kept ones, scaled to all of
+  them): a target counts as reachable if it is closer to them than about two
+  spacings, and never less than reach_tol. One controller at a time (lax.map)."""
+  def one(args):
+    p, f, k = args
+    n = jnp.sum(k)
+    d2 = jnp.min(jnp.where(k[None, :], jnp.sum((p[:, None] - f[None]) ** 2, -1), jnp.inf), 1)
+    sub = f[jnp.argsort(~k, stable=True)[:n_sub]]
+    ok = jnp.arange(sub.shape[0]) < n
+    dd = jnp.sum((sub[:, None] - sub[None]) ** 2, -1)
+    dd = jnp.where(ok[None, :] & ok[:, None] & ~jnp.eye(sub.shape[0], dtype=bool), dd, jnp.inf)
+    nn = jnp.where(ok, jnp.sqrt(jnp.min(dd, 1)), jnp.nan)
+    m = jnp.minimum(n, sub.shape[0])
+    spacing = jnp.nanmedian(nn) * (m / jnp.maximum(n, 1)) ** (1.0 / 3.0)
+    tol = jnp.maximum(reach_tol, 2.0 * spacing)
+    return (d2 <= tol ** 2) & (n > 1)
+  return jax.lax.map(one, (zp, zf, keep))
+
+
 def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
   """All metrics of a bank (the keys of metrics.json, minus run bookkeeping)."""
   key = jax.random.PRNGKey(int(cfg.eval.seed))
@@ -176,21 +201,9 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
   lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
   vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
                   lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
-  zf = np.asarray(rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None]))
-  zp = np.asarray(rbf.normalise(vdp, bank.vlo[:, None], bank.vhi[:, None]))
-  reach = np.zeros((C, n), bool)
-  for c in range(C):
-    ref = zf[c][np.asarray(keep[c])]
-    if len(ref) > 1:
-      d2 = ((zp[c][:, None, :] - ref[None]) ** 2).sum(-1).min(1)
-      # the fresh outcomes sample the reachable set with some spacing: a point
-      # counts as reachable if it is closer to them than about two spacings
-      sub = ref[:1000]
-      dd = ((sub[:, None, :] - sub[None]) ** 2).sum(-1)
-      np.fill_diagonal(dd, np.inf)
-      spacing = float(np.median(np.sqrt(dd.min(1)))) * (len(sub) / len(ref)) ** (1 / 3)
-      tol = max(cfg.eval.reach_tol, 2.0 * spacing)
-      reach[c] = d2 <= tol ** 2
+  zf = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
+  zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
+  reach = np.array(_reachable(zp, zf, jnp.asarray(keep), float(cfg.eval.reach_tol)))
   inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
   reach &= inr[..., 0]
   errp, okp = errors(simulate, bank, table, spec, vdp, reach)
@@ -215,7 +228,7 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
     pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(pooled["dtheta_err_median"], 1e-12)
     res["midpoint"] = pm
   # the Fig. 7 movement is a PHM one (T_d = 0.15 s): a bank without PHM has no answer
-  f7 = fig7_query(plant, bank, spec) if BK.select_mode(spec, FIG7_VD[2]) == dec.PHM else None
+  f7 = fig7_query(plant, bank, spec) if BK.select_mode(spec, FIG7_VD[2]) in dec.FAST else None
   if f7 is not None:
     if not with_traj:
       f7.pop("traj")

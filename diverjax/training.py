@@ -16,6 +16,7 @@ import numpy as np
 from flax import serialization
 
 from diverjax import bank as BK
+from diverjax import decoders as dec
 from diverjax import checkpoint as CK
 from diverjax import config as CF
 from diverjax import evaluation as EV
@@ -146,11 +147,12 @@ def check_backend(backend: str) -> None:
 
 
 def fig7_controller(spec: BK.BankSpec) -> int:
-  """Index of the PHM shoulder-abduction controller at v_s nearest (0, 0), else 0."""
-  if EV.FIG7_JOINT in spec.joints and 0 in spec.modes:
+  """Index of the fast-mode (PHM or PHML) shoulder-abduction controller at v_s nearest (0, 0), else 0."""
+  fast = [m for m in spec.modes if m in dec.FAST]
+  if EV.FIG7_JOINT in spec.joints and fast:
     a = int(np.argmin(np.abs(spec.thetadot0)))
     b = int(np.argmin(np.abs(spec.tau_accel)))
-    return spec.index(spec.joints.index(EV.FIG7_JOINT), 0, a, b)
+    return spec.index(spec.joints.index(EV.FIG7_JOINT), fast[0], a, b)
   return 0
 
 
@@ -171,7 +173,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
   cfg, spec, table = setup.cfg, setup.spec, setup.table
   ulo, uhi = jnp.asarray(table["ulo"]), jnp.asarray(table["uhi"])
   K = int(cfg.init.n_trials)
-  c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta)
+  c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta, table["mode"])
   chunk = min(chunk, K)
   nch = -(-K // chunk)
   pad = nch * chunk - K
@@ -215,7 +217,8 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
   if betas is None:
     bank = bank_for(spec.beta, u)
   else:
-    banks = [bank_for(float(b), BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, float(b))[1])
+    banks = [bank_for(float(b), BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, float(b),
+                                                       table["mode"])[1])
              for b in betas]
     bank = jax.tree.map(lambda *xs: jnp.stack(xs), *banks)
   bank = setup.place(bank)

@@ -90,7 +90,7 @@ def run(a) -> dict:
   # ---- pieces at the round's shapes
   mode_np = np.asarray(table["mode"])
   kc = jax.random.fold_in(key, 10 ** 6)
-  c, _ = BK.random_controls(kc, bank.ulo, bank.uhi, K, cfg.controls.eps, spec.beta)
+  c, _ = BK.random_controls(kc, bank.ulo, bank.uhi, K, cfg.controls.eps, spec.beta, mode_np)
   sim = lambda c: jax.block_until_ready(setup.sim(c, bank.joint, mode_np, bank.vs))   # jitted, cached per shape
 
   def time_sim(c, k):
@@ -129,7 +129,7 @@ def run(a) -> dict:
   batches = []
   for kb in a.round_batches:
     cb, _ = BK.random_controls(jax.random.fold_in(kc, kb), bank.ulo, bank.uhi, kb, cfg.controls.eps,
-                               spec.beta)
+                               spec.beta, mode_np)
     log(f"rollouts at {kb} trials per controller ({C * kb} in all) ...")
     cs, sec, st = time_sim(cb, kb)
     batches.append(dict(trials_per_controller=kb, batch=C * kb, steps=st, seconds=sec,

@@ -18,7 +18,7 @@ def split_errors(setup, bank, n: int, seed: int = 4242) -> dict:
   from diverjax import bank as BK, decoders as dec, evaluation as EV
   spec, cfg = setup.spec, setup.cfg
   mode = np.asarray(setup.table["mode"])
-  c, _ = BK.random_controls(jax.random.PRNGKey(seed), bank.ulo, bank.uhi, n, cfg.controls.eps, spec.beta)
+  c, _ = BK.random_controls(jax.random.PRNGKey(seed), bank.ulo, bank.uhi, n, cfg.controls.eps, spec.beta, mode)
   o = setup.sim(c, bank.joint, mode, bank.vs)
   v = BK.outcome_vector(o, False)
   keep = np.asarray(BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, bank.vlo, bank.vhi))

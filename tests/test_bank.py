@@ -62,6 +62,56 @@ def test_interpolation_exact_at_grid_points_and_bilinear_between():
 def test_mode_selected_by_T_crit():
   spec = _spec()
   assert BK.select_mode(spec, 0.1) == 0 and BK.select_mode(spec, 0.4) == 1
+  c = CF.base()
+  c.modes = "pwml,phml"
+  lin = BK.spec_from_config(c)
+  assert BK.select_mode(lin, 0.1) == 3 and BK.select_mode(lin, 0.4) == 4
+
+
+def test_random_controls_of_linear_modes_are_the_base_pulses():
+  # a phml/pwml bank draws the same random movements as a phm/pwmp one (same key),
+  # carried in linear coordinates
+  from diverjax import decoders as dec
+  c = CF.base()
+  c.joints = "r_shoulder_abd,r_hip"
+  outs = {}
+  for modes in ("phm,pwmp", "phml,pwml"):
+    c.modes = modes
+    spec = BK.spec_from_config(c)
+    t = BK.controller_table(spec, c.controls)
+    cc, u = BK.random_controls(jax.random.PRNGKey(3), jnp.asarray(t["ulo"]), jnp.asarray(t["uhi"]), 64,
+                               c.controls.eps, spec.beta, t["mode"])
+    np.testing.assert_allclose(np.asarray(dec.scale(dec.squash(u, spec.beta), t["ulo"][:, None],
+                                                    t["uhi"][:, None])), np.asarray(cc), rtol=1e-4, atol=1e-4)
+    outs[modes] = jax.vmap(lambda x, m: dec.controls_to_pulses(x, m))(cc, jnp.asarray(t["mode"]))
+  for f in ("w1", "w2", "h1", "h2"):
+    a, b = np.asarray(getattr(outs["phm,pwmp"], f)), np.asarray(getattr(outs["phml,pwml"], f))
+    np.testing.assert_allclose(b, a, atol=1e-3 * np.abs(a).max())
+
+
+def test_reachable_matches_a_direct_computation():
+  from diverjax import evaluation as EV
+  rng = np.random.default_rng(4)
+  C, n, K = 3, 50, 300
+  zf = rng.uniform(0, 1, (C, K, 3)).astype(np.float32)
+  zf[1, :, 2] *= 0.2                                    # a thin reachable set
+  keep = rng.uniform(size=(C, K)) < 0.7
+  keep[2, 1:] = False                                   # one kept outcome: nothing is reachable
+  zp = rng.uniform(0, 1, (C, n, 3)).astype(np.float32)
+  got = np.asarray(EV._reachable(jnp.asarray(zp), jnp.asarray(zf), jnp.asarray(keep), 0.03, 100))
+  for c in range(C):
+    ref = zf[c][keep[c]]
+    if len(ref) <= 1:
+      assert not got[c].any()
+      continue
+    d2 = ((zp[c][:, None] - ref[None]) ** 2).sum(-1).min(1)
+    sub = ref[:100]
+    dd = ((sub[:, None] - sub[None]) ** 2).sum(-1)
+    np.fill_diagonal(dd, np.inf)
+    spacing = float(np.median(np.sqrt(dd.min(1)))) * (len(sub) / len(ref)) ** (1 / 3)
+    want = d2 <= max(0.03, 2 * spacing) ** 2
+    np.testing.assert_array_equal(got[c], want)
+    assert 0 < want.sum() < n
 
 
 def _smoke_cfg(**kw):
@@ -81,6 +131,18 @@ def smoke_run(tmp_path_factory):
   out = str(tmp_path_factory.mktemp("smoke"))
   res = training.train(_smoke_cfg(), out, progress=False)
   return out, res
+
+
+def test_linear_plant_coordinates_beat_the_pulse_controls(smoke_run, tmp_path):
+  # the smoke bank again with its PHM controller in linear-plant coordinates
+  # (phml), all else equal: the same random movements, a near-linear inverse map
+  from diverjax import training
+  training.train(_smoke_cfg(modes="phml"), str(tmp_path / "lin"), progress=False)
+  base = json.load(open(os.path.join(smoke_run[0], "metrics.json")))
+  lin = json.load(open(tmp_path / "lin" / "metrics.json"))
+  assert lin["heldout"]["dtheta_err_median"] < 0.5 * base["heldout"]["dtheta_err_median"], (lin, base)
+  assert lin["heldout"]["dthetadot_err_median"] < 0.5 * base["heldout"]["dthetadot_err_median"]
+  assert lin["fig7"]["mode"] == "phml" and lin["fig7"]["dtheta_err"] < 0.01
 
 
 def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
@@ -157,6 +219,8 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
     (["--config.rls.lam=1.5"], "config.rls.lam"),
     (["--config.modes=pwx"], "config.modes"),
     (["--config.modes=pwm,pwmp"], "config.modes"),
+    (["--config.modes=pwmp,pwml"], "config.modes"),
+    (["--config.modes=phm,phml"], "config.modes"),
     (["--config.rbf.tail=cubic"], "config.rbf.tail"),
     (["--config.nosuchfield=1"], "nosuchfield"),
     (["--preset", "nosuch"], "preset"),

@@ -125,3 +125,54 @@ def test_pwmp_outcomes_are_one_to_one_where_pwm_folds():
   near = d_out < 0.02
   assert near.any()
   assert d_in[near].max() < 0.5                     # 0.1 is the grid spacing; a fold would pair far controls
+
+
+@pytest.mark.parametrize("base,lin", [(dec.PHM, dec.PHML), (dec.PWMP, dec.PWML)])
+def test_linear_modes_decode_to_the_base_pulses(base, lin):
+  # a base-family control carried in linear coordinates decodes to the same two pulses
+  lo, hi = dec.control_bounds(base, 100.0, 1.0, pw_min=0.02, pw_max_phm=0.125, pw_max_pwm=0.4)
+  rng = np.random.default_rng(1)
+  c = (lo + (hi - lo) * rng.uniform(0.02, 0.98, (500, 3))).astype(np.float32)
+  p = dec.controls_to_pulses(jnp.asarray(c), base)
+  q = dec.controls_to_pulses(dec.to_linear(jnp.asarray(c), base), lin)
+  for f in ("w1", "w2", "h1", "h2"):
+    np.testing.assert_allclose(np.asarray(getattr(q, f)), np.asarray(getattr(p, f)), atol=2e-4 * 40)
+  # the linear mode's bounds invert back to the base family's, and its box holds the base reach
+  L, H = dec.control_bounds(lin, 100.0, 1.0, pw_min=0.02, pw_max_phm=0.125, pw_max_pwm=0.4)
+  blo, bhi = dec.base_bounds(lin, L, H)
+  np.testing.assert_allclose(np.asarray(blo), lo, rtol=1e-6)
+  np.testing.assert_allclose(np.asarray(bhi), hi, rtol=1e-6)
+  c01 = (np.asarray(dec.to_linear(jnp.asarray(c), base)) - L) / (H - L)
+  assert c01[:, :2].min() > 0.05 and c01[:, :2].max() < 0.95
+
+
+@pytest.mark.parametrize("lin", [dec.PHML, dec.PWML])
+def test_linear_modes_make_a_rigid_joint_move_by_their_controls(lin):
+  # for a unit-inertia free joint, (Δθ̇, Δθ) at the pulses' end are exactly (B, A):
+  # the inverse map is the identity, whatever the pulse family's geometry
+  rng = np.random.default_rng(2)
+  x = rng.uniform(0.05, 0.12, 300) if lin == dec.PHML else rng.uniform(0.1, 0.8, 300)
+  hmax = 20.0
+  # controls inside the reach of heights <= hmax: from random base-family pulses
+  base = dec.LINEAR[lin]
+  cb = np.stack([rng.uniform(-hmax, hmax, 300), rng.uniform(-hmax, hmax, 300), x], -1).astype(np.float32)
+  c = np.asarray(dec.to_linear(jnp.asarray(cb), base))
+  out = _free_joint_outcome(dec.controls_to_pulses(jnp.asarray(c), lin))
+  np.testing.assert_allclose(out[:, 0], c[:, 1], atol=1e-3 * np.abs(c[:, 1]).max())
+  np.testing.assert_allclose(out[:, 1], c[:, 0], atol=1e-3 * np.abs(c[:, 0]).max())
+  # pwml: heights stay a +-h pair and grow with the target (homogeneous of degree 1)
+  if lin == dec.PWML:
+    p1 = dec.controls_to_pulses(jnp.asarray(c), lin)
+    p2 = dec.controls_to_pulses(jnp.asarray(c * np.array([2, 2, 1], np.float32)), lin)
+    np.testing.assert_allclose(np.asarray(p2.h1), 2 * np.asarray(p1.h1), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(p1.h2), -np.asarray(p1.h1), rtol=1e-6)
+
+
+def test_linear_mode_decoder_gradients_are_finite_and_exact():
+  import jax
+  imp = lambda c: jnp.sum(dec.impulse(dec.controls_to_pulses(c, dec.PWML)))
+  # at the origin (no movement: a cone point of the height) the gradient is finite
+  assert np.all(np.isfinite(np.asarray(jax.grad(imp)(jnp.array([0.0, 0.0, 0.5])))))
+  # elsewhere the impulse is B exactly, so its gradient is (0, 1, 0)
+  for c in ([0.1, 0.0, 0.5], [-0.02, 0.3, 0.4], [0.01, -0.2, 0.6]):
+    np.testing.assert_allclose(np.asarray(jax.grad(imp)(jnp.array(c))), [0, 1, 0], atol=1e-5)

@@ -7,13 +7,13 @@ import numpy as np
 from diverjax import evaluation as EV
 from experiments import evaluate as E
 
-GPU_METRICS = "docs/results/full_bank_pwmp_metrics_h100_2026-12-14.json"
+GPU_METRICS = "docs/results/full_bank_lin_metrics_h100_2026-12-16.json"
 
 
 def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu():
   setup, bank, meta = E.load("checkpoints/bank_full", [])
   spec = setup.spec
-  assert spec.n == 500 and len(spec.joints) == 10 and spec.modes == (0, 2)   # PHM and polar PWM
+  assert spec.n == 500 and len(spec.joints) == 10 and spec.modes == (3, 4)   # PHM and polar PWM in linear-plant coordinates
   assert len(spec.thetadot0) == 5 and len(spec.tau_accel) == 5 and spec.sigma == 0.06
   assert spec.tail == "quadratic" and bank.rls.w.shape[1] == bank.centres.shape[1] + 10
   assert bank.rls.w.shape[0] == 500 and bool(np.all(np.isfinite(np.asarray(bank.rls.w))))
@@ -24,5 +24,6 @@ def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu():
   assert abs(r["dtheta_err"] - gpu["dtheta_err"]) < 1e-4
   assert abs(r["dthetadot_err"] - gpu["dthetadot_err"]) < 1e-3
   assert abs(r["T_err"] - gpu["T_err"]) < 1e-4
-  # and beats the paper's Fig. 7 (0.098 rad, 0.132 rad/s)
-  assert r["dtheta_err"] < 0.098 / 10 and r["dthetadot_err"] < 0.132
+  # and meets the single-DOF issue's Fig. 7 targets (paper: 0.098 rad, 0.132 rad/s)
+  assert r["mode"] == "phml"
+  assert r["dtheta_err"] <= 0.005 and r["dthetadot_err"] <= 0.02 and r["T_err"] <= 0.002
