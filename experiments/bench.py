@@ -62,6 +62,7 @@ with contextlib.redirect_stdout(sys.stderr):
 PLANTS = ("single_dof", "dive")
 DEFAULT_OUT = os.path.join("runs", "bench", "bench.json")
 DEFAULT_ROUND_OUT = os.path.join("runs", "bench", "round.json")
+DEFAULT_RLS_OUT = os.path.join("runs", "bench", "rls.json")
 PNG_NAME = "steps_per_s.png"
 ROUND_PNG_NAME = bench_round.PNG_NAME
 
@@ -132,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
   ap.add_argument("--seed", default="0", help="numpy seed of the random controls")
   ap.add_argument("--out", default=None, help=f"JSON output path (default {DEFAULT_OUT}, "
                   f"round mode {DEFAULT_ROUND_OUT})")
-  ap.add_argument("--mode", default="throughput", choices=("throughput", "round"))
+  ap.add_argument("--mode", default="throughput", choices=("throughput", "round", "rls"))
   ap.add_argument("--backend", default="jax", choices=("jax", "warp"),
                   help="throughput mode: MJX implementation (warp: CUDA GPU + warp-lang)")
   ap.add_argument("--unroll", default="1",
@@ -140,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "(rows named PLANT@unrollK when more than one)")
   ap.add_argument("--preset", default="full", help="round mode: train_grid preset of the bank")
   ap.add_argument("--rounds", default="3", help="round mode: timed rounds (median), after one warm-up")
+  ap.add_argument("--rls-shape", default="50,2457,256",
+                  help="rls mode: controllers,features,block of the block-RLS update timed alone")
   ap.add_argument("--round-batches", default="32,128,512",
                   help="round mode: trials per controller for the steps/s-vs-batch plot")
   return ap
@@ -167,8 +170,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     a.round_batches = parse_batches(a.round_batches)
   except ValueError:
     parser.error(f"--round-batches: expected comma-separated positive integers, got {a.round_batches!r}")
+  try:
+    a.rls_shape = parse_batches(a.rls_shape)
+    if len(a.rls_shape) != 3:
+      raise ValueError(a.rls_shape)
+  except ValueError:
+    parser.error(f"--rls-shape: expected three positive integers controllers,features,block, got {a.rls_shape!r}")
   if a.out is None:
-    a.out = DEFAULT_ROUND_OUT if a.mode == "round" else DEFAULT_OUT
+    a.out = DEFAULT_ROUND_OUT if a.mode == "round" else DEFAULT_RLS_OUT if a.mode == "rls" else DEFAULT_OUT
   if a.backend != "jax":
     try:
       P._check_impl(a.backend)
@@ -445,6 +454,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
   if a.mode == "round":
     report = bench_round.run(a)
     bench_round.write_outputs(report, a.out)
+  elif a.mode == "rls":
+    report = bench_round.run_rls(a)
+    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
+    with open(a.out, "w") as f:
+      json.dump(report, f, indent=2)
   else:
     report = run(a)
     write_outputs(report, a.out)

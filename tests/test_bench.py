@@ -82,3 +82,23 @@ def test_round_mode_bad_override_exits_2(tmp_path, capsys):
     bench.main(["--mode", "round", "--preset", "smoke", "--config.rls.lam=2", "--out", str(tmp_path / "x.json")])
   assert e.value.code == 2
   assert "config.rls.lam" in capsys.readouterr().err
+
+
+def test_rls_mode_times_the_block_update_alone(tmp_path):
+  from experiments import bench, bench_round
+  out = tmp_path / "rls.json"
+  r = bench.main(["--mode", "rls", "--rls-shape", "3,120,16", "--repeats", "1", "--out", str(out)])
+  assert json.loads(out.read_text())["mode"] == "rls"
+  assert r["shape"] == dict(controllers=3, features=120, block=16) and r["precision"] == "highest"
+  assert r["flops_per_block"] == pytest.approx(bench_round.rls_flops(3, 16, 120))
+  for k in ("update", "update_and_guard"):
+    assert r[k]["seconds"] > 0 and r[k]["finite"]
+    assert r[k]["tflops"] == pytest.approx(r["flops_per_block"] / r[k]["seconds"] / 1e12)
+
+
+@pytest.mark.parametrize("bad", ["3,120", "3,0,16", "a,b,c"])
+def test_bad_rls_shape_exit_2(bad, capsys):
+  from experiments import bench
+  with pytest.raises(SystemExit) as e:
+    bench.main(["--mode", "rls", "--rls-shape", bad])
+  assert e.value.code == 2 and "--rls-shape" in capsys.readouterr().err
