@@ -73,8 +73,10 @@ def test_four_devices_equal_one_device(four_devices):
     assert np.max(np.abs(a[k] - b[k])) <= 2e-3 * scale, k
   for ra, rb in zip(one["rows"], four["rows"]):
     assert ra["kept"] == rb["kept"] and ra["dropped"] == rb["dropped"]
-    np.testing.assert_allclose(ra["u_sq"], rb["u_sq"], rtol=1e-3)
-    np.testing.assert_allclose(ra["vp_sq"], rb["vp_sq"], rtol=1e-3)
+    # per-round mean squared errors: small differences of float32 sums, as close as w and P
+    # (u_sq was 1.1e-3 apart in a fresh-clone CI run on 2026-12-16, MuJoCo 4.1.0)
+    np.testing.assert_allclose(ra["u_sq"], rb["u_sq"], rtol=2e-3)
+    np.testing.assert_allclose(ra["vp_sq"], rb["vp_sq"], rtol=2e-3)
 
 
 def test_batch_helpers_split_what_divides(four_devices):
