@@ -135,7 +135,7 @@ def base_bounds(mode, lo, hi):
   mode, lo, hi = jnp.asarray(mode), jnp.asarray(lo), jnp.asarray(hi)
   x_max = hi[..., 2]
   h = jnp.where(mode == PHML, hi[..., 1] / (LIN_BOX * 2 * x_max), hi[..., 1] / (LIN_BOX * x_max))
-  lin = ((mode == PHML) | (mode == PWML))[..., None]
+  lin = jnp.isin(mode, jnp.asarray(list(LINEAR)))[..., None]
   return (jnp.where(lin, jnp.stack([-h, -h, lo[..., 2]], -1), lo),
           jnp.where(lin, jnp.stack([h, h, hi[..., 2]], -1), hi))
 
@@ -183,17 +183,16 @@ def controls_to_pulses(c, mode, t0=0.0) -> Pulses:
   h2 = jnp.where(is_pwmp, -s1 * h, h2)
   # phml: (A, B, pw) -> heights at the common width pw (A = 1.5 h1 pw^2 + 0.5 h2 pw^2)
   is_phml = mode == PHML
-  pw = jnp.maximum(x, 1e-6)
-  l1 = (a - 0.5 * pw * b) / pw ** 2
+  xs = jnp.maximum(x, 1e-6)          # the width (phml) or total width (pwml), kept off 0
+  l1 = (a - 0.5 * xs * b) / xs ** 2
   w1 = jnp.where(is_phml, x, w1)
   w2 = jnp.where(is_phml, x, w2)
   h1 = jnp.where(is_phml, l1, h1)
-  h2 = jnp.where(is_phml, b / pw - l1, h2)
+  h2 = jnp.where(is_phml, b / xs - l1, h2)
   # pwml: (A, B, W) -> (X, Y) = (A / W^2, B / W); the loop at height h is
   # X = h (1 + 2s - s^2) / 4 (s1 = +1) or h (s^2 + 2s - 1) / 4 (s1 = -1), Y = h s
   is_pwml = mode == PWML
-  W = jnp.maximum(x, 1e-6)
-  X, Y = a / W ** 2, b / W
+  X, Y = a / xs ** 2, b / xs
   D = 4.0 * X - 2.0 * Y
   hl = 0.5 * (jnp.abs(D) + _safe_sqrt(D * D + 4.0 * Y * Y))
   s = jnp.clip(Y / jnp.where(hl > 0, hl, 1.0), -1.0, 1.0)
