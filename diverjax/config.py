@@ -116,6 +116,8 @@ def base() -> ml_collections.ConfigDict:
   c.grad.steps_per_call = 10       # Adam steps per jitted call (one metrics row each)
   c.grad.ckpt_every = 50           # steps between checkpoints (a multiple of steps_per_call)
   c.grad.init = "zero"             # method grad only: start from zero | ls (least-squares) weights
+  c.grad.subset = 0                # rls+grad: refine only the n controllers with the largest held-out
+                                   #   median |Δθ error| after the RLS stage (0 = all)
   return c
 
 
@@ -179,11 +181,13 @@ def full():
   c.grad.schedule = "cosine"
   c.grad.warmup = 0
   c.grad.final_frac = 0.2
-  c.grad.steps = 60
+  c.grad.steps = 20                # 20 steps halved the slow-mode shoulder errors (README, H200)
+  c.grad.subset = 64               # only the 64 worst controllers after least squares: a step
+                                   #   over all 500 would cost ~10x (5.8 s per step for 50 on an H200)
   c.grad.batch = 256
   c.grad.chunk = 256
   c.grad.steps_per_call = 10
-  c.grad.ckpt_every = 20
+  c.grad.ckpt_every = 10
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
   c.init.n_trials = 32768          # data, not centres, limited the 16K bank (README)
@@ -336,6 +340,10 @@ def validate(c) -> None:
   _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
   _req(g.mode in ("fwd", "rev"), f"config.grad.mode={g.mode!r} must be fwd or rev")
   _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")
+  _req(isinstance(g.subset, int) and g.subset >= 0,
+       f"config.grad.subset={g.subset} must be an integer >= 0 (0 = all controllers)")
+  _req(g.subset == 0 or c.method == "rls+grad",
+       f"config.grad.subset={g.subset} needs config.method=rls+grad (it ranks the RLS-stage controllers)")
   _req(c.method == "rls" or c.get("backend", "jax") == "jax",
        f"config.method={c.method!r} needs config.backend=jax (gradients through the jax MJX rollout)")
   from diverjax import rbf

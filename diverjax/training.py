@@ -329,8 +329,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
       bar.close()
       return None
   bar.close()
-  if method == "rls+grad" and evaluate:
-    _evaluate_rls_stage(setup, bank, workdir)
+  if method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
+    _evaluate_rls_stage(setup, bank, workdir)       # grad.subset picks its controllers from it
   if method != "rls":
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
                        None if stop_after is None else stop_after - done_here, callback)
@@ -375,13 +375,28 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
     # "no RLS start": the initial dataset only sets ranges, centres and the
     # target pool; the weights start from zero (u = 0: mid-range controls)
     bank = bank.replace(rls=bank.rls.replace(w=jnp.zeros_like(bank.rls.w)))
+  idx = refine_subset(setup, workdir_of(mpath))
+  full = bank
+  if idx is not None:                  # refine only these rows; the others keep their RLS weights
+    bank = jax.tree.map(lambda x: jnp.asarray(x)[idx], full)
+    table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
+  else:
+    table = setup.table
+  n_ctrl = spec.n if idx is None else len(idx)
+
+  def merged(b):
+    if idx is None:
+      return b
+    return setup.place(full.replace(rls=full.rls.replace(w=full.rls.w.at[idx].set(b.rls.w))))
+
   opt = RF.init_state(g, bank.rls.w)
   if s0 > 0:
     # restored leaves laid out like fresh ones (same shardings: no recompile)
     opt = jax.tree.map(lambda x, t: jax.device_put(jnp.asarray(x, t.dtype), t.sharding),
                        serialization.from_state_dict(opt, opt_saved), opt)
-  run = setup.jitted(("refine", g.to_json_best_effort(sort_keys=True)),
-                     lambda: RF.make_refine(setup.plant, spec, setup.table, cfg.controls, g))
+  name = ("refine", g.to_json_best_effort(sort_keys=True)) + (() if idx is None else (tuple(int(i) for i in idx),))
+  run = setup.jitted(name,
+                     lambda: RF.make_refine(setup.plant, spec, table, cfg.controls, g))
   key = jax.random.fold_in(base, 2 ** 31 - 1)
   done = 0
   bar = tqdm(total=S, initial=s0, desc=f"refine[{cfg.preset}]", unit="step", disable=not progress,
@@ -390,7 +405,7 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
     t0 = time.time()
     bank, opt, stats = run(bank, opt, key, jnp.int32(s))
     jax.block_until_ready(bank)
-    row = RF.step_metrics(s, stats, time.time() - t0, spec.n, int(g.batch))
+    row = RF.step_metrics(s, stats, time.time() - t0, n_ctrl, int(g.batch))
     row["round"] = R + s + K            # the Orbax step this row leads to
     rows.append(row)
     with open(mpath, "a") as f:
@@ -401,7 +416,7 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
     if callback is not None:
       callback(row["round"], row)
     if (s + K) % int(g.ckpt_every) == 0 or s + K == S:
-      CK.save(mngr, R + s + K, {"bank": serialization.to_state_dict(bank),
+      CK.save(mngr, R + s + K, {"bank": serialization.to_state_dict(merged(bank)),
                                 "opt": serialization.to_state_dict(opt)},
               _meta(cfg, spec, info, R, grad_step=s + K))
     done += 1
@@ -409,7 +424,29 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
       bar.close()
       return None
   bar.close()
-  return bank
+  return merged(bank)
+
+
+def workdir_of(mpath: str) -> str:
+  return os.path.dirname(os.path.abspath(mpath))
+
+
+def refine_subset(setup: Setup, workdir: str):
+  """grad.subset > 0: the indices (sorted) of the grad.subset controllers with
+  the largest held-out median |Δθ error| after the RLS stage (rls_stage.json,
+  written before refinement and kept on resume, so a resumed run picks the same
+  rows); None for all controllers."""
+  k = int(setup.cfg.grad.subset)
+  if k <= 0 or k >= setup.spec.n:
+    return None
+  path = os.path.join(workdir, RLS_STAGE)
+  with open(path) as f:
+    per = json.load(f)["per_controller"]
+  names = EV.controller_names(setup.spec, setup.table)
+  err = np.array([per[n]["dtheta_err_median"] for n in names], np.float64)
+  err = np.where(np.isfinite(err), err, np.inf)        # no held-out movements: refine it too
+  order = np.argsort(-err, kind="stable")
+  return np.sort(order[:k])
 
 
 def _meta(cfg, spec, info, r, grad_step: int = 0):
@@ -447,6 +484,10 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   if grad_rows:
     from diverjax import refine as RF
     res["grad"] = RF.summary(grad_rows)
+    idx = refine_subset(setup, workdir)
+    if idx is not None:
+      names = EV.controller_names(setup.spec, setup.table)
+      res["grad"]["subset"] = [names[i] for i in idx]
   stage = os.path.join(workdir, RLS_STAGE)
   if os.path.exists(stage) and setup.cfg.method == "rls+grad":
     with open(stage) as f:

@@ -150,6 +150,50 @@ def test_resumed_refinement_equals_uninterrupted(refined):
   assert [r["round"] for r in rows] == [1, 2, 3, 13, 23, 33, 43]
 
 
+def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
+  """grad.subset=1 on a two-controller smoke bank refines only the controller
+  with the larger RLS-stage held-out error: the other keeps its least-squares
+  weights bit for bit (and its held-out errors), the selected one's change; a
+  run killed after the first refinement call and resumed ends with the same
+  weights. (That refinement lowers the error is the smoke test above.)"""
+  from diverjax import checkpoint as CK, training
+  cfg = _cfg(**{"grid.n_thetadot0": 2, "train.rounds": 0, "train.max_to_keep": 3, "grad.subset": 1,
+                "grad.steps": 20})
+  a = str(tmp_path / "uninterrupted")
+  res = training.train(cfg, a, progress=False)
+  stage = json.load(open(os.path.join(a, training.RLS_STAGE)))["per_controller"]
+  names = list(res["per_controller"])
+  assert len(names) == 2
+  worst = max(names, key=lambda n: stage[n]["dtheta_err_median"])
+  assert res["grad"]["subset"] == [worst]
+  assert res["trials"] == 2 * cfg.init.n_trials + 20 * 64          # refinement trials: one controller
+  i = names.index(worst)
+  ls, _, _ = CK.restore(os.path.join(a, "checkpoints"), 0)
+  ref, meta, step = CK.restore(os.path.join(a, "checkpoints"))
+  assert step == 20 and meta["grad_step"] == 20
+  w0, w1 = ls["bank"]["rls"]["w"], ref["bank"]["rls"]["w"]
+  np.testing.assert_array_equal(w1[1 - i], w0[1 - i])
+  assert not np.allclose(w1[i], w0[i])
+  assert res["per_controller"][worst]["dtheta_err_median"] != stage[worst]["dtheta_err_median"]
+  other = names[1 - i]
+  assert res["per_controller"][other]["dtheta_err_median"] == pytest.approx(
+      stage[other]["dtheta_err_median"], rel=1e-6)
+  b = str(tmp_path / "resumed")
+  assert training.train(cfg, b, progress=False, stop_after=1) is None
+  assert CK.latest_step(os.path.join(b, "checkpoints")) == 10
+  done = training.train(cfg, b, progress=False, evaluate=False)["bank"]
+  np.testing.assert_array_equal(np.asarray(done.rls.w), w1)
+
+
+def test_subset_needs_rls_plus_grad():
+  from diverjax import config as CF
+  for method, subset in (("rls", 3), ("grad", 1)):
+    with pytest.raises(CF.ConfigError, match="grad.subset"):
+      CF.validate(_cfg(method, **{"grad.subset": subset}))
+  with pytest.raises(CF.ConfigError, match="grad.subset"):
+    CF.validate(_cfg(**{"grad.subset": -1}))
+
+
 def test_nonfinite_gradient_rows_skipped_and_counted():
   from diverjax import grad as G
   a = jnp.asarray([[1.0, 2.0], [3.0, 4.0]])
