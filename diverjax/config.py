@@ -182,8 +182,8 @@ def full():
   c.grad.warmup = 0
   c.grad.final_frac = 0.2
   c.grad.steps = 20                # 20 steps halved the slow-mode shoulder errors (README, H200)
-  c.grad.subset = 64               # only the 64 worst controllers after least squares: a step
-                                   #   over all 500 would cost ~10x (5.8 s per step for 50 on an H200)
+  c.grad.subset = 64               # only the 64 worst controllers after least squares: a step over
+                                   #   all 500 would cost ~6x one over 50 slow-mode ones (5.8 s, H200)
   c.grad.batch = 256
   c.grad.chunk = 256
   c.grad.steps_per_call = 10
