@@ -333,7 +333,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     _evaluate_rls_stage(setup, bank, workdir)       # grad.subset picks its controllers from it
   if method != "rls":
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
-                       None if stop_after is None else stop_after - done_here, callback)
+                       None if stop_after is None else stop_after - done_here, callback,
+                       refine_subset(setup, workdir))
     if bank is None:
       return None
   if not evaluate:
@@ -360,11 +361,12 @@ def _evaluate_rls_stage(setup, bank, workdir):
 
 
 def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, progress, stop_after,
-                callback):
+                callback, idx=None):
   """Gradient refinement after the RLS rounds (method rls+grad) or in their
   place (method grad), resumable: Orbax step R + s holds the bank and the Adam
   state after s refinement steps; step s draws its targets from
-  fold_in(key, s), so a resumed run repeats an uninterrupted one. Returns the
+  fold_in(key, s), so a resumed run repeats an uninterrupted one. ``idx``
+  (``refine_subset``): refine only those rows, the rest untouched. Returns the
   bank, or None when stopped early (stop_after calls done)."""
   from tqdm.auto import tqdm
   from diverjax import refine as RF
@@ -375,7 +377,6 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
     # "no RLS start": the initial dataset only sets ranges, centres and the
     # target pool; the weights start from zero (u = 0: mid-range controls)
     bank = bank.replace(rls=bank.rls.replace(w=jnp.zeros_like(bank.rls.w)))
-  idx = refine_subset(setup, workdir_of(mpath))
   full = bank
   if idx is not None:                  # refine only these rows; the others keep their RLS weights
     bank = jax.tree.map(lambda x: jnp.asarray(x)[idx], full)
@@ -425,10 +426,6 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
       return None
   bar.close()
   return merged(bank)
-
-
-def workdir_of(mpath: str) -> str:
-  return os.path.dirname(os.path.abspath(mpath))
 
 
 def refine_subset(setup: Setup, workdir: str):

@@ -50,7 +50,7 @@ case "$stage" in
       t0=$(date +%s)
       # shellcheck disable=SC2086
       timeout "${LIMIT:-300}" python3 -m experiments.train_grid --preset "${PRESET:-full}" --out "$R/var$i" \
-        --no-progress ${COMMON:-} $v "$@" 2>&1 | grep -v '^Failed to import' | tail -4
+        --no-progress ${COMMON:-} $v "$@" 2>&1 | grep -v '^Failed to import' | tee -a "$OUT/variants.log" | tail -4
       echo "var$i [$v] rc=${PIPESTATUS[0]} after $(( $(date +%s) - t0 )) s" | tee -a "$OUT/variants.log"
       cp "$R/var$i/metrics.json" "$OUT/var$i.json" 2>/dev/null
       i=$((i + 1))
