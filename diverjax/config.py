@@ -187,7 +187,7 @@ def full():
   c.grad.batch = 256
   c.grad.chunk = 256
   c.grad.steps_per_call = 10
-  c.grad.ckpt_every = 20           # one save of the ~12 GB state (covariances) after refinement
+  c.grad.ckpt_every = 10           # small saves: only the refined rows' covariances are kept
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
   c.init.n_trials = 32768          # data, not centres, limited the 16K bank (README)

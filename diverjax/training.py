@@ -279,11 +279,17 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   mngr = CK.manager(ckdir, cfg.train.max_to_keep)
   mpath = os.path.join(workdir, "metrics.jsonl")
   base = jax.random.PRNGKey(int(cfg.seed))
+  method = str(cfg.method)
+  R = int(cfg.train.rounds) if method != "grad" else 0   # grad: refinement instead of RLS rounds
   start = CK.latest_step(ckdir)
+  cov = None                           # covariances of the refined rows, when kept apart (_cov_plan)
   if start is not None:
     state, meta, start = CK.restore(ckdir, start)
     check_compatible(meta, spec)
     bank = setup.place(bank_from_state(setup, state["bank"]))
+    cov = state.get("cov")
+    if start < R:
+      _check_cov(ckdir, bank, cov, "all")
     info = meta["info"]
     rows = [r for r in _read_jsonl(mpath) if r["round"] <= start]
     _write_jsonl(mpath, rows)
@@ -299,9 +305,9 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     start = 0
     rows = []
     _write_jsonl(mpath, rows)
-    CK.save(mngr, 0, {"bank": serialization.to_state_dict(bank)}, _meta(cfg, spec, info, 0))
-  method = str(cfg.method)
-  R = int(cfg.train.rounds) if method != "grad" else 0   # grad: refinement instead of RLS rounds
+    if R == 0 and method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
+      _evaluate_rls_stage(setup, bank, workdir)     # before the save: grad.subset picks the rows
+    CK.save(mngr, 0, _ckpt_state(bank, _cov_plan(setup, workdir, R)), _meta(cfg, spec, info, 0))
   round_fn = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls,
                                                          cfg.train, setup.plot_index, setup.mesh))
   per_round = spec.n * int(cfg.rls.block) * int(cfg.train.blocks_per_round)
@@ -331,10 +337,13 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   bar.close()
   if method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
     _evaluate_rls_stage(setup, bank, workdir)       # grad.subset picks its controllers from it
+                                                    #   (R = 0: done before the first save)
   if method != "rls":
+    plan = _cov_plan(setup, workdir, R)
+    _check_cov(ckdir, bank, cov, plan)
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
                        None if stop_after is None else stop_after - done_here, callback,
-                       refine_subset(setup, workdir))
+                       refine_subset(setup, workdir), plan, cov)
     if bank is None:
       return None
   if not evaluate:
@@ -360,8 +369,54 @@ def _evaluate_rls_stage(setup, bank, workdir):
     json.dump(res, f, indent=2)
 
 
+def _cov_plan(setup: Setup, workdir: str, R: int):
+  """Which covariances P the checkpoints must hold for the stages still to run:
+  "all" (online RLS rounds follow, or Gauss-Newton refinement of every
+  controller), None (none: least squares then evaluation or Adam refinement),
+  or the row indices of a Gauss-Newton subset (``refine_subset``), whose P then
+  travel as a separate ``cov`` item. The full bank's P is ~12 GB: writing and
+  reading it back took minutes on the GPU machine, for arrays nothing reads."""
+  cfg = setup.cfg
+  if R > 0:
+    return "all"
+  if str(cfg.method) == "rls" or str(cfg.grad.optimizer) != "gn":
+    return None
+  idx = refine_subset(setup, workdir)
+  return "all" if idx is None else idx
+
+
+def _check_cov(ckdir, bank, cov, plan) -> None:
+  """A restored bank (and ``cov``) holds the covariances ``plan`` needs."""
+  full = bank.rls.P.shape[-1] == bank.rls.w.shape[-2]
+  ok = (full if isinstance(plan, str) else
+        plan is None or full or (cov is not None and len(cov) == len(plan)))
+  if not ok:
+    raise CF.ConfigError(
+        f"{ckdir}: the checkpoint lacks the covariances this run needs (config.train.rounds, "
+        "config.method, config.grad.optimizer or config.grad.subset changed since it was written); "
+        "use a new --out")
+
+
+def _ckpt_state(bank, plan, cov=None, **extra) -> dict:
+  """The checkpoint pytree of a bank under a covariance plan (``_cov_plan``):
+  P replaced by the (C, 1, 1) placeholder unless plan is "all"; for a subset,
+  ``cov`` (default: the bank's own P at those rows) stored beside it."""
+  if isinstance(plan, str):
+    st = {"bank": serialization.to_state_dict(bank)}
+  else:
+    if plan is not None:
+      cov = bank.rls.P[plan] if cov is None else cov
+    C = bank.vlo.shape[0]
+    lean = bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 1, 1), bank.rls.w.dtype)))
+    st = {"bank": serialization.to_state_dict(lean)}
+    if plan is not None:
+      st["cov"] = cov
+  st.update({k: serialization.to_state_dict(v) for k, v in extra.items()})
+  return st
+
+
 def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, progress, stop_after,
-                callback, idx=None):
+                callback, idx=None, plan="all", cov=None):
   """Gradient refinement after the RLS rounds (method rls+grad) or in their
   place (method grad), resumable: Orbax step R + s holds the bank and the Adam
   state after s refinement steps; step s draws its targets from
@@ -380,6 +435,8 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
   full = bank
   if idx is not None:                  # refine only these rows; the others keep their RLS weights
     bank = jax.tree.map(lambda x: jnp.asarray(x)[idx], full)
+    if cov is not None:                # their covariances, kept apart in the checkpoint
+      bank = bank.replace(rls=bank.rls.replace(P=jnp.asarray(cov, bank.rls.w.dtype)))
     table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
   else:
     table = setup.table
@@ -417,8 +474,8 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
     if callback is not None:
       callback(row["round"], row)
     if (s + K) % int(g.ckpt_every) == 0 or s + K == S:
-      CK.save(mngr, R + s + K, {"bank": serialization.to_state_dict(merged(bank)),
-                                "opt": serialization.to_state_dict(opt)},
+      CK.save(mngr, R + s + K,
+              _ckpt_state(merged(bank), plan, bank.rls.P if idx is not None else None, opt=opt),
               _meta(cfg, spec, info, R, grad_step=s + K))
     done += 1
     if stop_after is not None and done >= stop_after and s + K < S:

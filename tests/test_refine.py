@@ -151,14 +151,17 @@ def test_resumed_refinement_equals_uninterrupted(refined):
 
 
 def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
-  """grad.subset=1 on a two-controller smoke bank refines only the controller
-  with the larger RLS-stage held-out error: the other keeps its least-squares
-  weights bit for bit (and its held-out errors), the selected one's change; a
-  run killed after the first refinement call and resumed ends with the same
-  weights. (That refinement lowers the error is the smoke test above.)"""
+  """grad.subset=1 (Gauss-Newton, as in the full preset) on a two-controller
+  smoke bank refines only the controller with the larger RLS-stage held-out
+  error: the other keeps its least-squares weights bit for bit (and its
+  held-out errors), the selected one's change. The checkpoints keep the
+  covariance of the refined controller only (``cov``; the bank's P is a
+  placeholder), and a run killed after the first refinement call and resumed
+  from them ends with the same weights. (That refinement lowers the error is
+  the smoke test above.)"""
   from diverjax import checkpoint as CK, training
   cfg = _cfg(**{"grid.n_thetadot0": 2, "train.rounds": 0, "train.max_to_keep": 3, "grad.subset": 1,
-                "grad.steps": 20})
+                "grad.steps": 20, "grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0})
   a = str(tmp_path / "uninterrupted")
   res = training.train(cfg, a, progress=False)
   stage = json.load(open(os.path.join(a, training.RLS_STAGE)))["per_controller"]
@@ -172,6 +175,11 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   ref, meta, step = CK.restore(os.path.join(a, "checkpoints"))
   assert step == 20 and meta["grad_step"] == 20
   w0, w1 = ls["bank"]["rls"]["w"], ref["bank"]["rls"]["w"]
+  N = w0.shape[1]
+  for st in (ls, ref):
+    assert st["bank"]["rls"]["P"].shape == (2, 1, 1) and st["cov"].shape == (1, N, N)
+    assert np.all(np.isfinite(st["cov"])) and np.all(np.diagonal(st["cov"], 0, 1, 2) > 0)
+  np.testing.assert_array_equal(ref["cov"], ls["cov"])          # refinement moves weights only
   np.testing.assert_array_equal(w1[1 - i], w0[1 - i])
   assert not np.allclose(w1[i], w0[i])
   assert res["per_controller"][worst]["dtheta_err_median"] != stage[worst]["dtheta_err_median"]
@@ -183,6 +191,14 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   assert CK.latest_step(os.path.join(b, "checkpoints")) == 10
   done = training.train(cfg, b, progress=False, evaluate=False)["bank"]
   np.testing.assert_array_equal(np.asarray(done.rls.w), w1)
+  # a resume that would need covariances the checkpoint does not hold is refused
+  c = str(tmp_path / "other_subset")
+  shutil.copytree(a, c)
+  shutil.rmtree(os.path.join(c, "checkpoints", "20"))
+  with pytest.raises(training.CF.ConfigError, match="lacks the covariances"):
+    training.train(_cfg(**{"grid.n_thetadot0": 2, "train.rounds": 0, "grad.steps": 20,
+                           "grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0}),
+                   c, progress=False, evaluate=False)
 
 
 def test_subset_needs_rls_plus_grad():
