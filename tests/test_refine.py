@@ -278,3 +278,32 @@ def test_gauss_newton_refinement_runs_finite_and_moves(refined):
   assert not np.array_equal(np.asarray(out.rls.w), np.asarray(bank.rls.w))
   # a damped step does not blow the plant-output error up
   assert loss[-3:].mean() < 3 * loss[:3].mean()
+
+
+def test_checkpoints_keep_only_the_covariances_still_needed():
+  """_cov_plan / _ckpt_state: the full P while RLS rounds remain (or GN over
+  every controller), none after least squares with no rounds ahead (rls, or
+  Adam refinement), the subset's rows beside a placeholder for a GN subset."""
+  import types
+  from diverjax import bank as BK, rls, training
+  plan = lambda R, **o: training._cov_plan(types.SimpleNamespace(cfg=_cfg(**o)), "/nonexistent", R)
+  assert plan(3) == "all" and plan(3, method="rls") == "all"
+  assert plan(0, method="rls") is None and plan(0, **{"grad.optimizer": "adam"}) is None
+  assert plan(0, **{"grad.optimizer": "gn"}) == "all"              # subset 0: every controller
+  C, N = 3, 4
+  P = jnp.broadcast_to(jnp.eye(N), (C, N, N)) * jnp.arange(1.0, C + 1)[:, None, None]
+  z = jnp.zeros((C, 3))
+  b = BK.Bank(rls=rls.RLSState(w=jnp.ones((C, N, 3)), P=P, count=jnp.zeros(C, jnp.int32),
+                               resets=jnp.zeros(C, jnp.int32)),
+              centres=jnp.zeros((C, N, 3)), vlo=z, vhi=z, ulo=z, uhi=z, joint=jnp.zeros(C, jnp.int32),
+              mode=jnp.zeros(C, jnp.int32), vs=jnp.zeros((C, 2)), pool=jnp.zeros((C, 5, 3)),
+              pool_n=jnp.zeros(C, jnp.int32))
+  full = training._ckpt_state(b, "all")
+  assert set(full) == {"bank"} and full["bank"]["rls"]["P"].shape == (C, N, N)
+  none = training._ckpt_state(b, None)
+  assert set(none) == {"bank"} and none["bank"]["rls"]["P"].shape == (C, 1, 1)
+  assert none["bank"]["pool"].shape == (C, 5, 3)                   # the target pool stays
+  sub = training._ckpt_state(b, np.array([0, 2]))
+  assert sub["bank"]["rls"]["P"].shape == (C, 1, 1)
+  np.testing.assert_array_equal(sub["cov"], P[np.array([0, 2])])
+  np.testing.assert_array_equal(sub["bank"]["rls"]["w"], b.rls.w)
