@@ -182,8 +182,11 @@ def _reachable(zp, zf, keep, reach_tol: float, n_sub: int = 1000):
   return jax.lax.map(one, (zp, zf, keep))
 
 
-def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
-  """All metrics of a bank (the keys of metrics.json, minus run bookkeeping)."""
+def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("paper", "midpoint")):
+  """All metrics of a bank (the keys of metrics.json, minus run bookkeeping).
+
+  sets: the optional sets besides the held-out one and the Fig. 7 query
+  (midpoints also need cfg.eval.midpoints)."""
   key = jax.random.PRNGKey(int(cfg.eval.seed))
   k_fresh, k_paper, k_mid = jax.random.split(key, 3)
   names = controller_names(spec, table)
@@ -195,23 +198,24 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True):
   res["heldout"]["worst_controller_dtheta_median"] = float(np.nanmax(
       [p["dtheta_err_median"] for p in per.values()]))
   # paper-style set: Δθ̇_d = 0, Δθ_d and T_d uniform over the effective range
-  C = spec.n
-  n = int(cfg.eval.n_paper)
-  r = jax.random.uniform(k_paper, (C, n, 2))
-  lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
-  vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
-                  lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
-  zf = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
-  zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
-  reach = np.array(_reachable(zp, zf, jnp.asarray(keep), float(cfg.eval.reach_tol)))
-  inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
-  reach &= inr[..., 0]
-  errp, okp = errors(simulate, bank, table, spec, vdp, reach)
-  pp, _ = summarise(errp, okp, names)
-  pp["unreachable_share"] = float(1.0 - reach.mean())
-  res["paper_set"] = pp
+  if "paper" in sets:
+    C = spec.n
+    n = int(cfg.eval.n_paper)
+    r = jax.random.uniform(k_paper, (C, n, 2))
+    lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
+    vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
+                    lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
+    zf = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
+    zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
+    reach = np.array(_reachable(zp, zf, jnp.asarray(keep), float(cfg.eval.reach_tol)))
+    inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
+    reach &= inr[..., 0]
+    errp, okp = errors(simulate, bank, table, spec, vdp, reach)
+    pp, _ = summarise(errp, okp, names)
+    pp["unreachable_share"] = float(1.0 - reach.mean())
+    res["paper_set"] = pp
   # midpoints between grid points (bilinear blends of the neighbours)
-  mid = midpoint_rows(spec, table, bank) if cfg.eval.midpoints else None
+  mid = midpoint_rows(spec, table, bank) if cfg.eval.midpoints and "midpoint" in sets else None
   if mid is not None:
     vm, km = reachable_sets(simulate, bank, table, cfg, spec, k_mid, joint=jnp.asarray(mid["joint"]),
                             mode=mid["mode"], vs=jnp.asarray(mid["vs"]), ulo=jnp.asarray(mid["ulo"]),

@@ -305,9 +305,12 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     start = 0
     rows = []
     _write_jsonl(mpath, rows)
-    if R == 0 and method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
-      _evaluate_rls_stage(setup, bank, workdir)     # before the save: grad.subset picks the rows
-    CK.save(mngr, 0, _ckpt_state(bank, _cov_plan(setup, workdir, R)), _meta(cfg, spec, info, 0))
+    # a Gauss-Newton subset is picked after the RLS-stage evaluation: its rows'
+    # covariances are saved then, beside this checkpoint (_side_cov)
+    plan0 = None if _subset_pending(cfg, R) else _cov_plan(setup, workdir, R)
+    CK.save(mngr, 0, _ckpt_state(bank, plan0), _meta(cfg, spec, info, 0))
+    _log(f"{workdir}: initial dataset and least squares {info['init_wall_s']:.1f} s "
+         f"({info['init_trials']} trials); checkpoint 0 saved")
   round_fn = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls,
                                                          cfg.train, setup.plot_index, setup.mesh))
   per_round = spec.n * int(cfg.rls.block) * int(cfg.train.blocks_per_round)
@@ -336,16 +339,18 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
       return None
   bar.close()
   if method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
-    _evaluate_rls_stage(setup, bank, workdir)       # grad.subset picks its controllers from it
-                                                    #   (R = 0: done before the first save)
+    _evaluate_rls_stage(setup, bank, workdir)   # grad.subset picks its controllers from it
   if method != "rls":
     plan = _cov_plan(setup, workdir, R)
+    if _subset_pending(cfg, R) and grad_step == 0:
+      cov = _side_cov(setup, bank, plan, workdir, base)
     _check_cov(ckdir, bank, cov, plan)
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
                        None if stop_after is None else stop_after - done_here, callback,
                        refine_subset(setup, workdir), plan, cov)
     if bank is None:
       return None
+    _log(f"refinement done ({int(cfg.grad.steps)} steps)")
   if not evaluate:
     return dict(bank=bank)
   res = finish(setup, bank, info, rows, workdir, time.time() - t_start)
@@ -353,6 +358,49 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
 
 
 RLS_STAGE = "rls_stage.json"
+
+
+def _log(msg: str) -> None:
+  """One line per finished phase (also under --no-progress: a run cut by a time
+  limit still says how far it got)."""
+  print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+SIDE_COV = "subset_cov"
+
+
+def _subset_pending(cfg, R: int) -> bool:
+  """Gauss-Newton on a grad.subset after least squares alone: the rows whose
+  covariances later stages need are known only after the RLS-stage evaluation."""
+  return (R == 0 and str(cfg.method) == "rls+grad" and str(cfg.grad.optimizer) == "gn"
+          and int(cfg.grad.subset) > 0)
+
+
+def _side_cov(setup, bank, idx, workdir, base):
+  """The covariances of the subset rows ``idx`` for a refinement starting at step 0.
+
+  A fresh run holds them in memory and saves them (Orbax, ``workdir/subset_cov``)
+  so a resume skips the initial dataset; returns None then (the refinement
+  slices the in-memory bank). A run resumed from the stripped checkpoint 0
+  reads them back, or, when the run was cut before they were saved,
+  recomputes them: the initial dataset is a pure function of the seed."""
+  if not isinstance(idx, np.ndarray):
+    return None
+  d = os.path.join(workdir, SIDE_COV)
+  if bank.rls.P.shape[-1] == bank.rls.w.shape[-2]:
+    if CK.latest_step(d) is None:
+      t0 = time.time()
+      CK.save(CK.manager(d, 1), 0, {"cov": bank.rls.P[idx], "idx": idx}, {"rows": idx.tolist()})
+      _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
+    return None
+  if CK.latest_step(d) is not None:
+    st, meta, _ = CK.restore(d)
+    if np.array_equal(np.asarray(st["idx"]), idx):
+      return st["cov"]
+  _log("the subset's covariances were not saved before the cut: recomputing the initial dataset")
+  fresh, _ = initial_bank(setup, jax.random.fold_in(base, 0))
+  _side_cov(setup, fresh, idx, workdir, base)                    # saved this time
+  return np.asarray(fresh.rls.P[idx])
 
 
 def _evaluate_rls_stage(setup, bank, workdir):
@@ -363,10 +411,14 @@ def _evaluate_rls_stage(setup, bank, workdir):
   if os.path.exists(path):
     return
   t0 = time.time()
-  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False)
+  # the held-out set and the Fig. 7 query: what the subset and the comparison read
+  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False,
+                    sets=())
   res["eval_wall_s"] = time.time() - t0
   with open(path, "w") as f:
     json.dump(res, f, indent=2)
+  _log(f"RLS-stage evaluation {res['eval_wall_s']:.1f} s: held-out median |dtheta| "
+       f"{res['heldout']['dtheta_err_median']:.4g} rad")
 
 
 def _cov_plan(setup: Setup, workdir: str, R: int):

@@ -22,7 +22,8 @@ case "$stage" in
   full)
     # the full bank (rls+grad). Run directories live under $RUNS (default
     # /tmp/diverjax_runs), outside the repo: a carried folder replaces its copy
-    # on the machine, run outputs inside it included. P checkpoints are ~12 GB.
+    # on the machine, run outputs inside it included. Checkpoints hold only the
+    # refined rows' covariances (~1.1 GB beside checkpoint 0), not the ~12 GB of all.
     # Whatever happens, the log, the metrics so far, the RLS-stage evaluation and
     # the latest checkpoint's weights come back.
     R=${RUNS:-/tmp/diverjax_runs}; mkdir -p "$R"

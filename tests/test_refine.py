@@ -176,10 +176,20 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   assert step == 20 and meta["grad_step"] == 20
   w0, w1 = ls["bank"]["rls"]["w"], ref["bank"]["rls"]["w"]
   N = w0.shape[1]
-  for st in (ls, ref):
-    assert st["bank"]["rls"]["P"].shape == (2, 1, 1) and st["cov"].shape == (1, N, N)
-    assert np.all(np.isfinite(st["cov"])) and np.all(np.diagonal(st["cov"], 0, 1, 2) > 0)
-  np.testing.assert_array_equal(ref["cov"], ls["cov"])          # refinement moves weights only
+  # checkpoint 0 (saved before the subset is known) holds no covariances; the
+  # refined row's are saved beside it once picked, and in every refinement checkpoint
+  assert ls["bank"]["rls"]["P"].shape == (2, 1, 1) and "cov" not in ls
+  side, _, _ = CK.restore(os.path.join(a, training.SIDE_COV))
+  assert ref["bank"]["rls"]["P"].shape == (2, 1, 1) and ref["cov"].shape == (1, N, N)
+  assert np.all(np.isfinite(ref["cov"])) and np.all(np.diagonal(ref["cov"], 0, 1, 2) > 0)
+  np.testing.assert_array_equal(side["idx"], [i])
+  np.testing.assert_array_equal(ref["cov"], side["cov"])          # refinement moves weights only
+  # cut before they were saved: recomputed from the seed, the same numbers
+  setup = training.get_setup(cfg)
+  lean = setup.place(training.bank_from_state(setup, ls["bank"]))
+  got = training._side_cov(setup, lean, np.array([i]), str(tmp_path / "nowhere"),
+                           jax.random.PRNGKey(int(cfg.seed)))
+  np.testing.assert_array_equal(got, side["cov"])
   np.testing.assert_array_equal(w1[1 - i], w0[1 - i])
   assert not np.allclose(w1[i], w0[i])
   assert res["per_controller"][worst]["dtheta_err_median"] != stage[worst]["dtheta_err_median"]
