@@ -288,8 +288,9 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     check_compatible(meta, spec)
     bank = setup.place(bank_from_state(setup, state["bank"]))
     cov = state.get("cov")
-    if start < R:
-      _check_cov(ckdir, bank, cov, "all")
+    if start < R and not _has_full_cov(bank):
+      raise CF.ConfigError(f"{ckdir}: checkpoint {start} has no covariances, and "
+                           f"config.train.rounds={R} needs them for the rounds after it; use a new --out")
     info = meta["info"]
     rows = [r for r in _read_jsonl(mpath) if r["round"] <= start]
     _write_jsonl(mpath, rows)
@@ -306,7 +307,7 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     rows = []
     _write_jsonl(mpath, rows)
     # a Gauss-Newton subset is picked after the RLS-stage evaluation: its rows'
-    # covariances are saved then, beside this checkpoint (_side_cov)
+    # covariances are saved then, beside this checkpoint (_covariances)
     plan0 = None if _subset_pending(cfg, R) else _cov_plan(setup, workdir, R)
     CK.save(mngr, 0, _ckpt_state(bank, plan0), _meta(cfg, spec, info, 0))
     _log(f"{workdir}: initial dataset and least squares {info['init_wall_s']:.1f} s "
@@ -342,9 +343,7 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     _evaluate_rls_stage(setup, bank, workdir)   # grad.subset picks its controllers from it
   if method != "rls":
     plan = _cov_plan(setup, workdir, R)
-    if _subset_pending(cfg, R) and grad_step == 0:
-      cov = _side_cov(setup, bank, plan, workdir, base)
-    _check_cov(ckdir, bank, cov, plan)
+    bank, cov = _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step)
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
                        None if stop_after is None else stop_after - done_here, callback,
                        refine_subset(setup, workdir), plan, cov)
@@ -376,31 +375,48 @@ def _subset_pending(cfg, R: int) -> bool:
           and int(cfg.grad.subset) > 0)
 
 
-def _side_cov(setup, bank, idx, workdir, base):
-  """The covariances of the subset rows ``idx`` for a refinement starting at step 0.
+def _has_full_cov(bank) -> bool:
+  return bank.rls.P.shape[-1] == bank.rls.w.shape[-2]
 
-  A fresh run holds them in memory and saves them (Orbax, ``workdir/subset_cov``)
-  so a resume skips the initial dataset; returns None then (the refinement
-  slices the in-memory bank). A run resumed from the stripped checkpoint 0
-  reads them back, or, when the run was cut before they were saved,
-  recomputes them: the initial dataset is a pure function of the seed."""
-  if not isinstance(idx, np.ndarray):
-    return None
+
+def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
+  """(bank, cov) holding the covariances the refinement under ``plan`` needs.
+
+  A bank in memory after least squares or rounds has them all; a fresh run
+  with a Gauss-Newton subset saves the subset's (Orbax, ``workdir/subset_cov``)
+  so that a resume skips the initial dataset. Restored checkpoints may lack
+  them: checkpoint 0 of a subset run (saved before the rows were known) reads
+  them back from ``subset_cov``, and any checkpoint after least squares alone
+  (R = 0; say an rls run resumed as rls+grad) recomputes them, the initial
+  dataset being a pure function of the seed. A refinement checkpoint always
+  holds what its plan needed, so a mismatch there means the config changed."""
+  idx = plan if isinstance(plan, np.ndarray) else None
   d = os.path.join(workdir, SIDE_COV)
-  if bank.rls.P.shape[-1] == bank.rls.w.shape[-2]:
-    if CK.latest_step(d) is None:
+  if plan is None:
+    return bank, None
+  if _has_full_cov(bank):
+    if idx is not None and CK.latest_step(d) is None:
       t0 = time.time()
       CK.save(CK.manager(d, 1), 0, {"cov": bank.rls.P[idx], "idx": idx}, {"rows": idx.tolist()})
       _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
-    return None
-  if CK.latest_step(d) is not None:
-    st, meta, _ = CK.restore(d)
+    return bank, None
+  if idx is not None and cov is not None and len(cov) == len(idx):
+    return bank, cov
+  if grad_step == 0 and idx is not None and CK.latest_step(d) is not None:
+    st, _, _ = CK.restore(d)
     if np.array_equal(np.asarray(st["idx"]), idx):
-      return st["cov"]
-  _log("the subset's covariances were not saved before the cut: recomputing the initial dataset")
+      return bank, st["cov"]
+  if grad_step > 0 or R > 0:
+    raise CF.ConfigError(
+        f"{ckdir}: the checkpoint lacks the covariances this run needs (config.train.rounds, "
+        "config.method, config.grad.optimizer or config.grad.subset changed since it was written); "
+        "use a new --out")
+  _log("covariances not in the checkpoint: recomputing the initial dataset (a function of the seed)")
   fresh, _ = initial_bank(setup, jax.random.fold_in(base, 0))
-  _side_cov(setup, fresh, idx, workdir, base)                    # saved this time
-  return np.asarray(fresh.rls.P[idx])
+  if idx is None:
+    return bank.replace(rls=bank.rls.replace(P=fresh.rls.P)), None
+  _covariances(setup, ckdir, fresh, None, plan, workdir, base, R, grad_step)      # saves them
+  return bank, np.asarray(fresh.rls.P[idx])
 
 
 def _evaluate_rls_stage(setup, bank, workdir):
@@ -435,18 +451,6 @@ def _cov_plan(setup: Setup, workdir: str, R: int):
     return None
   idx = refine_subset(setup, workdir)
   return "all" if idx is None else idx
-
-
-def _check_cov(ckdir, bank, cov, plan) -> None:
-  """A restored bank (and ``cov``) holds the covariances ``plan`` needs."""
-  full = bank.rls.P.shape[-1] == bank.rls.w.shape[-2]
-  ok = (full if isinstance(plan, str) else
-        plan is None or full or (cov is not None and len(cov) == len(plan)))
-  if not ok:
-    raise CF.ConfigError(
-        f"{ckdir}: the checkpoint lacks the covariances this run needs (config.train.rounds, "
-        "config.method, config.grad.optimizer or config.grad.subset changed since it was written); "
-        "use a new --out")
 
 
 def _ckpt_state(bank, plan, cov=None, **extra) -> dict:

@@ -187,9 +187,17 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   # cut before they were saved: recomputed from the seed, the same numbers
   setup = training.get_setup(cfg)
   lean = setup.place(training.bank_from_state(setup, ls["bank"]))
-  got = training._side_cov(setup, lean, np.array([i]), str(tmp_path / "nowhere"),
-                           jax.random.PRNGKey(int(cfg.seed)))
+  key = jax.random.PRNGKey(int(cfg.seed))
+  nowhere = str(tmp_path / "nowhere")
+  _, got = training._covariances(setup, nowhere, lean, None, np.array([i]), nowhere, key, 0, 0)
   np.testing.assert_array_equal(got, side["cov"])
+  # (an rls run resumed as rls+grad over every controller: all rows recomputed)
+  full, none = training._covariances(setup, nowhere, lean, None, "all", nowhere, key, 0, 0)
+  assert none is None and full.rls.P.shape == (2, N, N)
+  np.testing.assert_array_equal(np.asarray(full.rls.P[i]), side["cov"][0])
+  # a refinement checkpoint without them means the config changed: refused
+  with pytest.raises(training.CF.ConfigError, match="lacks the covariances"):
+    training._covariances(setup, nowhere, lean, None, "all", nowhere, key, 0, 10)
   np.testing.assert_array_equal(w1[1 - i], w0[1 - i])
   assert not np.allclose(w1[i], w0[i])
   assert res["per_controller"][worst]["dtheta_err_median"] != stage[worst]["dtheta_err_median"]
