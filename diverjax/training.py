@@ -308,8 +308,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     _write_jsonl(mpath, rows)
     # a Gauss-Newton subset is picked after the RLS-stage evaluation: its rows'
     # covariances are saved then, beside this checkpoint (_covariances)
-    plan0 = None if _subset_pending(cfg, R) else _cov_plan(setup, workdir, R)
-    CK.save(mngr, 0, _ckpt_state(bank, plan0), _meta(cfg, spec, info, 0))
+    CK.save(mngr, 0, _ckpt_state(bank, _cov_plan(setup, workdir, R, picked=False)),
+            _meta(cfg, spec, info, 0))
     _log(f"{workdir}: initial dataset and least squares {info['init_wall_s']:.1f} s "
          f"({info['init_trials']} trials); checkpoint 0 saved")
   round_fn = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls,
@@ -368,13 +368,6 @@ def _log(msg: str) -> None:
 SIDE_COV = "subset_cov"
 
 
-def _subset_pending(cfg, R: int) -> bool:
-  """Gauss-Newton on a grad.subset after least squares alone: the rows whose
-  covariances later stages need are known only after the RLS-stage evaluation."""
-  return (R == 0 and str(cfg.method) == "rls+grad" and str(cfg.grad.optimizer) == "gn"
-          and int(cfg.grad.subset) > 0)
-
-
 def _has_full_cov(bank) -> bool:
   return bank.rls.P.shape[-1] == bank.rls.w.shape[-2]
 
@@ -395,10 +388,8 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
   if plan is None:
     return bank, None
   if _has_full_cov(bank):
-    if idx is not None and CK.latest_step(d) is None:
-      t0 = time.time()
-      CK.save(CK.manager(d, 1), 0, {"cov": bank.rls.P[idx], "idx": idx}, {"rows": idx.tolist()})
-      _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
+    if idx is not None:
+      _save_side_cov(d, bank.rls.P, idx)
     return bank, None
   if idx is not None and cov is not None and len(cov) == len(idx):
     return bank, cov
@@ -415,8 +406,17 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
   fresh, _ = initial_bank(setup, jax.random.fold_in(base, 0))
   if idx is None:
     return bank.replace(rls=bank.rls.replace(P=fresh.rls.P)), None
-  _covariances(setup, ckdir, fresh, None, plan, workdir, base, R, grad_step)      # saves them
+  _save_side_cov(d, fresh.rls.P, idx)
   return bank, np.asarray(fresh.rls.P[idx])
+
+
+def _save_side_cov(d: str, P, idx: np.ndarray) -> None:
+  """The subset rows' covariances beside checkpoint 0 (once per run)."""
+  if CK.latest_step(d) is not None:
+    return
+  t0 = time.time()
+  CK.save(CK.manager(d, 1), 0, {"cov": P[idx], "idx": idx}, {"rows": idx.tolist()})
+  _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
 
 
 def _evaluate_rls_stage(setup, bank, workdir):
@@ -437,17 +437,21 @@ def _evaluate_rls_stage(setup, bank, workdir):
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
 
 
-def _cov_plan(setup: Setup, workdir: str, R: int):
+def _cov_plan(setup: Setup, workdir: str, R: int, picked: bool = True):
   """Which covariances P the checkpoints must hold for the stages still to run:
   "all" (online RLS rounds follow, or Gauss-Newton refinement of every
   controller), None (none: least squares then evaluation or Adam refinement),
   or the row indices of a Gauss-Newton subset (``refine_subset``), whose P then
   travel as a separate ``cov`` item. The full bank's P is ~12 GB: writing and
-  reading it back took minutes on the GPU machine, for arrays nothing reads."""
+  reading it back took minutes on the GPU machine, for arrays nothing reads.
+  picked=False (checkpoint 0, before the RLS-stage evaluation has picked a
+  subset): None for a subset, whose rows' covariances are saved once known."""
   cfg = setup.cfg
   if R > 0:
     return "all"
   if str(cfg.method) == "rls" or str(cfg.grad.optimizer) != "gn":
+    return None
+  if not picked and 0 < int(cfg.grad.subset) < setup.spec.n:
     return None
   idx = refine_subset(setup, workdir)
   return "all" if idx is None else idx
