@@ -400,6 +400,20 @@ def best_ratio(results: dict) -> tuple[dict, dict]:
   return ratio, batch
 
 
+def ratio_vs_native_best(results: dict) -> dict:
+  """Per plant: MJX's best steps/s over native's best at any batch it was run at.
+
+  Native throughput is not flat in batch (its trajectories are written out every
+  step), so the same-batch ratio can flatter MJX; this one cannot."""
+  out = {}
+  for name, rows in results.items():
+    m = max(rows, key=lambda r: r["mjx_steps_per_s"])
+    n = max(rows, key=lambda r: r["native_steps_per_s"])
+    out[name] = dict(ratio=m["mjx_steps_per_s"] / n["native_steps_per_s"], mjx_batch=m["batch"],
+                     native_batch=n["native_batch"], native_steps_per_s=n["native_steps_per_s"])
+  return out
+
+
 def save_plot(results: dict, path: str) -> None:
   """MJX (solid) and native (dashed) steps/s against batch size, log-log."""
   def draw(ax):
@@ -445,7 +459,8 @@ def run(a: argparse.Namespace) -> dict:
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
-      results=results, best_ratio=ratio, best_batch=batch, notes=NOTES)
+      results=results, best_ratio=ratio, best_batch=batch,
+      ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -35,7 +35,20 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
     assert row["compile_s"] > 0
     assert row["mjx_finite_frac"] == 1.0
     assert r["best_ratio"]["single_dof"] == pytest.approx(row["ratio"])
+    assert r["ratio_vs_native_best"]["single_dof"]["ratio"] == pytest.approx(row["ratio"])
   assert os.path.samefile(on_disk["png"], out.parent / bench.PNG_NAME)
+
+
+def test_ratio_against_native_best_uses_the_fastest_native_batch():
+  """Native steps/s that fall with batch must not flatter MJX: the conservative
+  ratio divides MJX's best by native's best, whatever batches they came from."""
+  rows = [dict(batch=4096, native_batch=4096, mjx_steps_per_s=8.0, native_steps_per_s=2.0),
+          dict(batch=65536, native_batch=16384, mjx_steps_per_s=24.0, native_steps_per_s=1.0)]
+  for r in rows:
+    r["ratio"] = r["mjx_steps_per_s"] / r["native_steps_per_s"]
+  assert bench.best_ratio({"p": rows}) == ({"p": 24.0}, {"p": 65536})
+  best = bench.ratio_vs_native_best({"p": rows})["p"]
+  assert best == dict(ratio=12.0, mjx_batch=65536, native_batch=4096, native_steps_per_s=2.0)
 
 
 @pytest.mark.parametrize("bad", ["0", "-4", "8,x", "8,,16"])
