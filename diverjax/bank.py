@@ -262,7 +262,7 @@ def sample_weight(u, beta, kind: str):
 
 
 def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None,
-            tail: str = "none"):
+            tail: str = "none", refine: int = 0):
   """Least-squares initial RLS states from the kept initial data, per controller.
 
   Moments are accumulated over chunks of trials so Phi is never held whole."""
@@ -289,7 +289,7 @@ def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, wei
   B0 = jnp.zeros((C, N, 3), jnp.float32)
   (G, B), _ = jax.lax.scan(body, (G0, B0), jnp.arange(nch))
   cnt = jnp.sum(keep, axis=1)
-  return jax.vmap(lambda g, b, n: rls.least_squares_from_moments(g, b, n, p0))(G, B, cnt)
+  return jax.vmap(lambda g, b, n: rls.least_squares_from_moments(g, b, n, p0, refine))(G, B, cnt)
 
 
 # --------------------------------------------------------------------------- online RLS

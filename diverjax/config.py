@@ -68,6 +68,8 @@ def base() -> ml_collections.ConfigDict:
 
   c.rls = ml_collections.ConfigDict()
   c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
+  c.rls.ls_refine = 1              # iterative-refinement steps of the least-squares solve (0: none;
+                                   #   both solve through the Cholesky factor, not an explicit inverse: README)
   c.rls.lam = 1.0                  # forgetting factor
   c.rls.block = 256                # trials per block update (per controller)
   c.rls.reset_every = 0            # covariance reset every n rounds (0 = never)
@@ -304,6 +306,8 @@ def validate(c) -> None:
   r = c.rls
   _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
   _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")
+  _req(isinstance(r.ls_refine, int) and 0 <= r.ls_refine <= 8,
+       f"config.rls.ls_refine={r.ls_refine} must be an integer in [0, 8]")
   _req(r.block >= 1, f"config.rls.block={r.block} must be >= 1")
   _req(r.reset_every >= 0, "config.rls.reset_every must be >= 0")
   _req(r.weighting in ("none", "squash"), f"config.rls.weighting={r.weighting!r} must be none or squash")

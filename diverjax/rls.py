@@ -142,11 +142,40 @@ def update_block(state: RLSState, Phi, Y, mask=None, lam=1.0) -> RLSState:
                        count=state.count + m.astype(jnp.int32))
 
 
-def least_squares_init(Phi, Y, mask=None, p0=1.0) -> RLSState:
+def _spd_solve(A, B, refine: int = 0):
+  """(A^-1 B, A^-1) for a symmetric positive definite A (N, N) and B (N, m).
+
+  A is first scaled to unit diagonal (Jacobi: D^-1/2 A D^-1/2), which leaves the
+  solution unchanged in exact arithmetic and lowers the condition number when
+  the features' scales differ. ``refine`` steps of iterative refinement
+  (x += A^-1 (B - A x), through the same Cholesky factor) then cut the solve's
+  rounding error: in float32, with N in the thousands and condition numbers of
+  1e6, the plain Cholesky solution's error sets the controllers' accuracy
+  floor (README, "least squares in float32")."""
+  dt = A.dtype
+  eye = jnp.eye(A.shape[-1], dtype=dt)
+  d = jnp.sqrt(jnp.diagonal(A))
+  As = _sym(A / d[:, None] / d[None, :])
+  Bs = B / d[:, None]
+  L = jnp.linalg.cholesky(As)
+
+  def solve(R):
+    return solve_triangular(L.T, solve_triangular(L, R, lower=True), lower=False)
+
+  x = solve(Bs)
+  for _ in range(int(refine)):
+    x = x + solve(Bs - _mm(As, x))
+  Linv = solve_triangular(L, eye, lower=True)
+  P = _sym(_mm(Linv.T, Linv)) / d[:, None] / d[None, :]
+  return x / d[:, None], _sym(P)
+
+
+def least_squares_init(Phi, Y, mask=None, p0=1.0, refine: int = 0) -> RLSState:
   """Closed-form state after RLS from init(p0) over an initial data set.
 
   P = (I / p0 + Phi^T Phi)^-1 and w = P Phi^T Y, both through one Cholesky
-  factorisation of the N x N matrix A = I / p0 + Phi^T Phi.
+  factorisation of the N x N matrix A = I / p0 + Phi^T Phi (see _spd_solve
+  for the scaling and the ``refine`` steps).
   """
   Phi = jnp.asarray(Phi)
   if not jnp.issubdtype(Phi.dtype, jnp.floating):
@@ -157,27 +186,20 @@ def least_squares_init(Phi, Y, mask=None, p0=1.0) -> RLSState:
   Phi = jnp.where(used[:, None] > 0, Phi, 0)   # where, not *: NaN rows too
   Y = jnp.where(used[:, None] > 0, Y, 0)
   n = Phi.shape[1]
-  eye = jnp.eye(n, dtype=dt)
-  A = eye / jnp.asarray(p0, dt) + _mm(Phi.T, Phi)
-  L = jnp.linalg.cholesky(_sym(A))
-  Linv = solve_triangular(L, eye, lower=True)
-  P = _sym(_mm(Linv.T, Linv))
-  w = _mm(P, _mm(Phi.T, Y))
+  A = jnp.eye(n, dtype=dt) / jnp.asarray(p0, dt) + _mm(Phi.T, Phi)
+  w, P = _spd_solve(A, _mm(Phi.T, Y), refine)
   return RLSState(w=w, P=P, count=jnp.sum(used).astype(jnp.int32),
                   resets=jnp.zeros((), jnp.int32))
 
 
-def least_squares_from_moments(G, B, count, p0=1.0) -> RLSState:
+def least_squares_from_moments(G, B, count, p0=1.0, refine: int = 0) -> RLSState:
   """The same closed form from accumulated moments G = Phi^T Phi (N, N) and
   B = Phi^T Y (N, n_out), for data sets too large to hold as one Phi."""
   G = jnp.asarray(G)
   dt = G.dtype
   n = G.shape[-1]
-  eye = jnp.eye(n, dtype=dt)
-  L = jnp.linalg.cholesky(_sym(eye / jnp.asarray(p0, dt) + G))
-  Linv = solve_triangular(L, eye, lower=True)
-  P = _sym(_mm(Linv.T, Linv))
-  w = _mm(P, jnp.asarray(B, dt))
+  A = jnp.eye(n, dtype=dt) / jnp.asarray(p0, dt) + G
+  w, P = _spd_solve(A, jnp.asarray(B, dt), refine)
   return RLSState(w=w, P=P, count=jnp.asarray(count).astype(jnp.int32),
                   resets=jnp.zeros((), jnp.int32))
 

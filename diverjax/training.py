@@ -203,7 +203,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
   ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
-      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w, tail=spec.tail))
+      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w, tail=spec.tail, refine=int(cfg.rls.ls_refine)))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from diverjax import rbf, rls
+from jax.scipy.linalg import solve_triangular
 
 SIGMA = 0.2          # 108 FCC centres: realistic overlap and conditioning
 N_OUT = 3
@@ -258,3 +259,44 @@ def test_x64_does_not_leak():
   # the float64 tests above must leave the global default untouched
   assert jnp.asarray(1.0).dtype == jnp.float32
   assert rls.init(4, 1).P.dtype == jnp.float32
+
+
+def test_float32_least_squares_solves_its_normal_equations():
+  """Gram matrices of overlapping RBF features with a quadratic tail have
+  condition numbers near 1e6. Forming P = A^-1 and then w = P B leaves a float32
+  residual A w - B thousands of times larger than solving through the Cholesky
+  factor (on the 64K-trial fig7 moments: 3e-3 against 6e-7 relative, 1e-7 after
+  one refinement step); that residual, not the weights' forward error along
+  ill-conditioned directions, is what the fit feels."""
+  rng = np.random.default_rng(0)
+  sigma, k = 0.12, 16384
+  z = rng.uniform(size=(k, 3)).astype(np.float32)
+  phi = rbf.features(jnp.asarray(z), jnp.asarray(rbf.fcc_centres(sigma)), sigma, "quadratic")
+  y = jnp.asarray(np.stack([np.sin(3 * z[:, 0]) + z[:, 1] ** 2, np.cos(2 * z[:, 2]) * z[:, 0],
+                            z.sum(1)], -1), jnp.float32)
+  g = jnp.matmul(phi.T, phi, precision="highest")
+  b = jnp.matmul(phi.T, y, precision="highest")
+  n = g.shape[0]
+  a64 = np.eye(n) / 100.0 + np.asarray(g, np.float64)
+  assert np.linalg.cond(a64) > 1e5
+
+  def residual(w):
+    return np.linalg.norm(a64 @ np.asarray(w, np.float64) - np.asarray(b, np.float64)) / np.linalg.norm(b)
+
+  @jax.jit
+  def via_inverse(g, b):
+    A = jnp.eye(n) / 100.0 + g
+    Linv = solve_triangular(jnp.linalg.cholesky(A), jnp.eye(n), lower=True)
+    return jnp.matmul(jnp.matmul(Linv.T, Linv, precision="highest"), b, precision="highest")
+
+  solve = jax.jit(rls.least_squares_from_moments, static_argnums=(4,))
+  r_inv = residual(via_inverse(g, b))
+  r0 = residual(solve(g, b, k, 100.0, 0).w)
+  s1 = solve(g, b, k, 100.0, 1)
+  r1 = residual(s1.w)
+  assert r0 < 1e-3 * r_inv, (r0, r_inv)
+  assert r1 < 0.5 * r0, (r1, r0)
+  # the covariance is still A^-1, to float32 accuracy at this conditioning
+  P64 = np.linalg.inv(a64)
+  assert np.abs(np.asarray(s1.P) - P64).max() < 1e-2 * np.abs(P64).max()
+  assert int(s1.count) == k
