@@ -152,8 +152,7 @@ def _spd_solve(A, B, refine: int = 0):
   rounding error: in float32, with N in the thousands and condition numbers of
   1e6, the plain Cholesky solution's error sets the controllers' accuracy
   floor (README, "least squares in float32")."""
-  dt = A.dtype
-  eye = jnp.eye(A.shape[-1], dtype=dt)
+  eye = jnp.eye(A.shape[-1], dtype=A.dtype)
   d = jnp.sqrt(jnp.diagonal(A))
   As = _sym(A / d[:, None] / d[None, :])
   Bs = B / d[:, None]
@@ -166,8 +165,8 @@ def _spd_solve(A, B, refine: int = 0):
   for _ in range(int(refine)):
     x = x + solve(Bs - _mm(As, x))
   Linv = solve_triangular(L, eye, lower=True)
-  P = _sym(_mm(Linv.T, Linv)) / d[:, None] / d[None, :]
-  return x / d[:, None], _sym(P)
+  P = _sym(_mm(Linv.T, Linv) / d[:, None] / d[None, :])
+  return x / d[:, None], P
 
 
 def least_squares_init(Phi, Y, mask=None, p0=1.0, refine: int = 0) -> RLSState:
