@@ -30,6 +30,8 @@ def base() -> ml_collections.ConfigDict:
   c.pose = "neutral"               # pose of the locked joints
   c.dt = 0.002
   c.rise = 0.004                   # decoder edge rise time (s)
+  c.substeps = 4                   # points the torque law is averaged at over each step (1: mid-step)
+  c.exact_end = True               # the step crossing the movement's end T is cut to end at T
   c.t_crit = 0.25                  # PHM below, PWM above (s)
   c.sigma = 0.06                   # RBF spread on the normalised input cube
   c.beta = 0.8                     # squashing slope
@@ -217,7 +219,12 @@ def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.Conf
 
 def from_saved(d: dict) -> ml_collections.ConfigDict:
   """A bank config read back from a checkpoint, laid over today's defaults, so a
-  checkpoint written before a field existed (e.g. ``grad``) still loads."""
+  checkpoint written before a field existed (e.g. ``grad``) still loads. The plant's
+  step quadrature is the exception: a checkpoint without ``substeps`` / ``exact_end``
+  was trained on the plant as it was then (mid-step torque, interpolated end)."""
+  d = dict(d)
+  d.setdefault("substeps", 1)
+  d.setdefault("exact_end", False)
   return overlay(base(), d)
 
 
@@ -268,6 +275,11 @@ def validate(c) -> None:
   _req(c.pose in J.POSES_DEG, f"config.pose={c.pose!r} must be one of {', '.join(J.POSES_DEG)}")
   _req(0 < c.dt <= 0.005, f"config.dt={c.dt} must be in (0, 0.005] s")
   _req(0 < c.rise <= 0.05, f"config.rise={c.rise} must be in (0, 0.05] s")
+  _req(isinstance(c.substeps, int) and not isinstance(c.substeps, bool) and 1 <= c.substeps <= 16,
+       f"config.substeps={c.substeps!r} must be an integer in [1, 16]")
+  _req(isinstance(c.exact_end, bool), f"config.exact_end={c.exact_end!r} must be True or False")
+  _req(not c.exact_end or c.get("backend", "jax") == "jax",
+       "config.exact_end=True needs config.backend=jax (use --config.exact_end=False with warp)")
   _req(c.sigma > 0 and math.isfinite(c.sigma), f"config.sigma={c.sigma} must be > 0")
   _req(c.sigma <= 1.0, f"config.sigma={c.sigma} must be in (0, 1]")
   _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")

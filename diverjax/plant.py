@@ -3,7 +3,7 @@
 Everything here is a pure function of arrays: rollouts are ``lax.scan`` over
 time steps, meant to be ``vmap``-ed over trials and jitted once. The joint
 torque law (pulse / PD hold / joint-limit PD / external torque) is computed in
-JAX each step and fed to the MuJoCo motors (gear 1), sampled at mid-step and
+JAX each step and fed to the MuJoCo motors (gear 1), averaged over each step at `substeps` points (1: the mid-step sample) and
 held over the RK4 step.
 """
 from __future__ import annotations
@@ -172,6 +172,13 @@ def _check_unroll(unroll) -> int:
   return int(unroll)
 
 
+def _check_substeps(k) -> int:
+  """Points at which the torque law is averaged over each step (1: the mid-step only)."""
+  if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= 16:
+    raise ValueError(f"substeps={k!r} must be an integer in [1, 16]")
+  return int(k)
+
+
 def _stack(trees):
   return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
@@ -185,11 +192,15 @@ class SingleDofPlant:
 
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
-               unroll: int = 1):
+               unroll: int = 1, substeps: int = 1, exact_end: bool = False):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
     self.unroll = _check_unroll(unroll)
+    self.substeps = _check_substeps(substeps)
+    if exact_end and impl != "jax":
+      raise ValueError("exact_end=True needs impl='jax' (it shortens one step per trial)")
+    self.exact_end = bool(exact_end)
     if impl == "warp" and len(joints) > 1:
       raise ValueError("impl='warp' runs one joint per SingleDofPlant (per-trial model "
                        f"selection needs the stacked jax models); got {len(joints)} joints")
@@ -253,17 +264,31 @@ class SingleDofPlant:
     active = jnp.ones((1,), jnp.float32)
     tau_e = jnp.reshape(tau_ext, (1,))
 
+    def law_mean(t, h, q, qd, target):
+      # the torque law averaged over [t, t + h] at substeps points, state held
+      # at the step's start; 1 point is the mid-step sample
+      K = self.substeps
+      tau = tlim = 0.0
+      for i in range(K):
+        a, b = joint_torque(t + (i + 0.5) * h / K, q, qd, p, active, target, tau_e, law, rise)
+        tau, tlim = tau + a / K, tlim + b / K
+      return tau, tlim
+
     def step(carry, k):
       d, target, found, q_T, qd_T, over, a1, a2, fin = carry
       t = k * dt
       q, qd = d.qpos[7:8], d.qvel[6:7]
-      target = dec_follow(t + 0.5 * dt, q, target)
-      tau, tlim = joint_torque(t + 0.5 * dt, q, qd, p, active, target, tau_e, law, rise)
-      d = mjx.step(m, d.replace(ctrl=tau))
-      q1, qd1 = d.qpos[7], d.qvel[6]
       before = t < T
-      a = jnp.clip((T - t) / dt, 0.0, 1.0)
       cross = before & (t + dt >= T) & ~found
+      # exact_end: the step that crosses T is cut short to end at T, so the
+      # outcome is the state at T, not an interpolation across the step
+      h = jnp.where(cross, jnp.maximum(T - t, 0.0), dt) if self.exact_end else dt
+      target = dec_follow(t + 0.5 * h, q, target)
+      tau, tlim = law_mean(t, h, q, qd, target)
+      ms = m.replace(opt=m.opt.replace(timestep=h)) if self.exact_end else m
+      d = mjx.step(ms, d.replace(ctrl=tau))
+      q1, qd1 = d.qpos[7], d.qvel[6]
+      a = 1.0 if self.exact_end else jnp.clip((T - t) / dt, 0.0, 1.0)
       q_T = jnp.where(cross, q[0] + a * (q1 - q[0]), q_T)
       qd_T = jnp.where(cross, qd[0] + a * (qd1 - qd[0]), qd_T)
       found = found | cross
@@ -273,7 +298,7 @@ class SingleDofPlant:
       a1 = a1 + tlim[0] * w
       a2 = a2 + tlim[0] * w * (t + 0.5 * w)
       fin = fin & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-      out = (t + dt, q1, qd1, tau[0]) if record else None
+      out = (t + h, q1, qd1, tau[0]) if record else None
       return (d, target, found, q_T, qd_T, over, a1, a2, fin), out
 
     def dec_follow(t, q, target):

@@ -191,3 +191,38 @@ def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
   for bad in (0, -1, 1.5, True):
     with pytest.raises(ValueError, match="unroll"):
       P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
+
+
+def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
+  """The pulse edges fall anywhere inside a 2 ms step. Sampling the torque law at
+  mid-step and interpolating the state at T make the outcome a saw-tooth function
+  of the widths (period dt) that no smooth network can fit; averaging the law over
+  4 points per step and cutting the last step to end at T remove most of it
+  (reference: a 4x finer time step)."""
+  from diverjax import decoders as dec
+  from diverjax import plant as P
+  pl, ro = one_dof                                  # the old quadrature (substeps=1)
+  B = ONE_DOF_BATCH
+  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
+  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
+                              pw_max_pwm=0.4, height_frac=0.5)
+  c = lo + (hi - lo) * rng.random((B, 3))
+  args = (np.zeros(B, int), c, np.zeros(B, int), np.zeros(B), np.zeros(B))
+  new = P.SingleDofPlant(["r_shoulder_abd"], substeps=4, exact_end=True)
+  ref = P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, substeps=4, exact_end=True)
+  o_old = ro(*args)[0]
+  o_new = P.make_single_dof_rollout(new, ONE_DOF_TMAX)(*args)
+  o_ref = P.make_single_dof_rollout(ref, ONE_DOF_TMAX)(*args)
+  ok = (np.asarray(o_ref.finite) & np.asarray(o_old.finite) & np.asarray(o_new.finite)
+        & (np.asarray(o_ref.overshoot) == 0))        # no joint-limit hits (the stiff PD is its own story)
+  assert ok.sum() > B // 2
+  err = lambda o, f: np.median(np.abs(np.asarray(getattr(o, f)) - np.asarray(getattr(o_ref, f)))[ok])
+  old_v, new_v = err(o_old, "dthetadot"), err(o_new, "dthetadot")
+  assert new_v < 0.2 * old_v, (new_v, old_v)
+  assert new_v < 2e-3, new_v
+  assert err(o_new, "dtheta") < 0.5 * err(o_old, "dtheta")
+  # the defaults are the old quadrature, bit for bit (shipped banks were trained on it)
+  assert pl.substeps == 1 and not pl.exact_end
+  for bad in (0, 17, 2.0, True):
+    with pytest.raises(ValueError, match="substeps"):
+      P.SingleDofPlant(["r_shoulder_abd"], substeps=bad)
