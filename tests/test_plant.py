@@ -226,3 +226,14 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   for bad in (0, 17, 2.0, True):
     with pytest.raises(ValueError, match="substeps"):
       P.SingleDofPlant(["r_shoulder_abd"], substeps=bad)
+
+
+def test_check_quadrature_cli_refuses_bad_input(capsys):
+  from experiments import check_quadrature
+  for argv, field in ((["--batch", "0"], "--batch"), (["--joint", "elbow_x"], "--joint"),
+                      (["--thetadot0", "a,b"], "--thetadot0"), (["--thetadot0", "20"], "--thetadot0")):
+    with pytest.raises(SystemExit) as e:
+      check_quadrature.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: " + field) and "\n" not in err, err
