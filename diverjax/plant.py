@@ -275,7 +275,7 @@ class SingleDofPlant:
       return tau, tlim
 
     def step(carry, k):
-      d, target, found, q_T, qd_T, over, a1, a2, fin = carry
+      d, target, found, q_T, qd_T, over, a1, a2, fin, lag = carry
       t = k * dt
       q, qd = d.qpos[7:8], d.qvel[6:7]
       before = t < T
@@ -298,15 +298,16 @@ class SingleDofPlant:
       a1 = a1 + tlim[0] * w
       a2 = a2 + tlim[0] * w * (t + 0.5 * w)
       fin = fin & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-      out = (t + h, q1, qd1, tau[0]) if record else None
-      return (d, target, found, q_T, qd_T, over, a1, a2, fin), out
+      lag = lag + (dt - h)             # the state's time runs this far behind k dt after the cut
+      out = (t + dt - lag, q1, qd1, tau[0]) if record else None
+      return (d, target, found, q_T, qd_T, over, a1, a2, fin, lag), out
 
     def dec_follow(t, q, target):
       return follow_target(t, q, p, active, target, rise)
 
     z = jnp.zeros((), jnp.float32)
-    init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True))
-    (d, _, found, q_T, qd_T, over, a1, a2, fin), rec = jax.lax.scan(
+    init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
+    (d, _, found, q_T, qd_T, over, a1, a2, fin, _), rec = jax.lax.scan(
         step, init, jnp.arange(n_steps, dtype=jnp.float32), unroll=self.unroll)
     ie = self.i_eff[jidx]
     ok = fin & found & jnp.isfinite(q_T) & jnp.isfinite(qd_T)
