@@ -279,7 +279,8 @@ def validate(c) -> None:
        f"config.substeps={c.substeps!r} must be an integer in [1, 16]")
   _req(isinstance(c.exact_end, bool), f"config.exact_end={c.exact_end!r} must be True or False")
   _req(not c.exact_end or c.get("backend", "jax") == "jax",
-       "config.exact_end=True needs config.backend=jax (use --config.exact_end=False with warp)")
+       "config.backend=warp needs config.exact_end=False (MuJoCo Warp's model is not batched "
+       "per trial, so the last step cannot be cut short) and a CUDA GPU")
   _req(c.sigma > 0 and math.isfinite(c.sigma), f"config.sigma={c.sigma} must be > 0")
   _req(c.sigma <= 1.0, f"config.sigma={c.sigma} must be in (0, 1]")
   _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")

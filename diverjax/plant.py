@@ -3,8 +3,9 @@
 Everything here is a pure function of arrays: rollouts are ``lax.scan`` over
 time steps, meant to be ``vmap``-ed over trials and jitted once. The joint
 torque law (pulse / PD hold / joint-limit PD / external torque) is computed in
-JAX each step and fed to the MuJoCo motors (gear 1), averaged over each step at `substeps` points (1: the mid-step sample) and
-held over the RK4 step.
+JAX each step and fed to the MuJoCo motors (gear 1), held over the RK4 step: the
+mid-step sample, or (single-DOF plant, ``substeps`` > 1) its mean over that many
+points of the step.
 """
 from __future__ import annotations
 

@@ -105,6 +105,15 @@ def test_backend_warp_refused_on_cpu(tmp_path, capsys):
   assert e.value.code == 2
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "config.backend=warp" in err[0] and "GPU" in err[0], err
+  assert "config.exact_end=False" in err[0], err     # warp cannot cut the last step short
+  assert not (tmp_path / "x").exists()
+  # with the step cut switched off, what is left is the missing GPU
+  with pytest.raises(SystemExit) as e:
+    train_grid.main(["--preset", "smoke", "--out", str(tmp_path / "x"), "--no-progress",
+                     "--config.backend=warp", "--config.exact_end=False"])
+  assert e.value.code == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "config.backend=warp needs a CUDA GPU" in err[0], err
   assert not (tmp_path / "x").exists()
 
 
