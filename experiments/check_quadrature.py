@@ -30,15 +30,17 @@ def _fail(msg):
 
 
 def run(batch: int, joint: str, thetadot0: list[float], dt: float = 0.002, seed: int = 0) -> dict:
+  from diverjax import config as CF
   from diverjax import decoders as dec
   from diverjax import joints as J
   from diverjax import plant as P
   js = J.JOINTS[J.joint_index(joint)]
-  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
-                              pw_max_pwm=0.4, height_frac=0.5)
+  k = CF.base().controls                 # the training configs' PHM width range
+  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=k.pw_min,
+                              pw_max_phm=k.pw_max_phm, pw_max_pwm=k.pw_max_pwm, height_frac=0.5)
   rng = np.random.default_rng(seed)
   c = lo + (hi - lo) * rng.random((batch, 3))
-  tmax = 2 * 0.125 + 0.01
+  tmax = 2 * k.pw_max_phm + 0.01
   out = dict(joint=joint, batch=batch, dt=dt, reference_dt=dt / 4, rows=[])
 
   def outcome(pl, v0):
