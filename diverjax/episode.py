@@ -180,7 +180,9 @@ class Runner:
   def __init__(self, spec: EpisodeSpec, bs: SY.BankSet, policy, plant: P.DivePlant | None = None):
     self.spec = spec
     self.bs = bs
-    self.plant = plant or P.default_dive_plant(spec.dt, spec.rise)
+    # the dive runs the controllers on the step quadrature their bank was trained on
+    self.plant = plant or P.default_dive_plant(spec.dt, spec.rise,
+                                               substeps=getattr(bs.spec, "substeps", 1))
     self.syns = [None] + [SY.get(n) for n in spec.synergies[1:]]
     SY.check_bankset(bs, self.syns[1:])
     self.policy = policy

@@ -4,8 +4,7 @@ Everything here is a pure function of arrays: rollouts are ``lax.scan`` over
 time steps, meant to be ``vmap``-ed over trials and jitted once. The joint
 torque law (pulse / PD hold / joint-limit PD / external torque) is computed in
 JAX each step and fed to the MuJoCo motors (gear 1), held over the RK4 step: the
-mid-step sample, or (single-DOF plant, ``substeps`` > 1) its mean over that many
-points of the step.
+mid-step sample, or (``substeps`` > 1) its mean over that many points of the step.
 """
 from __future__ import annotations
 
@@ -68,6 +67,22 @@ def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: Tor
   tau_lim = limit_torque(q, qd, law)
   tau = w * tau_p + (1.0 - w) * hold_torque(q, qd, target, law) + tau_lim + tau_ext
   return tau, tau_lim
+
+
+def step_torque(t, h, substeps: int, q, qd, pulses: dec.Pulses, active, target, tau_ext,
+                law: TorqueLaw, rise):
+  """The torque law averaged over the step [t, t + h] at ``substeps`` evenly spaced
+  points, the state held at the step's start (1 point: the mid-step sample).
+
+  Pulse edges are 4 ms ramps on a 2 ms step: one sample per step makes the
+  impulse of an edge depend on where it falls inside the step (a saw-tooth in
+  the pulse widths); the mean over the step removes most of that."""
+  tau = tlim = 0.0
+  for i in range(substeps):       # static: substeps is a Python int
+    a, b = joint_torque(t + (i + 0.5) * h / substeps, q, qd, pulses, active, target, tau_ext,
+                        law, rise)
+    tau, tlim = tau + a / substeps, tlim + b / substeps
+  return tau, tlim
 
 
 def follow_target(t, q, pulses: dec.Pulses, active, target, rise):
@@ -266,14 +281,7 @@ class SingleDofPlant:
     tau_e = jnp.reshape(tau_ext, (1,))
 
     def law_mean(t, h, q, qd, target):
-      # the torque law averaged over [t, t + h] at substeps points, state held
-      # at the step's start; 1 point is the mid-step sample
-      K = self.substeps
-      tau = tlim = 0.0
-      for i in range(K):
-        a, b = joint_torque(t + (i + 0.5) * h / K, q, qd, p, active, target, tau_e, law, rise)
-        tau, tlim = tau + a / K, tlim + b / K
-      return tau, tlim
+      return step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise)
 
     def step(carry, k):
       d, target, found, q_T, qd_T, over, a1, a2, fin, lag = carry
@@ -395,10 +403,12 @@ class DiveTraj:
 class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
-  def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1):
+  def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1,
+               substeps: int = 1):
     dec.validate_rise(rise, dt)
     _check_impl(impl)
     self.unroll = _check_unroll(unroll)
+    self.substeps = _check_substeps(substeps)
     self.impl = impl
     self.dt, self.rise = float(dt), float(rise)
     self.mj_model = M.diver_model(dt)
@@ -459,7 +469,11 @@ class DivePlant:
       tl = st.t - t_start + 0.5 * dt
       q, qd = d.qpos[7:], d.qvel[6:]
       target = follow_target(tl, q, pulses, active, st.target, rise)
-      tau, _ = joint_torque(tl, q, qd, pulses, active, target, tau_ext, law, rise)
+      if self.substeps == 1:
+        tau, _ = joint_torque(tl, q, qd, pulses, active, target, tau_ext, law, rise)
+      else:
+        tau, _ = step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
+                             tau_ext, law, rise)
       z0 = self.lowest_z(d)
       d = mjx.step(m, d.replace(ctrl=tau))
       t1 = st.t + dt
@@ -501,8 +515,9 @@ class DivePlant:
 
 
 @functools.lru_cache(maxsize=4)
-def default_dive_plant(dt: float = 0.002, rise: float = 0.004, impl: str = "jax") -> DivePlant:
-  return DivePlant(dt, rise, impl)
+def default_dive_plant(dt: float = 0.002, rise: float = 0.004, impl: str = "jax",
+                       substeps: int = 1) -> DivePlant:
+  return DivePlant(dt, rise, impl, substeps=substeps)
 
 
 @functools.lru_cache(maxsize=16)

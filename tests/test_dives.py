@@ -187,6 +187,9 @@ def test_episode_ends_at_the_water(scripted):
   from diverjax import episode as E
   r, to, ep = scripted
   spec = r.spec
+  # the dive plant uses the step quadrature the bank was trained on (the shipped
+  # bank predates substeps: 1 point, the mid-step sample)
+  assert r.plant.substeps == r.bs.spec.substeps == 1
   assert ep.entered.all() and ep.finite.all()
   # ~1.76 s to hand entry from a 3 m/s take-off (reference table 2.2)
   assert np.all((ep.flight > 1.6) & (ep.flight < 1.95))

@@ -228,6 +228,40 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
       P.SingleDofPlant(["r_shoulder_abd"], substeps=bad)
 
 
+def test_step_torque_integrates_the_pulses_better_per_step(rng):
+  """The step-held torque both plants feed MuJoCo: its sum over the steps of a
+  movement against a fine quadrature of the same law (64 points a step). One
+  mid-step sample misses part of each 4 ms edge; the 4-point mean does not
+  (pure JAX, no MJX)."""
+  import jax
+  import jax.numpy as jnp
+  from diverjax import decoders as dec
+  from diverjax import plant as P
+  dt, rise, n = 0.002, 0.004, 160
+  law = P.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
+  B = 256
+  w1, w2 = rng.uniform(0.02, 0.125, (2, B))
+  h1, h2 = rng.uniform(-60, 60, (2, B))
+  p = dec.Pulses(t0=jnp.zeros(B), w1=jnp.asarray(w1), h1=jnp.asarray(h1), w2=jnp.asarray(w2),
+                 h2=jnp.asarray(h2))
+  z, one = jnp.zeros(B), jnp.ones(B)
+  t = jnp.arange(n) * dt
+
+  def impulse(K):        # Σ_k τ̄_k dt at a state that needs no hold torque (q = target, q̇ = 0)
+    tau = jax.vmap(lambda tk: P.step_torque(tk, dt, K, z, z, p, one, z, z, law, rise)[0])(t)
+    return np.asarray(jnp.sum(tau, axis=0) * dt)
+
+  ref = impulse(64)
+  e1, e4 = (np.median(np.abs(impulse(k) - ref)) for k in (1, 4))
+  assert e4 < 0.1 * e1, (e4, e1)
+  # 1 point is joint_torque at mid-step, as the plants used before substeps existed
+  a = P.step_torque(0.01, dt, 1, z, z, p, one, z, z, law, rise)[0]
+  b = P.joint_torque(0.01 + 0.5 * dt, z, z, p, one, z, z, law, rise)[0]
+  np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  with pytest.raises(ValueError, match="substeps"):
+    P.DivePlant(substeps=0)
+
+
 def test_check_quadrature_cli_refuses_bad_input(capsys):
   from experiments import check_quadrature
   for argv, field in ((["--batch", "0"], "--batch"), (["--joint", "elbow_x"], "--joint"),
