@@ -62,6 +62,8 @@ def base() -> ml_collections.ConfigDict:
   c.init.range_pct = 1.0           # effective range = [pct, 100-pct] percentiles of the outcomes
   c.init.t_margin = 0.03           # PHM keeps T <= t_crit + margin, PWM T >= t_crit - margin
   c.init.min_kept = 32             # fewer kept trials than this is an error
+  c.init.piece_trials = 0          # > 0: simulate the initial dataset this many trials per controller
+                                   #   at a time, each piece saved (a killed run resumes mid-collection)
 
   c.rbf = ml_collections.ConfigDict()
   c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
@@ -195,6 +197,7 @@ def full():
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
   c.init.n_trials = 32768          # data, not centres, limited the 16K bank (README)
+  c.init.piece_trials = 8192       # 4 saved pieces: a GPU call cut mid-collection loses at most one
   c.rls.block = 256
   c.train.rounds = 0               # least squares on the random data only: the online rounds
                                    #   raised the held-out error of the fig7 controller (README)
@@ -313,6 +316,8 @@ def validate(c) -> None:
   _req(i.vel_max > 0, f"config.init.vel_max={i.vel_max} must be > 0")
   _req(0 <= i.range_pct < 50, f"config.init.range_pct={i.range_pct} must be in [0, 50)")
   _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
+  _req(isinstance(i.piece_trials, int) and not isinstance(i.piece_trials, bool) and i.piece_trials >= 0,
+       f"config.init.piece_trials={i.piece_trials!r} must be an integer >= 0 (0 = one piece, nothing saved)")
   _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
   from diverjax.rbf import TAILS
   _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")

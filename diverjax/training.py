@@ -6,8 +6,11 @@ checkpoint ends with exactly the same bank as an uninterrupted one.
 """
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import os
+import shutil
 import time
 
 import jax
@@ -165,13 +168,18 @@ def bank_from_state(setup: Setup, state) -> BK.Bank:
 
 
 # --------------------------------------------------------------------------- initial dataset
-def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
+def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str | None = None):
   """Random controls -> pruning -> effective ranges -> centres -> LS weights.
 
   betas (sweeps): the scaled random controls, outcomes, ranges and centres do
   not depend on beta, so they are computed once; only the LS targets u do.
   Returns then a bank stacked over a leading beta axis, each slice equal to
-  the bank a run with that beta alone would start from."""
+  the bank a run with that beta alone would start from.
+
+  data_dir with ``config.init.piece_trials`` > 0: the rollouts run in pieces of
+  that many trials per controller, each piece's outcomes saved there as it
+  finishes, so a run killed while collecting resumes at the first missing
+  piece and ends with the same bank bit for bit (``_simulate_in_pieces``)."""
   cfg, spec, table = setup.cfg, setup.spec, setup.table
   ulo, uhi = jnp.asarray(table["ulo"]), jnp.asarray(table["uhi"])
   K = int(cfg.init.n_trials)
@@ -181,18 +189,26 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
   pad = nch * chunk - K
   joint, vs, mode_np = jnp.asarray(table["joint"]), jnp.asarray(table["vs"]), np.asarray(table["mode"])
 
-  def run(c):
-    cp = jnp.pad(c, ((0, 0), (0, pad), (0, 0)), mode="edge")
-    cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
-    o = jax.lax.map(lambda x: setup.simulate(x, joint, mode_np, vs), cc)
-    o = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], nch * chunk))[:, :K], o)
+  def post(o):
     v = BK.outcome_vector(o, False)
     keep = BK.prune_mask(o, mode_np, cfg.init, spec.t_crit)
     lo, hi = BK.effective_range(v, keep, cfg.init.range_pct)
     keep = keep & BK.in_range(v, lo, hi)
     return v, keep, lo, hi, jnp.sum(~o.finite, 1)
 
-  v, keep, lo, hi, nonfinite = setup.jitted(("init", K, chunk), lambda: run)(c)
+  def run(c):
+    cp = jnp.pad(c, ((0, 0), (0, pad), (0, 0)), mode="edge")
+    cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
+    o = jax.lax.map(lambda x: setup.simulate(x, joint, mode_np, vs), cc)
+    o = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], nch * chunk))[:, :K], o)
+    return post(o)
+
+  piece = int(cfg.init.get("piece_trials", 0))
+  if piece and data_dir is not None and piece < K:
+    o = _simulate_in_pieces(setup, c, key, piece, data_dir)
+    v, keep, lo, hi, nonfinite = setup.jitted(("init_post", K), lambda: post)(o)
+  else:
+    v, keep, lo, hi, nonfinite = setup.jitted(("init", K, chunk), lambda: run)(c)
   kept = np.asarray(jnp.sum(keep, 1))
   if kept.min() < cfg.init.min_kept:
     bad = int(np.argmin(kept))
@@ -227,6 +243,60 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None):
   info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
               centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
   return bank, info
+
+
+INIT_DATA = "init_data"
+
+
+def _simulate_in_pieces(setup: Setup, c, key, piece: int, data_dir: str):
+  """Outcomes of the random controls c (C, K, 3), simulated ``piece`` trials per
+  controller at a time; each piece is saved to data_dir (npz, written to a
+  temporary name and renamed, so a kill never leaves half a file) and read back
+  instead of simulated when present. A piece is the same jitted chunked
+  simulation (``Setup.sim``, shared with evaluation) of the same controls
+  whether run now or before a kill, so the
+  outcomes, and the bank made from them, are the same bit for bit. A
+  fingerprint of the controls (seed, shape, plant) guards against pieces left
+  by another configuration."""
+  C, K = c.shape[:2]
+  table, spec = setup.table, setup.spec
+  joint, vs, mode = jnp.asarray(table["joint"]), jnp.asarray(table["vs"]), np.asarray(table["mode"])
+  fp = hashlib.sha256()
+  fp.update(np.asarray(jax.random.key_data(key)).tobytes())
+  fp.update(json.dumps(dict(spec=repr(spec), controls=json.loads(setup.cfg.controls.to_json_best_effort()),
+                            backend=str(setup.cfg.get("backend", "jax")), K=K, piece=piece),
+                       sort_keys=True).encode())
+  fp = fp.hexdigest()[:16]
+  os.makedirs(data_dir, exist_ok=True)
+  meta = os.path.join(data_dir, "meta.json")
+  if os.path.exists(meta):
+    if json.load(open(meta)).get("fingerprint") != fp:
+      raise CF.ConfigError(f"{data_dir}: initial-dataset pieces of another configuration "
+                           "(seed, controls, plant or config.init.piece_trials); use a new --out")
+  else:
+    with open(meta + ".tmp", "w") as f:
+      json.dump(dict(fingerprint=fp, n_trials=K, piece_trials=piece), f)
+    os.replace(meta + ".tmp", meta)
+  starts = list(range(0, K, piece))
+  names = [f.name for f in dataclasses.fields(P.OneDofOutcome)]
+  outs = []
+  for i, s0 in enumerate(starts):
+    path = os.path.join(data_dir, f"piece_{i:04d}.npz")
+    ci = c[:, s0:s0 + piece]
+    if os.path.exists(path):
+      with np.load(path) as z:
+        outs.append(P.OneDofOutcome(**{n: z[n] for n in names}))
+      continue
+    t0 = time.time()
+    o = jax.tree.map(np.asarray, setup.sim(ci, joint, mode, vs))    # chunks of 1024, as evaluation's
+    tmp = path[:-4] + ".tmp.npz"
+    np.savez(tmp, **{n: getattr(o, n) for n in names})
+    os.replace(tmp, path)
+    outs.append(o)
+    _log(f"initial dataset: piece {i + 1}/{len(starts)} ({ci.shape[1]} trials x {C} controllers) "
+         f"simulated and saved in {time.time() - t0:.1f} s")
+  o = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *outs)
+  return SH.put(o, setup.mesh, SH.ctrl_axes(setup.mesh, spec.n))
 
 
 # --------------------------------------------------------------------------- the loop
@@ -303,7 +373,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   else:
     grad_step, opt_saved = 0, None
     t0 = time.time()
-    bank, info = initial_bank(setup, jax.random.fold_in(base, 0))
+    data_dir = os.path.join(workdir, INIT_DATA)
+    bank, info = initial_bank(setup, jax.random.fold_in(base, 0), data_dir=data_dir)
     info["init_wall_s"] = time.time() - t0
     start = 0
     rows = []
@@ -312,6 +383,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     # covariances are saved then, beside this checkpoint (_covariances)
     CK.save(mngr, 0, _ckpt_state(bank, _cov_plan(setup, workdir, R, picked=False)),
             _meta(cfg, spec, info, 0))
+    if os.path.isdir(data_dir):          # checkpoint 0 holds what the pieces were for
+      shutil.rmtree(data_dir)
     _log(f"{workdir}: initial dataset and least squares {info['init_wall_s']:.1f} s "
          f"({info['init_trials']} trials); checkpoint 0 saved")
   round_fn = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls,

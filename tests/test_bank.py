@@ -183,6 +183,45 @@ def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
   assert not np.allclose(np.asarray(other.vlo), ref["bank"]["vlo"])
 
 
+def test_initial_dataset_in_saved_pieces_resumes_to_the_same_bank(smoke_run, tmp_path, monkeypatch):
+  """config.init.piece_trials: the initial rollouts run and are saved piece by
+  piece, so a run killed mid-collection resumes at the first missing piece and
+  ends with the same bank bit for bit; finished pieces are read, not re-run;
+  pieces of another seed are refused; train() removes them after checkpoint 0.
+  (Pieces of 400 trials: the shape evaluation already compiled in smoke_run.)"""
+  import jax
+  from diverjax import checkpoint as CK, config as CF, training
+  cfg = _smoke_cfg(**{"init.n_trials": 800, "init.piece_trials": 400, "train.rounds": 0,
+                      "method": "rls"})
+  out = str(tmp_path / "run")
+  training.train(cfg, out, progress=False, evaluate=False)
+  assert not os.path.exists(os.path.join(out, training.INIT_DATA))
+  ref, _, step = CK.restore(os.path.join(out, "checkpoints"))
+  assert step == 0
+  setup = training.get_setup(cfg)
+  key = jax.random.fold_in(jax.random.PRNGKey(int(cfg.seed)), 0)
+  d = str(tmp_path / "pieces")
+  full, _ = training.initial_bank(setup, key, data_dir=d)
+  assert sorted(os.listdir(d)) == ["meta.json", "piece_0000.npz", "piece_0001.npz"]
+  np.testing.assert_array_equal(np.asarray(full.rls.w), ref["bank"]["rls"]["w"])
+  # killed after the first piece: the second is simulated again
+  os.remove(os.path.join(d, "piece_0001.npz"))
+  again, _ = training.initial_bank(setup, key, data_dir=d)
+  # both pieces on disk: nothing is simulated
+  def no_sim(*a, **k):
+    raise AssertionError("a saved piece was simulated again")
+  monkeypatch.setattr(setup, "_sim", no_sim)
+  read, _ = training.initial_bank(setup, key, data_dir=d)
+  for b in (again, read):
+    np.testing.assert_array_equal(np.asarray(b.rls.w), np.asarray(full.rls.w))
+    np.testing.assert_array_equal(np.asarray(b.vlo), np.asarray(full.vlo))
+    np.testing.assert_array_equal(np.asarray(b.pool), np.asarray(full.pool))
+  with pytest.raises(CF.ConfigError, match="another configuration"):
+    training.initial_bank(setup, jax.random.PRNGKey(7), data_dir=d)
+  with pytest.raises(CF.ConfigError, match="config.init.piece_trials=-1"):
+    CF.validate(_smoke_cfg(**{"init.piece_trials": -1}))
+
+
 @pytest.mark.parametrize("override, named", [
     ("--config.sigma=0.3", "config.sigma=0.3"),
     ("--config.rbf.tail=none", "config.rbf.tail='none'"),
