@@ -24,6 +24,8 @@ case "$stage" in
     # /tmp/diverjax_runs), outside the repo: a carried folder replaces its copy
     # on the machine, run outputs inside it included. Checkpoints hold only the
     # refined rows' covariances (~1.1 GB beside checkpoint 0), not the ~12 GB of all.
+    # The initial dataset is saved in pieces (config.init.piece_trials) as it is
+    # collected: a call cut mid-collection resumes at the first missing piece.
     # Whatever happens, the log, the metrics so far, the RLS-stage evaluation and
     # the latest checkpoint's weights come back.
     R=${RUNS:-/tmp/diverjax_runs}; mkdir -p "$R"
