@@ -182,7 +182,7 @@ class Runner:
     self.bs = bs
     # the dive runs the controllers on the step quadrature their bank was trained on
     self.plant = plant or P.default_dive_plant(spec.dt, spec.rise,
-                                               substeps=getattr(bs.spec, "substeps", 1))
+                                               substeps=bs.spec.substeps)
     self.syns = [None] + [SY.get(n) for n in spec.synergies[1:]]
     SY.check_bankset(bs, self.syns[1:])
     self.policy = policy

@@ -469,11 +469,8 @@ class DivePlant:
       tl = st.t - t_start + 0.5 * dt
       q, qd = d.qpos[7:], d.qvel[6:]
       target = follow_target(tl, q, pulses, active, st.target, rise)
-      if self.substeps == 1:
-        tau, _ = joint_torque(tl, q, qd, pulses, active, target, tau_ext, law, rise)
-      else:
-        tau, _ = step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
-                             tau_ext, law, rise)
+      tau, _ = step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
+                           tau_ext, law, rise)      # 1 point: joint_torque at tl, bit for bit
       z0 = self.lowest_z(d)
       d = mjx.step(m, d.replace(ctrl=tau))
       t1 = st.t + dt

@@ -270,7 +270,9 @@ def _simulate_in_pieces(setup: Setup, c, key, piece: int, data_dir: str):
   os.makedirs(data_dir, exist_ok=True)
   meta = os.path.join(data_dir, "meta.json")
   if os.path.exists(meta):
-    if json.load(open(meta)).get("fingerprint") != fp:
+    with open(meta) as f:
+      same = json.load(f).get("fingerprint") == fp
+    if not same:
       raise CF.ConfigError(f"{data_dir}: initial-dataset pieces of another configuration "
                            "(seed, controls, plant or config.init.piece_trials); use a new --out")
   else:
