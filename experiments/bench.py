@@ -79,7 +79,8 @@ NOTES = [
     "steps_per_s = batch * n_steps / median wall seconds of --repeats calls, each "
     "after one untimed warm-up call; compile_s (jit lower + XLA compile) is excluded.",
     "native gets open-loop pulse torques: decoders.torque at each step's mid-time, "
-    "precomputed on the host and held over the RK4 step. The PD hold / joint-limit "
+    "precomputed on the host and held over the RK4 step (MJX averages its torque law "
+    "over --substeps points of the step; 1 is the same mid-step sample). The PD hold / joint-limit "
     "feedback of the MJX closed-loop torque law is left out, which is cheaper, so "
     "the comparison favours native.",
     "native: mujoco.rollout.Rollout pool with nthread = host cores, one MjData per "
@@ -139,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
   ap.add_argument("--unroll", default="1",
                   help="throughput mode: comma list of time steps per lax.scan iteration to compare "
                        "(rows named PLANT@unrollK when more than one)")
+  ap.add_argument("--substeps", default="1",
+                  help="throughput mode: points of each step the MJX torque law is averaged at, "
+                       "1 to 16 (train_grid's config.substeps; 1 is the mid-step sample)")
   ap.add_argument("--preset", default="full", help="round mode: train_grid preset of the bank")
   ap.add_argument("--rounds", default="3", help="round mode: timed rounds (median), after one warm-up")
   ap.add_argument("--rls-shape", default="50,2457,256",
@@ -198,6 +202,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.error(f"--unroll: expected comma-separated positive integers, got {a.unroll!r}")
   a.unroll = list(dict.fromkeys(a.unroll))
   a.repeats = _int_flag(parser, "--repeats", a.repeats)
+  try:
+    a.substeps = P._check_substeps(int(a.substeps))
+  except ValueError:
+    parser.error(f"--substeps: expected an integer in [1, 16], got {a.substeps!r}")
   a.dive_steps = _int_flag(parser, "--dive-steps", a.dive_steps)
   a.native_max_batch = _int_flag(parser, "--native-max-batch", a.native_max_batch)
   a.native_threads = _int_flag(parser, "--native-threads", a.native_threads)
@@ -284,8 +292,9 @@ class Case:
   finite: Callable[[Any], float]         # MJX output -> fraction of finite worlds
 
 
-def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1) -> Case:
-  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll)
+def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1,
+                    substeps: int = 1) -> Case:
+  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps)
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -307,8 +316,9 @@ def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unro
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1) -> Case:
-  plant = P.DivePlant(impl=impl, unroll=unroll)
+def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
+              substeps: int = 1) -> Case:
+  plant = P.DivePlant(impl=impl, unroll=unroll, substeps=substeps)
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)
@@ -341,9 +351,10 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1) -> Ca
 
 def make_case(name: str, a: argparse.Namespace, unroll: int = 1) -> Case:
   impl = getattr(a, "backend", "jax")
+  k = getattr(a, "substeps", 1)
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll)
-  return dive_case(a.dive_steps, a.seed, impl, unroll)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k)
+  return dive_case(a.dive_steps, a.seed, impl, unroll, k)
 
 
 # --------------------------------------------------------------------------- timing
@@ -458,6 +469,7 @@ def run(a: argparse.Namespace) -> dict:
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
+                  substeps=getattr(a, "substeps", 1),
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch,
       ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)

@@ -18,7 +18,8 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 stage=${1:-bench}; shift || true
 case "$stage" in
   bench)
-    python3 -m experiments.bench --batches "${BATCHES:-4096,32768,131072}" --repeats 3 --out "$OUT/bench.json" "$@" ;;
+    python3 -m experiments.bench --batches "${BATCHES:-4096,32768,131072}" --repeats 3 \
+      --substeps "${SUBSTEPS:-4}" --out "$OUT/bench.json" "$@" ;;
   full)
     # the full bank (rls+grad). Run directories live under $RUNS (default
     # /tmp/diverjax_runs), outside the repo: a carried folder replaces its copy

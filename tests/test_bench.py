@@ -17,7 +17,7 @@ ROW_KEYS = ("batch", "mjx_steps_per_s", "native_steps_per_s", "ratio", "compile_
 def test_single_dof_bench_writes_json_and_png(tmp_path):
   out = tmp_path / "bench" / "bench.json"
   report = bench.main(["--plants", "single_dof", "--batches", "8", "--repeats", "1",
-                       "--native-max-batch", "8", "--out", str(out)])
+                       "--native-max-batch", "8", "--substeps", "4", "--out", str(out)])
   assert out.is_file()
   assert (out.parent / bench.PNG_NAME).is_file()
   on_disk = json.loads(out.read_text())
@@ -25,6 +25,7 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
     for k in TOP_KEYS:
       assert k in r, k
     assert set(r["device"]) >= {"kind", "platform"}
+    assert r["config"]["substeps"] == 4       # the training plant's torque quadrature
     assert list(r["results"]) == ["single_dof"]
     (row,) = r["results"]["single_dof"]
     for k in ROW_KEYS:
@@ -65,6 +66,14 @@ def test_bad_unroll_exit_2(bad, capsys):
     bench.main(["--unroll", bad, "--out", "/nonexistent/never.json"])
   assert e.value.code == 2
   assert "--unroll" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", ["0", "17", "x"])
+def test_bad_substeps_exit_2(bad, capsys):
+  with pytest.raises(SystemExit) as e:
+    bench.main(["--substeps", bad, "--out", "/nonexistent/never.json"])
+  assert e.value.code == 2
+  assert "--substeps" in capsys.readouterr().err
 
 
 def test_round_mode_times_one_round_with_breakdown(tmp_path):
