@@ -351,7 +351,7 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
 
 def make_case(name: str, a: argparse.Namespace, unroll: int = 1) -> Case:
   impl = getattr(a, "backend", "jax")
-  k = getattr(a, "substeps", 1)
+  k = a.substeps
   if name == "single_dof":
     return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k)
   return dive_case(a.dive_steps, a.seed, impl, unroll, k)
@@ -469,7 +469,7 @@ def run(a: argparse.Namespace) -> dict:
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
-                  substeps=getattr(a, "substeps", 1),
+                  substeps=a.substeps,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch,
       ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)
