@@ -108,6 +108,8 @@ def base() -> ml_collections.ConfigDict:
   c.grad.ridge = 1.0               # gn: ridge on the feature metric (x its mean eigenvalue)
   c.grad.eps = 1e-8                # adam: epsilon
   c.grad.du_max = 1.0              # gn: per-movement output correction bound (units of u)
+  c.grad.huber = 0.0               # gn: 0 = squared loss; h > 0 = Huber IRLS weights, movements whose
+                                   #   error is over h x the batch median count as delta / |error|
   c.grad.schedule = "cosine"       # constant | cosine | linear (decay to final_frac x lr)
   c.grad.warmup = 10               # linear warm-up steps
   c.grad.final_frac = 0.05
@@ -115,6 +117,9 @@ def base() -> ml_collections.ConfigDict:
   c.grad.chunk = 256               # trials per controller per rematerialised chunk (divides batch)
   c.grad.mode = "fwd"              # rollout derivative: fwd (3x3 Jacobian per trial by forward mode) | rev
   c.grad.remat = True              # rev: recompute each chunk's rollout in the backward pass
+  c.grad.targets = "pool"          # pool: v_d = a kept initial outcome + jitter x span x N(0, 1);
+                                   #   fresh: outcomes of new random controls that pass the pruning
+                                   #   (the held-out distribution; one more forward rollout a step)
   c.grad.jitter = 0.01             # v_d = pool outcome + jitter x span x N(0, 1)
   c.grad.w_dtheta = 1.0            # loss weights per component (errors divided by the range span)
   c.grad.w_dthetadot = 1.0
@@ -360,6 +365,9 @@ def validate(c) -> None:
   _req(g.optimizer in ("adam", "gn"), f"config.grad.optimizer={g.optimizer!r} must be adam or gn")
   _req(g.damping >= 0 and g.du_max > 0, "config.grad.damping must be >= 0 and grad.du_max > 0")
   _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
+  _req(g.huber >= 0 and math.isfinite(g.huber), f"config.grad.huber={g.huber} must be >= 0 (0 = off)")
+  _req(g.huber == 0 or g.optimizer == "gn", f"config.grad.huber={g.huber} needs config.grad.optimizer=gn")
+  _req(g.targets in ("pool", "fresh"), f"config.grad.targets={g.targets!r} must be pool or fresh")
   _req(g.mode in ("fwd", "rev"), f"config.grad.mode={g.mode!r} must be fwd or rev")
   _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")
   _req(isinstance(g.subset, int) and g.subset >= 0,

@@ -7,7 +7,8 @@ the plant does,
     L_c(w) = mean_k  sum_i  a_i ((v_p(f_c(v_d,k)) - v_d,k)_i / span_c,i)^2,
 
 with v_d drawn from controller c's pool of reachable movements (the kept
-initial outcomes, jittered), v_p from the MJX single-DOF RK4 rollout and the
+initial outcomes, jittered; or, with grad.targets=fresh, the outcomes of new
+random controls that pass the pruning, as the held-out set is made), v_p from the MJX single-DOF RK4 rollout and the
 gradient taken through the rollout and the smooth-edged decoder (T = w1 + w2 +
 rise is an analytic function of the widths; the angle and velocity at T are
 interpolated between steps, so they are differentiable in T too). Errors are
@@ -46,6 +47,7 @@ class RefineStats:
   skipped: jax.Array     # (C,) bool: non-finite gradient, update skipped
   grad_norm: jax.Array   # (C,)
   lr: jax.Array          # () learning rate of the step
+  fresh: jax.Array       # (C,) targets that were fresh reachable outcomes (grad.targets=fresh)
 
 
 def loss_weights(gcfg) -> np.ndarray:
@@ -72,6 +74,30 @@ def sample_targets(bank: BK.Bank, key, B: int, jitter: float):
   box = jax.random.uniform(k3, (C, B, 3)) * span + bank.vlo[:, None]
   vd = jnp.where((bank.pool_n > 0)[:, None, None], vp0, box)
   return jnp.clip(vd, bank.vlo[:, None], bank.vhi[:, None])
+
+
+def make_fresh_targets(plant, spec: BK.BankSpec, table, controls, init_cfg, B: int, jitter: float):
+  """fresh(bank, key) -> (v_d (C, B, 3), fresh (C, B) bool): the outcomes of B new
+  random controls per controller that pass the initial-dataset pruning and lie
+  in the controller's range, i.e. the held-out set's distribution, never the
+  same movements twice. A trial that fails the pruning is replaced by a
+  jittered pool row, so the batch keeps its shape (one extra forward rollout
+  of B trials per controller and step, no derivatives)."""
+  simulate = BK.make_simulator(plant, spec, controls)
+  mode_np = np.asarray(table["mode"])
+  eps = float(controls.eps)
+
+  def fresh(bank: BK.Bank, key):
+    k1, k2 = jax.random.split(key)
+    c, _ = BK.random_controls(k1, bank.ulo, bank.uhi, B, eps, spec.beta, mode_np)
+    o = simulate(c, bank.joint, mode_np, bank.vs)
+    v = BK.outcome_vector(o, False)
+    keep = BK.prune_mask(o, mode_np, init_cfg, spec.t_crit) & BK.in_range(v, bank.vlo, bank.vhi)
+    keep = keep & jnp.all(jnp.isfinite(v), -1)
+    vd = jnp.where(keep[..., None], v, sample_targets(bank, k2, B, jitter))
+    return vd, keep
+
+  return fresh
 
 
 def make_outcome(plant, spec: BK.BankSpec, table, controls, kind: str = "fwd"):
@@ -187,6 +213,21 @@ def make_outcome_jacobian(plant, spec: BK.BankSpec, table, controls):
   return outcome_jac
 
 
+def robust_weights(r, fin, huber: float):
+  """Per-movement weights (C, K) of the Gauss-Newton fit: 1, or with huber > 0
+  the Huber loss's IRLS weights min(1, delta / |r_k|), delta = huber x the
+  controller's median |r_k| over the batch's finite movements. The held-out
+  metric is a median, and a squared loss lets the few movements the network
+  cannot reach (the tail past p90) pull the fit away from the bulk."""
+  if huber <= 0:
+    return jnp.ones(r.shape[:2], r.dtype)
+  rn = jnp.sqrt(jnp.sum(r ** 2, -1))
+  med = jnp.nanmedian(jnp.where(fin, rn, jnp.nan), axis=1, keepdims=True)
+  delta = huber * jnp.where(jnp.isfinite(med), med, 0.0)
+  wk = jnp.where(rn > delta, delta / jnp.maximum(rn, 1e-30), 1.0)
+  return jax.lax.stop_gradient(jnp.where(fin, wk, 0.0))
+
+
 def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
   """Gauss-Newton surrogate of the plant-output loss.
 
@@ -195,9 +236,12 @@ def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
   weighted, normalised v_p error predicts would zero it; the surrogate is
   1/2 |u - stop_gradient(u + du)|^2, whose gradient in w, preconditioned by
   the controller's RLS covariance (``gn_precondition``), is a Gauss-Newton
-  step on the true loss in the RBF weights. aux carries the true loss."""
+  step on the true loss in the RBF weights. With grad.huber > 0 each movement's
+  term is weighted by ``robust_weights`` (a Huber loss by IRLS). aux carries
+  the true (squared) loss."""
   a = jnp.asarray(loss_weights(gcfg))
   mu, du_max = float(gcfg.damping), float(gcfg.du_max)
+  huber = float(gcfg.get("huber", 0.0))
 
   def loss(w, bank: BK.Bank, vd):
     bank_w = bank.replace(rls=bank.rls.replace(w=w))
@@ -217,7 +261,10 @@ def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
     du = jnp.where(ok, jnp.clip(du, -du_max, du_max), 0.0)
     target = jax.lax.stop_gradient(us + du)
     n = jnp.maximum(jnp.sum(fin, 1), 1)[:, None]
-    sur = 0.5 * jnp.sum(jnp.where(ok, (u - target) ** 2, 0.0), (1, 2)) / n[:, 0]
+    sq = (u - target) ** 2
+    if huber > 0:
+      sq = robust_weights(r, fin, huber)[..., None] * sq
+    sur = 0.5 * jnp.sum(jnp.where(ok, sq, 0.0), (1, 2)) / n[:, 0]
     true = jnp.sum(jnp.sum(jnp.where(ok, (e / span) ** 2, 0.0), 1) * a / n, -1)
     return sur, dict(loss=true, vp_sq=jnp.sum(jnp.where(ok, e ** 2, 0.0), 1) / n,
                      nonfinite=jnp.sum(~fin, 1))
@@ -265,12 +312,15 @@ def gn_precondition(g, bank: BK.Bank, vd, M):
   return jnp.einsum("cnm,cmo->cno", M, g, precision=jax.lax.Precision.HIGHEST)
 
 
-def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | None = None):
+def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | None = None,
+                init_cfg=None):
   """run(bank, opt_state, key, step0) -> (bank, opt_state, RefineStats stacked over steps).
 
   Runs ``n_steps`` (default grad.steps_per_call) Adam steps; step s (global,
   0-based) draws its targets with fold_in(key, s), so a resumed refinement
-  repeats an uninterrupted one exactly. Pure; jit it."""
+  repeats an uninterrupted one exactly. Targets are jittered pool rows
+  (grad.targets=pool) or fresh reachable outcomes (fresh; needs ``init_cfg``,
+  the config's ``init`` block, for the pruning). Pure; jit it."""
   tx, sched = optimizer(gcfg)
   if str(gcfg.optimizer) == "gn":
     gn = make_gn_loss(make_outcome_jacobian(plant, spec, table, controls), spec, gcfg)
@@ -281,6 +331,12 @@ def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | 
     step = G.make_step(loss, tx, rows=True)
   K = int(gcfg.steps_per_call if n_steps is None else n_steps)
   B, jitter = int(gcfg.batch), float(gcfg.jitter)
+  if str(gcfg.get("targets", "pool")) == "fresh":
+    if init_cfg is None:
+      raise ValueError("grad.targets=fresh needs init_cfg (the config's init block) for the pruning")
+    draw = make_fresh_targets(plant, spec, table, controls, init_cfg, B, jitter)
+  else:
+    draw = lambda bank, k: (sample_targets(bank, k, B, jitter), jnp.zeros(bank.vlo.shape[:1] + (B,), bool))
 
   gn_mode = str(gcfg.optimizer) == "gn"
   ridge = float(gcfg.ridge)
@@ -290,10 +346,11 @@ def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | 
 
     def body(carry, s):
       w, opt = carry
-      vd = sample_targets(bank, jax.random.fold_in(key, s), B, jitter)
+      vd, fresh = draw(bank, jax.random.fold_in(key, s))
       w, opt, info, aux = step(w, opt, bank, vd, *extra)
       st = RefineStats(loss=aux.get("loss", info.loss), vp_sq=aux["vp_sq"], nonfinite=aux["nonfinite"],
-                       skipped=info.skipped, grad_norm=info.grad_norm, lr=sched(s))
+                       skipped=info.skipped, grad_norm=info.grad_norm, lr=sched(s),
+                       fresh=jnp.sum(fresh, -1))
       return (w, opt), st
 
     (w, opt), stats = jax.lax.scan(body, (bank.rls.w, opt_state), step0 + jnp.arange(K))
@@ -326,7 +383,7 @@ def step_metrics(s0: int, stats: RefineStats, wall: float, n_ctrl: int, batch: i
               kept=int(trials - st.nonfinite.sum()), dropped=0, nonfinite=int(st.nonfinite.sum()),
               skipped=int(st.skipped.sum()), loss=loss, loss_first=loss_first,
               vp_sq=[float(x) for x in vp], lr=float(st.lr[-1]),
-              grad_norm=float(np.mean(st.grad_norm[-1])), wall_s=wall,
+              grad_norm=float(np.mean(st.grad_norm[-1])), fresh=int(st.fresh.sum()), wall_s=wall,
               trials_per_s=trials / max(wall, 1e-9))
 
 

@@ -591,7 +591,7 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
                        serialization.from_state_dict(opt, opt_saved), opt)
   name = ("refine", g.to_json_best_effort(sort_keys=True)) + (() if idx is None else (tuple(int(i) for i in idx),))
   run = setup.jitted(name,
-                     lambda: RF.make_refine(setup.plant, spec, table, cfg.controls, g))
+                     lambda: RF.make_refine(setup.plant, spec, table, cfg.controls, g, init_cfg=cfg.init))
   key = jax.random.fold_in(base, 2 ** 31 - 1)
   done = 0
   bar = tqdm(total=S, initial=s0, desc=f"refine[{cfg.preset}]", unit="step", disable=not progress,

@@ -261,6 +261,7 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
     (["--config.modes=pwmp,pwml"], "config.modes"),
     (["--config.modes=phm,phml"], "config.modes"),
     (["--config.rbf.tail=cubic"], "config.rbf.tail"),
+    (["--config.grad.targets=held"], "config.grad.targets"),
     (["--config.nosuchfield=1"], "nosuchfield"),
     (["--preset", "nosuch"], "preset"),
 ])

@@ -303,6 +303,97 @@ def test_gauss_newton_refinement_runs_finite_and_moves(refined):
   assert loss[-3:].mean() < 3 * loss[:3].mean()
 
 
+def test_fresh_targets_are_new_reachable_movements(refined):
+  """grad.targets=fresh: each step's desired movements are the outcomes of new
+  random controls that pass the pruning (how the held-out set is made), inside
+  the controller's range and not rows of its pool; a Gauss-Newton call on them
+  runs finite, moves the weights and counts the fresh targets."""
+  from diverjax import checkpoint as CK, config as CF, refine as RF, training
+  cfg = _cfg(**{"grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0, "grad.targets": "fresh"})
+  CF.validate(cfg)
+  setup = training.get_setup(cfg)
+  _, b, _, _ = refined
+  state, _, _ = CK.restore(os.path.join(b, "checkpoints"))
+  bank = setup.place(training.bank_from_state(setup, state["bank"]))
+  B = int(cfg.grad.batch)
+  draw = jax.jit(RF.make_fresh_targets(setup.plant, setup.spec, setup.table, cfg.controls, cfg.init,
+                                       B, float(cfg.grad.jitter)))
+  vd, keep = (np.asarray(x) for x in draw(bank, jax.random.PRNGKey(1)))
+  vd2, keep2 = (np.asarray(x) for x in draw(bank, jax.random.PRNGKey(2)))
+  assert vd.shape == (setup.spec.n, B, 3) and keep.shape == (setup.spec.n, B)
+  assert 0.2 < keep.mean() and keep2.any()
+  lo, hi = np.asarray(bank.vlo)[:, None], np.asarray(bank.vhi)[:, None]
+  assert np.all(vd >= lo - 1e-6) and np.all(vd <= hi + 1e-6)
+  pool, pool_n = np.asarray(bank.pool), np.asarray(bank.pool_n)
+  for c in range(setup.spec.n):
+    d = np.abs(vd[c][keep[c]][:, None, :] - pool[c, :pool_n[c]][None]).sum(-1)
+    assert d.min() > 0                                  # new movements, not pool rows
+  assert not np.allclose(vd[keep & keep2], vd2[keep & keep2])
+  # the refinement that draws them needs the pruning config
+  with pytest.raises(ValueError, match="init_cfg"):
+    RF.make_refine(setup.plant, setup.spec, setup.table, cfg.controls, cfg.grad)
+  run = jax.jit(RF.make_refine(setup.plant, setup.spec, setup.table, cfg.controls, cfg.grad,
+                               init_cfg=cfg.init))
+  out, _, st = run(bank, RF.init_state(cfg.grad, bank.rls.w), jax.random.PRNGKey(5), jnp.int32(0))
+  loss = np.asarray(st.loss)
+  assert np.all(np.isfinite(loss)) and not np.asarray(st.skipped).any()
+  assert not np.array_equal(np.asarray(out.rls.w), np.asarray(bank.rls.w))
+  assert loss[-3:].mean() < 3 * loss[:3].mean()
+  row = RF.step_metrics(0, st, 1.0, setup.spec.n, B)
+  assert 0.2 * row["trials"] < row["fresh"] <= row["trials"]
+
+
+def test_huber_weights_scale_only_the_outlier_in_the_gauss_newton_step():
+  """grad.huber: on an identity plant with zero weights (u = 0, so the error of
+  movement k is -v_d,k), seven movements with errors of one size and one
+  eight times larger: the Huber surrogate's gradient is the squared one's with
+  the outlier's term scaled by delta / |r| = huber x median / |r|, the
+  others' untouched; huber = 0 is the squared loss."""
+  from diverjax import bank as BK, config as CF, refine as RF, rls
+  N, K, huber = 6, 8, 2.0
+  rng = np.random.default_rng(0)
+  d = rng.normal(size=(K, 3))
+  d /= np.linalg.norm(d, axis=1, keepdims=True)
+  mag = np.array([0.05] * (K - 1) + [0.4])
+  vd = jnp.asarray((d * mag[:, None])[None], jnp.float32)              # (1, K, 3)
+  z = jnp.zeros((1, 3))
+  bank = BK.Bank(rls=rls.RLSState(w=jnp.zeros((1, N, 3)), P=jnp.eye(N)[None], count=jnp.ones(1, jnp.int32),
+                                  resets=jnp.zeros(1, jnp.int32)),
+                 centres=jnp.asarray(rng.uniform(size=(1, N, 3)), jnp.float32), vlo=z - 1.0, vhi=z + 1.0,
+                 ulo=z, uhi=z + 1.0, joint=jnp.zeros(1, jnp.int32), mode=jnp.zeros(1, jnp.int32),
+                 vs=jnp.zeros((1, 2)), pool=jnp.zeros((1, 1, 3)), pool_n=jnp.zeros(1, jnp.int32))
+  spec = BK.BankSpec(joints=("r_shoulder_abd",), modes=(0,), thetadot0=(0.0,), tau_accel=(0.0,), sigma=0.5,
+                     beta=0.8, t_crit=0.15, u_clip=1e9, tail="none")
+  ident = lambda u, b: (u, jnp.broadcast_to(jnp.eye(3), u.shape + (3,)), jnp.ones(u.shape[:2], bool))
+  cfg = CF.base()
+  cfg.grad.optimizer = "gn"
+  cfg.grad.damping = 0.0
+  cfg.grad.du_max = 10.0
+
+  def grad(huber_, sel):
+    cfg.grad.huber = huber_
+    f = RF.make_gn_loss(ident, spec, cfg.grad)
+    g = jax.grad(lambda w: f(w, bank, vd[:, sel])[0].sum())(bank.rls.w)
+    return np.asarray(g) * len(sel)             # the sum over movements, not the mean
+  every, inliers = list(range(K)), list(range(K - 1))
+  g_sq, g_h, g_in = grad(0.0, every), grad(huber, every), grad(0.0, inliers)
+  r = mag / 2                                    # |error| / span (span 2)
+  w_out = huber * np.median(r) / r[-1]
+  assert 0.2 < w_out < 1
+  np.testing.assert_allclose(g_h - g_in, w_out * (g_sq - g_in), rtol=1e-4, atol=1e-7)
+  assert np.abs(g_sq - g_in).max() > 1e-3        # the outlier's term is not negligible
+  # huber = 0 leaves every movement at weight 1; the weights are 0 on non-finite ones
+  w = RF.robust_weights(jnp.asarray(r[None, :, None]), jnp.asarray([[True] * (K - 1) + [False]]), huber)
+  np.testing.assert_allclose(np.asarray(w), [[1.0] * (K - 1) + [0.0]])
+  np.testing.assert_array_equal(np.asarray(RF.robust_weights(jnp.ones((1, K, 3)), jnp.ones((1, K), bool), 0.0)), 1.0)
+  # it is a Gauss-Newton option only
+  bad = _cfg(**{"grad.huber": 1.0, "grad.optimizer": "adam"})
+  with pytest.raises(CF.ConfigError, match="grad.huber"):
+    CF.validate(bad)
+  with pytest.raises(CF.ConfigError, match="grad.huber"):
+    CF.validate(_cfg(**{"grad.huber": -1.0, "grad.optimizer": "gn"}))
+
+
 def test_checkpoints_keep_only_the_covariances_still_needed():
   """_cov_plan / _ckpt_state: the full P while RLS rounds remain (or GN over
   every controller), none after least squares with no rounds ahead (rls, or
