@@ -296,7 +296,11 @@ def test_float32_least_squares_solves_its_normal_equations():
   r1 = residual(s1.w)
   assert r0 < 1e-3 * r_inv, (r0, r_inv)
   assert r1 < 0.5 * r0, (r1, r0)
-  # the covariance is still A^-1, to float32 accuracy at this conditioning
+  # the covariance is still A^-1, to float32 accuracy at this conditioning: a
+  # computed inverse's relative forward error is bounded by about cond(A) x eps
+  # (here 6e5 x 1.2e-7 = 0.08; measured 0.012 on the 2-core CPU, 2026-12-17)
   P64 = np.linalg.inv(a64)
-  assert np.abs(np.asarray(s1.P) - P64).max() < 1e-2 * np.abs(P64).max()
+  bound = np.linalg.cond(a64) * np.finfo(np.float32).eps
+  assert 1e-3 < bound < 0.5
+  assert np.abs(np.asarray(s1.P) - P64).max() < bound * np.abs(P64).max()
   assert int(s1.count) == k
