@@ -119,7 +119,9 @@ def base() -> ml_collections.ConfigDict:
   c.grad.remat = True              # rev: recompute each chunk's rollout in the backward pass
   c.grad.targets = "pool"          # pool: v_d = a kept initial outcome + jitter x span x N(0, 1);
                                    #   fresh: outcomes of new random controls that pass the pruning
-                                   #   (the held-out distribution; one more forward rollout a step)
+                                   #   (the held-out distribution)
+  c.grad.fresh_draws = 4           # fresh: controls rolled out (forward only) per target, the first
+                                   #   batch kept ones used (fewer kept: pool rows fill the rest)
   c.grad.jitter = 0.01             # v_d = pool outcome + jitter x span x N(0, 1)
   c.grad.w_dtheta = 1.0            # loss weights per component (errors divided by the range span)
   c.grad.w_dthetadot = 1.0
@@ -367,6 +369,8 @@ def validate(c) -> None:
   _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
   _req(g.huber >= 0 and math.isfinite(g.huber), f"config.grad.huber={g.huber} must be >= 0 (0 = off)")
   _req(g.huber == 0 or g.optimizer == "gn", f"config.grad.huber={g.huber} needs config.grad.optimizer=gn")
+  _req(isinstance(g.fresh_draws, int) and 1 <= g.fresh_draws <= 64,
+       f"config.grad.fresh_draws={g.fresh_draws} must be an integer in [1, 64]")
   _req(g.targets in ("pool", "fresh"), f"config.grad.targets={g.targets!r} must be pool or fresh")
   _req(g.mode in ("fwd", "rev"), f"config.grad.mode={g.mode!r} must be fwd or rev")
   _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")

@@ -8,10 +8,11 @@ the plant does,
 
 with v_d drawn from controller c's pool of reachable movements (the kept
 initial outcomes, jittered; or, with grad.targets=fresh, the outcomes of new
-random controls that pass the pruning, as the held-out set is made), v_p from the MJX single-DOF RK4 rollout and the
-gradient taken through the rollout and the smooth-edged decoder (T = w1 + w2 +
-rise is an analytic function of the widths; the angle and velocity at T are
-interpolated between steps, so they are differentiable in T too). Errors are
+random controls that pass the pruning, as the held-out set is made), v_p from
+the MJX single-DOF RK4 rollout and the gradient taken through the rollout and
+the smooth-edged decoder (T = w1 + w2 + rise is an analytic function of the
+widths; the angle and velocity at T are interpolated between steps, so they
+are differentiable in T too). Errors are
 divided by the controller's effective-range span so the components are
 comparable; ``a`` are the config's per-component weights.
 
@@ -76,24 +77,29 @@ def sample_targets(bank: BK.Bank, key, B: int, jitter: float):
   return jnp.clip(vd, bank.vlo[:, None], bank.vhi[:, None])
 
 
-def make_fresh_targets(plant, spec: BK.BankSpec, table, controls, init_cfg, B: int, jitter: float):
-  """fresh(bank, key) -> (v_d (C, B, 3), fresh (C, B) bool): the outcomes of B new
+def make_fresh_targets(plant, spec: BK.BankSpec, table, controls, init_cfg, B: int, jitter: float,
+                       draws: int = 4):
+  """fresh(bank, key) -> (v_d (C, B, 3), fresh (C, B) bool): the outcomes of new
   random controls per controller that pass the initial-dataset pruning and lie
   in the controller's range, i.e. the held-out set's distribution, never the
-  same movements twice. A trial that fails the pruning is replaced by a
-  jittered pool row, so the batch keeps its shape (one extra forward rollout
-  of B trials per controller and step, no derivatives)."""
+  same movements twice. ``draws`` x B controls are rolled out (forward only)
+  and the first B kept ones taken; should fewer pass, the rest of the batch
+  are jittered pool rows, so it keeps its shape (``fresh`` marks which)."""
   simulate = BK.make_simulator(plant, spec, controls)
   mode_np = np.asarray(table["mode"])
   eps = float(controls.eps)
+  M = int(draws) * B
 
   def fresh(bank: BK.Bank, key):
     k1, k2 = jax.random.split(key)
-    c, _ = BK.random_controls(k1, bank.ulo, bank.uhi, B, eps, spec.beta, mode_np)
+    c, _ = BK.random_controls(k1, bank.ulo, bank.uhi, M, eps, spec.beta, mode_np)
     o = simulate(c, bank.joint, mode_np, bank.vs)
     v = BK.outcome_vector(o, False)
     keep = BK.prune_mask(o, mode_np, init_cfg, spec.t_crit) & BK.in_range(v, bank.vlo, bank.vhi)
     keep = keep & jnp.all(jnp.isfinite(v), -1)
+    order = jnp.argsort(~keep, axis=1, stable=True)[:, :B]        # kept first, in draw order
+    v = jnp.take_along_axis(v, order[..., None], axis=1)
+    keep = jnp.take_along_axis(keep, order, axis=1)
     vd = jnp.where(keep[..., None], v, sample_targets(bank, k2, B, jitter))
     return vd, keep
 
@@ -334,7 +340,8 @@ def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | 
   if str(gcfg.get("targets", "pool")) == "fresh":
     if init_cfg is None:
       raise ValueError("grad.targets=fresh needs init_cfg (the config's init block) for the pruning")
-    draw = make_fresh_targets(plant, spec, table, controls, init_cfg, B, jitter)
+    draw = make_fresh_targets(plant, spec, table, controls, init_cfg, B, jitter,
+                              int(gcfg.get("fresh_draws", 4)))
   else:
     draw = lambda bank, k: (sample_targets(bank, k, B, jitter), jnp.zeros(bank.vlo.shape[:1] + (B,), bool))
 

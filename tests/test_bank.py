@@ -262,6 +262,7 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
     (["--config.modes=phm,phml"], "config.modes"),
     (["--config.rbf.tail=cubic"], "config.rbf.tail"),
     (["--config.grad.targets=held"], "config.grad.targets"),
+    (["--config.grad.fresh_draws=0"], "config.grad.fresh_draws"),
     (["--config.nosuchfield=1"], "nosuchfield"),
     (["--preset", "nosuch"], "preset"),
 ])

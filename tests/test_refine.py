@@ -316,12 +316,16 @@ def test_fresh_targets_are_new_reachable_movements(refined):
   state, _, _ = CK.restore(os.path.join(b, "checkpoints"))
   bank = setup.place(training.bank_from_state(setup, state["bank"]))
   B = int(cfg.grad.batch)
-  draw = jax.jit(RF.make_fresh_targets(setup.plant, setup.spec, setup.table, cfg.controls, cfg.init,
-                                       B, float(cfg.grad.jitter)))
+  make = lambda d: jax.jit(RF.make_fresh_targets(setup.plant, setup.spec, setup.table, cfg.controls,
+                                                 cfg.init, B, float(cfg.grad.jitter), draws=d))
+  draw = make(int(cfg.grad.fresh_draws))
   vd, keep = (np.asarray(x) for x in draw(bank, jax.random.PRNGKey(1)))
   vd2, keep2 = (np.asarray(x) for x in draw(bank, jax.random.PRNGKey(2)))
+  _, keep1 = (np.asarray(x) for x in make(1)(bank, jax.random.PRNGKey(1)))
   assert vd.shape == (setup.spec.n, B, 3) and keep.shape == (setup.spec.n, B)
-  assert 0.2 < keep.mean() and keep2.any()
+  assert 0.2 < keep1.mean() and keep2.any()
+  # drawing fresh_draws x B controls fills more of the batch than B alone, kept ones first
+  assert keep.sum() > keep1.sum() and np.all(np.diff(keep.astype(int), axis=1) <= 0)
   lo, hi = np.asarray(bank.vlo)[:, None], np.asarray(bank.vhi)[:, None]
   assert np.all(vd >= lo - 1e-6) and np.all(vd <= hi + 1e-6)
   pool, pool_n = np.asarray(bank.pool), np.asarray(bank.pool_n)
