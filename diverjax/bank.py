@@ -206,6 +206,19 @@ def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
   return keep & tw
 
 
+def fresh_outcomes(simulate, key, n: int, joint, mode, vs, ulo, uhi, vlo, vhi, eps, beta,
+                   init_cfg, t_crit):
+  """Outcomes of n new random controls per row (R, n, 3) and the mask (R, n) of
+  those that pass the initial-dataset pruning and lie in [vlo, vhi]: the
+  reachable movements a held-out set (or a fresh refinement target) is drawn
+  from. A kept outcome is finite (the pruning requires ``o.finite``)."""
+  c, _ = random_controls(key, ulo, uhi, n, eps, beta, mode)
+  o = simulate(c, joint, mode, vs)
+  v = outcome_vector(o, False)
+  keep = prune_mask(o, mode, init_cfg, t_crit) & in_range(v, vlo, vhi)
+  return v, keep
+
+
 def effective_range(v, keep, pct: float):
   """Per-controller [pct, 100-pct] percentiles of the kept outcomes (C, 3) each."""
   x = jnp.where(keep[..., None], v, jnp.nan)

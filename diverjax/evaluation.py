@@ -40,11 +40,8 @@ def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None,
   uhi = bank.uhi if uhi is None else uhi
   vlo = bank.vlo if vlo is None else vlo
   vhi = bank.vhi if vhi is None else vhi
-  c, _ = BK.random_controls(key, ulo, uhi, int(cfg.eval.n_fresh), cfg.controls.eps, spec.beta, mode)
-  o = simulate(c, joint, mode, vs)
-  v = BK.outcome_vector(o, False)
-  keep = BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, vlo, vhi)
-  return v, keep
+  return BK.fresh_outcomes(simulate, key, int(cfg.eval.n_fresh), joint, mode, vs, ulo, uhi, vlo, vhi,
+                           cfg.controls.eps, spec.beta, cfg.init, spec.t_crit)
 
 
 def first_k(v, keep, k):

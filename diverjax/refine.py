@@ -92,11 +92,8 @@ def make_fresh_targets(plant, spec: BK.BankSpec, table, controls, init_cfg, B: i
 
   def fresh(bank: BK.Bank, key):
     k1, k2 = jax.random.split(key)
-    c, _ = BK.random_controls(k1, bank.ulo, bank.uhi, M, eps, spec.beta, mode_np)
-    o = simulate(c, bank.joint, mode_np, bank.vs)
-    v = BK.outcome_vector(o, False)
-    keep = BK.prune_mask(o, mode_np, init_cfg, spec.t_crit) & BK.in_range(v, bank.vlo, bank.vhi)
-    keep = keep & jnp.all(jnp.isfinite(v), -1)
+    v, keep = BK.fresh_outcomes(simulate, k1, M, bank.joint, mode_np, bank.vs, bank.ulo, bank.uhi,
+                                bank.vlo, bank.vhi, eps, spec.beta, init_cfg, spec.t_crit)
     order = jnp.argsort(~keep, axis=1, stable=True)[:, :B]        # kept first, in draw order
     v = jnp.take_along_axis(v, order[..., None], axis=1)
     keep = jnp.take_along_axis(keep, order, axis=1)
@@ -373,8 +370,16 @@ def init_state(gcfg, w):
   return tx.init(w)
 
 
-def step_metrics(s0: int, stats: RefineStats, wall: float, n_ctrl: int, batch: int) -> dict:
-  """One metrics.jsonl row for a call of ``steps`` refinement steps."""
+def target_draws(gcfg) -> int:
+  """Forward-only rollouts per target that drawing the targets costs (0 for pool)."""
+  return int(gcfg.get("fresh_draws", 4)) if str(gcfg.get("targets", "pool")) == "fresh" else 0
+
+
+def step_metrics(s0: int, stats: RefineStats, wall: float, n_ctrl: int, batch: int,
+                 draws: int = 0) -> dict:
+  """One metrics.jsonl row for a call of ``steps`` refinement steps. ``trials``
+  counts the differentiated rollouts; ``target_trials`` the forward-only ones
+  that drew fresh targets (``draws`` per target, see ``target_draws``)."""
   st = jax.tree.map(np.asarray, stats)
   K = st.loss.shape[0]
   ok = ~st.skipped
@@ -387,6 +392,7 @@ def step_metrics(s0: int, stats: RefineStats, wall: float, n_ctrl: int, batch: i
     loss_first = float(np.nanmean(fin[0]))
   trials = K * n_ctrl * batch
   return dict(phase="grad", grad_step=int(s0 + K), steps=int(K), trials=int(trials),
+              target_trials=int(trials * draws),
               kept=int(trials - st.nonfinite.sum()), dropped=0, nonfinite=int(st.nonfinite.sum()),
               skipped=int(st.skipped.sum()), loss=loss, loss_first=loss_first,
               vp_sq=[float(x) for x in vp], lr=float(st.lr[-1]),

@@ -600,7 +600,7 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
     t0 = time.time()
     bank, opt, stats = run(bank, opt, key, jnp.int32(s))
     jax.block_until_ready(bank)
-    row = RF.step_metrics(s, stats, time.time() - t0, n_ctrl, int(g.batch))
+    row = RF.step_metrics(s, stats, time.time() - t0, n_ctrl, int(g.batch), RF.target_draws(g))
     row["round"] = R + s + K            # the Orbax step this row leads to
     rows.append(row)
     with open(mpath, "a") as f:

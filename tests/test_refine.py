@@ -343,8 +343,11 @@ def test_fresh_targets_are_new_reachable_movements(refined):
   assert np.all(np.isfinite(loss)) and not np.asarray(st.skipped).any()
   assert not np.array_equal(np.asarray(out.rls.w), np.asarray(bank.rls.w))
   assert loss[-3:].mean() < 3 * loss[:3].mean()
-  row = RF.step_metrics(0, st, 1.0, setup.spec.n, B)
+  row = RF.step_metrics(0, st, 1.0, setup.spec.n, B, RF.target_draws(cfg.grad))
   assert 0.2 * row["trials"] < row["fresh"] <= row["trials"]
+  # the forward-only rollouts that drew the targets are counted apart
+  assert row["target_trials"] == int(cfg.grad.fresh_draws) * row["trials"]
+  assert RF.target_draws(_cfg().grad) == 0
 
 
 def test_huber_weights_scale_only_the_outlier_in_the_gauss_newton_step():
