@@ -334,11 +334,11 @@ def make_refine(plant, spec: BK.BankSpec, table, controls, gcfg, n_steps: int | 
     step = G.make_step(loss, tx, rows=True)
   K = int(gcfg.steps_per_call if n_steps is None else n_steps)
   B, jitter = int(gcfg.batch), float(gcfg.jitter)
-  if str(gcfg.get("targets", "pool")) == "fresh":
+  draws = target_draws(gcfg)
+  if draws:
     if init_cfg is None:
       raise ValueError("grad.targets=fresh needs init_cfg (the config's init block) for the pruning")
-    draw = make_fresh_targets(plant, spec, table, controls, init_cfg, B, jitter,
-                              int(gcfg.get("fresh_draws", 4)))
+    draw = make_fresh_targets(plant, spec, table, controls, init_cfg, B, jitter, draws)
   else:
     draw = lambda bank, k: (sample_targets(bank, k, B, jitter), jnp.zeros(bank.vlo.shape[:1] + (B,), bool))
 
@@ -403,6 +403,7 @@ def step_metrics(s0: int, stats: RefineStats, wall: float, n_ctrl: int, batch: i
 def summary(rows) -> dict:
   """The refinement part of metrics.json, from its metrics.jsonl rows."""
   return dict(steps=int(rows[-1]["grad_step"]), trials=int(sum(r["trials"] for r in rows)),
+              target_trials=int(sum(r.get("target_trials", 0) for r in rows)),
               skipped=int(sum(r["skipped"] for r in rows)),
               nonfinite=int(sum(r["nonfinite"] for r in rows)),
               loss_first=float(rows[0]["loss_first"]), loss_last=float(rows[-1]["loss"]),

@@ -347,6 +347,7 @@ def test_fresh_targets_are_new_reachable_movements(refined):
   assert 0.2 * row["trials"] < row["fresh"] <= row["trials"]
   # the forward-only rollouts that drew the targets are counted apart
   assert row["target_trials"] == int(cfg.grad.fresh_draws) * row["trials"]
+  assert RF.summary([row, row])["target_trials"] == 2 * row["target_trials"]
   assert RF.target_draws(_cfg().grad) == 0
 
 
