@@ -244,7 +244,7 @@ def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
   the true (squared) loss."""
   a = jnp.asarray(loss_weights(gcfg))
   mu, du_max = float(gcfg.damping), float(gcfg.du_max)
-  huber = float(gcfg.get("huber", 0.0))
+  huber = float(gcfg.huber)
 
   def loss(w, bank: BK.Bank, vd):
     bank_w = bank.replace(rls=bank.rls.replace(w=w))
@@ -372,7 +372,7 @@ def init_state(gcfg, w):
 
 def target_draws(gcfg) -> int:
   """Forward-only rollouts per target that drawing the targets costs (0 for pool)."""
-  return int(gcfg.get("fresh_draws", 4)) if str(gcfg.get("targets", "pool")) == "fresh" else 0
+  return int(gcfg.fresh_draws) if gcfg.targets == "fresh" else 0
 
 
 def step_metrics(s0: int, stats: RefineStats, wall: float, n_ctrl: int, batch: int,
