@@ -116,12 +116,7 @@ def test_reachable_matches_a_direct_computation():
 
 def _smoke_cfg(**kw):
   c = CF.get("smoke")
-  for k, v in kw.items():
-    node = c
-    parts = k.split(".")
-    for p in parts[:-1]:
-      node = node[p]
-    node[parts[-1]] = v
+  c.update_from_flattened_dict(kw)
   return c
 
 

@@ -87,12 +87,7 @@ def _cfg(method="rls+grad", **over):
   c.grad.ckpt_every = 10
   c.grad.warmup = 0
   c.grad.lr = 0.01
-  for k, v in over.items():
-    node = c
-    parts = k.split(".")
-    for p in parts[:-1]:
-      node = node[p]
-    node[parts[-1]] = v
+  c.update_from_flattened_dict(over)
   return c
 
 
