@@ -203,8 +203,10 @@ def full():
   c.grad.ckpt_every = 10           # small saves: only the refined rows' covariances are kept
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
-  c.init.n_trials = 32768          # data, not centres, limited the 16K bank (README)
-  c.init.piece_trials = 8192       # 4 saved pieces: a GPU call cut mid-collection loses at most one
+  c.init.n_trials = 8192           # with the Cholesky solve and 4-point quadrature, 8192 put all 80
+                                   #   corner controllers 6.7x under the per-controller bound (CPU,
+                                   #   README); a quarter of the 32768 the 2026-12-16 bank took
+  c.init.piece_trials = 2048       # 4 saved pieces: a GPU call cut mid-collection loses at most one
   c.rls.block = 256
   c.train.rounds = 0               # least squares on the random data only: the online rounds
                                    #   raised the held-out error of the fig7 controller (README)
