@@ -118,13 +118,22 @@ def run(a) -> dict:
   def feat_only(z):
     return by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
 
+  def update_only(state, phi, y, ok):
+    st = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, cfg.rls.lam))(state, phi, y, ok)
+    st, _ = jax.vmap(lambda s: rls.guard(s, cfg.rls.reset_p0, cfg.rls.max_trace))(st)
+    return by_ctrl(st)
+
   rls_c, rls_compile_s = _compile(rls_step, bank.rls, z, y, ok)
   rls_feat_s = _timed(lambda: jax.block_until_ready(rls_c(bank.rls, z, y, ok)), a.repeats)
   feat_c, _ = _compile(feat_only, z)
   feat_s = _timed(lambda: jax.block_until_ready(feat_c(z)), a.repeats)
-  rls_s = max(rls_feat_s - feat_s, 1e-9)
+  # the update timed by itself on precomputed features: the difference of the two
+  # timings above is lost in noise at small shapes (it can come out negative)
+  phi = feat_c(z)
+  upd_c, _ = _compile(update_only, bank.rls, phi, y, ok)
+  rls_s = _timed(lambda: jax.block_until_ready(upd_c(bank.rls, phi, y, ok)), a.repeats)
   flops = rls_flops(C, K, NF)
-  other_s = round_s - B * (rollout_s + rls_feat_s)
+  other_s = round_s - B * (rollout_s + rls_s + feat_s)
   # ---- steps/s against batch (trials per controller)
   batches = []
   for kb in a.round_batches:
@@ -159,7 +168,7 @@ def run(a) -> dict:
              "blocks_per_round; other_device = round_s - those (predictions, statistics, fusion "
              "differences; may be negative when the fused round overlaps work).",
              "rls tflops: dense FLOPs 4kN^2 + 3k^2N + k^3/3 + 12kN per controller per block over the "
-             "update time without the feature computation, fp32 at the default matmul precision shown."])
+             "update time, timed by itself on precomputed features, fp32 at the default matmul precision shown."])
 
 
 def run_rls(a) -> dict:
