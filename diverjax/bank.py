@@ -324,6 +324,15 @@ class BlockStats:
   plot_pool: jax.Array   # (K,) the plot controller's v_d came from the data pool
 
 
+def update_controllers(state: rls.RLSState, phi, y, ok, rcfg) -> rls.RLSState:
+  """One block RLS update of every controller (leading axis), then the guard that
+  resets a covariance that lost positive definiteness (``rcfg``: lam, reset_p0,
+  max_trace)."""
+  state = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, rcfg.lam))(state, phi, y, ok)
+  state, _ = jax.vmap(lambda s: rls.guard(s, rcfg.reset_p0, rcfg.max_trace))(state)
+  return state
+
+
 def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=None):
   """round(bank, key, reset[, beta]) -> (bank, BlockStats stacked over blocks). Pure; jit it.
 
@@ -373,9 +382,7 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=Non
     u_sq = (u - pred) ** 2
     vp_sq = (vp - vd) ** 2
     wt = sample_weight(u, beta, weighting)[..., None]
-    state = jax.vmap(lambda s, f, y, m: rls.update_block(s, f, y, m, rcfg.lam))(
-        bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok)
-    state, _ = jax.vmap(lambda s: rls.guard(s, rcfg.reset_p0, rcfg.max_trace))(state)
+    state = update_controllers(bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok, rcfg)
     n_ok = jnp.maximum(jnp.sum(ok, 1), 1)[:, None]
     mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
     okd = ok & use

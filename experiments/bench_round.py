@@ -39,7 +39,6 @@ def run(a) -> dict:
   from diverjax import bank as BK
   from diverjax import checkpoint as CK
   from diverjax import config as CF
-  from diverjax import rbf
   from diverjax import rls
   from diverjax import sharding as SH
   from diverjax import training as TR
@@ -109,19 +108,15 @@ def run(a) -> dict:
   ok = jnp.ones((C, K), bool)
   by_ctrl = lambda x: SH.constrain(x, setup.mesh, SH.ctrl_axes(setup.mesh, C))
 
-  def rls_step(state, z, y, ok):
-    phi = by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
-    st = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, cfg.rls.lam))(state, phi, y, ok)
-    st, _ = jax.vmap(lambda s: rls.guard(s, cfg.rls.reset_p0, cfg.rls.max_trace))(st)
-    return by_ctrl(st)
-
   def feat_only(z):
     return by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
 
   def update_only(state, phi, y, ok):
-    st = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, cfg.rls.lam))(state, phi, y, ok)
-    st, _ = jax.vmap(lambda s: rls.guard(s, cfg.rls.reset_p0, cfg.rls.max_trace))(st)
-    return by_ctrl(st)
+    return by_ctrl(BK.update_controllers(state, phi, y, ok, cfg.rls))
+
+  def rls_step(state, z, y, ok):
+    """Features and update fused, as a round runs them."""
+    return update_only(state, feat_only(z), y, ok)
 
   rls_c, rls_compile_s = _compile(rls_step, bank.rls, z, y, ok)
   rls_feat_s = _timed(lambda: jax.block_until_ready(rls_c(bank.rls, z, y, ok)), a.repeats)
