@@ -39,7 +39,6 @@ def run(a) -> dict:
   from diverjax import bank as BK
   from diverjax import checkpoint as CK
   from diverjax import config as CF
-  from diverjax import rls
   from diverjax import sharding as SH
   from diverjax import training as TR
   from experiments import _cli
