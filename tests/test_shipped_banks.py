@@ -1,4 +1,4 @@
-"""The shipped full bank (trained on one H100, see README) loads on the CPU and
+"""The shipped full bank (trained on one H200, see README) loads on the CPU and
 gives the Fig. 7 query result that its GPU run recorded."""
 import json
 
@@ -7,7 +7,8 @@ import numpy as np
 from diverjax import evaluation as EV
 from experiments import evaluate as E
 
-GPU_METRICS = "docs/results/full_bank_lin_metrics_h100_2026-12-16.json"
+# the GPU run's evaluation of this bank (least squares, before any refinement)
+GPU_METRICS = "docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json"
 
 
 def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu():
