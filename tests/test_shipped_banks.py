@@ -2,7 +2,9 @@
 gives the Fig. 7 query result that its GPU run recorded."""
 import json
 
+import jax
 import numpy as np
+import pytest
 
 from diverjax import evaluation as EV
 from experiments import evaluate as E
@@ -11,8 +13,13 @@ from experiments import evaluate as E
 GPU_METRICS = "docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json"
 
 
-def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu():
-  setup, bank, meta = E.load("checkpoints/bank_full", [])
+@pytest.fixture(scope="module")
+def full_bank():
+  return E.load("checkpoints/bank_full", [])
+
+
+def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu(full_bank):
+  setup, bank, meta = full_bank
   spec = setup.spec
   assert spec.n == 500 and len(spec.joints) == 10 and spec.modes == (3, 4)   # PHM and polar PWM in linear-plant coordinates
   assert len(spec.thetadot0) == 5 and len(spec.tau_accel) == 5 and spec.sigma == 0.06
@@ -28,3 +35,33 @@ def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu():
   # and meets the single-DOF issue's Fig. 7 targets (paper: 0.098 rad, 0.132 rad/s)
   assert r["mode"] == "phml"
   assert r["dtheta_err"] <= 0.005 and r["dthetadot_err"] <= 0.02 and r["T_err"] <= 0.002
+
+
+# the GPU run's worst controller, and the one that was worst in the bank this replaced
+HARD = ("r_hip/pwml/td-2.00/tau-10.00", "l_shoulder_flex/pwml/td+2.00/tau+2.25")
+
+
+def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_bank):
+  """Two slow-mode controllers, on held-out movements drawn afresh on the CPU (not
+  the GPU run's set): each median |Δθ error| is under the issue's 0.01 rad bound and
+  near what the GPU evaluation recorded for it."""
+  setup, bank, _ = full_bank
+  spec = setup.spec
+  cfg = setup.cfg.copy_and_resolve_references()
+  cfg.eval.n_fresh, cfg.eval.n_heldout = 2000, 500
+  names = EV.controller_names(spec, setup.table)
+  idx = np.array([names.index(n) for n in HARD])
+  sub = jax.tree.map(lambda x: x[idx], bank)
+  table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
+  v, keep = EV.reachable_sets(setup.simulate, sub, table, cfg, spec, jax.random.PRNGKey(20261220))
+  vd, mask = EV.first_k(v, keep, int(cfg.eval.n_heldout))
+  err, ok = EV.errors(setup.simulate, sub, table, spec, vd, mask)
+  _, per = EV.summarise(err, ok, HARD)
+  with open(GPU_METRICS) as f:
+    gpu = json.load(f)["per_controller"]
+  for n in HARD:
+    assert per[n]["n"] >= 200, (n, per[n]["n"])
+    med = per[n]["dtheta_err_median"]
+    assert med <= 0.01, (n, med)
+    assert 0.67 * gpu[n]["dtheta_err_median"] <= med <= 1.5 * gpu[n]["dtheta_err_median"], (n, med)
+    assert per[n]["dthetadot_err_median"] <= 0.05, (n, per[n])
