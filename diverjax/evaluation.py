@@ -84,6 +84,17 @@ def summarise(err, ok, names):
   return pooled, out
 
 
+def heldout(simulate, bank, table, cfg, spec, key, names):
+  """The held-out set of each row: cfg.eval.n_heldout outcomes of fresh random
+  controls (drawn with key) asked back of the bank. Returns summarise's
+  (pooled, per-row) and the kept outcomes (v, keep) the set was taken from."""
+  v, keep = reachable_sets(simulate, bank, table, cfg, spec, key)
+  vd, mask = first_k(v, keep, int(cfg.eval.n_heldout))
+  err, ok = errors(simulate, bank, table, spec, vd, mask)
+  pooled, per = summarise(err, ok, names)
+  return pooled, per, (v, keep)
+
+
 def controller_names(spec, table):
   names = []
   for c in range(spec.n):
@@ -155,6 +166,12 @@ def midpoint_rows(spec, table, bank):
               ulo=np.asarray(bank.ulo)[idx[:, 0]], uhi=np.asarray(bank.uhi)[idx[:, 0]])
 
 
+def midpoint_names(spec, mid):
+  """Names of midpoint rows, in controller_names' form (v_s halfway between grid points)."""
+  return [f"{spec.joints[int(j)]}/{dec.MODES[int(m)]}/td{v[0]:+.2f}/tau{v[1]:+.2f}"
+          for j, m, v in zip(mid["joint"], mid["mode"], mid["vs"])]
+
+
 @functools.partial(jax.jit, static_argnums=(3, 4))
 def _reachable(zp, zf, keep, reach_tol: float, n_sub: int = 1000):
   """Which paper-style targets zp (C, n, 3) lie near the fresh kept outcomes zf (C, K, 3).
@@ -187,10 +204,7 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
   key = jax.random.PRNGKey(int(cfg.eval.seed))
   k_fresh, k_paper, k_mid = jax.random.split(key, 3)
   names = controller_names(spec, table)
-  v, keep = reachable_sets(simulate, bank, table, cfg, spec, k_fresh)
-  vd, mask = first_k(v, keep, int(cfg.eval.n_heldout))
-  err, ok = errors(simulate, bank, table, spec, vd, mask)
-  pooled, per = summarise(err, ok, names)
+  pooled, per, (v, keep) = heldout(simulate, bank, table, cfg, spec, k_fresh, names)
   res = dict(heldout=pooled, per_controller=per)
   res["heldout"]["worst_controller_dtheta_median"] = float(np.nanmax(
       [p["dtheta_err_median"] for p in per.values()]))
@@ -225,8 +239,22 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
                    jnp.asarray(mid["uhi"])[:, None])
     errm, okm = errors(simulate, bank, table, spec, vdm, mm, joint=jnp.asarray(mid["joint"]),
                        mode=mid["mode"], vs=jnp.asarray(mid["vs"]), controls=cm)
-    pm, _ = summarise(errm, okm, [str(i) for i in range(len(mid["joint"]))])
+    cells = midpoint_names(spec, mid)
+    pm, pc = summarise(errm, okm, cells)
     pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(pooled["dtheta_err_median"], 1e-12)
+    # each cell against its own corners: median of its four controllers' medians
+    corner = np.array([[per[names[i]]["dtheta_err_median"] for i in row] for row in mid["idx"]])
+    with np.errstate(all="ignore"):
+      cm_med = np.nanmedian(corner, axis=1)
+    for c, m in zip(cells, cm_med):
+      pc[c]["corners_dtheta_err_median"] = float(m)
+      pc[c]["ratio_to_corners"] = pc[c]["dtheta_err_median"] / max(float(m), 1e-12)
+    ratios = [pc[c]["ratio_to_corners"] for c in cells]
+    pm["cells"] = len(cells)
+    pm["ratio_to_corners_median"] = float(np.nanmedian(ratios))
+    pm["ratio_to_corners_max"] = float(np.nanmax(ratios))
+    pm["worst_cell_dtheta_median"] = float(np.nanmax([pc[c]["dtheta_err_median"] for c in cells]))
+    pm["per_cell"] = pc
     res["midpoint"] = pm
   # the Fig. 7 movement is a PHM one (T_d = 0.15 s): a bank without PHM has no answer
   f7 = fig7_query(plant, bank, spec) if BK.select_mode(spec, FIG7_VD[2]) in dec.FAST else None

@@ -6,7 +6,9 @@
 
 Runs the Fig. 7 query, a reachable held-out set per controller (outcomes of fresh
 random controls, never used in training) and the paper-style set (Δθ̇_d = 0),
-prints a table and writes metrics.json and plots to --out. --query runs one
+prints a table and writes metrics.json and plots to --out. --sets picks the optional
+sets (with --config.eval.midpoints=True, v_s midpoints are one: each cell's median
+against the pooled on-grid one and against its four corner controllers'). --query runs one
 movement (joint, Δθ_d, Δθ̇_d, T_d) at v_s = (θ̇_0, τ) and prints the result.
 """
 from __future__ import annotations
@@ -57,6 +59,9 @@ def main(argv=None):
   ap.add_argument("--out", default=None)
   ap.add_argument("--query", default=None, help="joint,dtheta,dthetadot,T")
   ap.add_argument("--vs", default="0,0", help="thetadot0,tau for --query")
+  ap.add_argument("--sets", default="paper,midpoint",
+                  help="optional sets besides the held-out one and the Fig. 7 query: a comma list of "
+                       "paper, midpoint (midpoint also needs --config.eval.midpoints=True), or none")
   a, over = _cli.parse(ap, argv)
   q = None
   if a.query is not None:
@@ -73,6 +78,9 @@ def main(argv=None):
       ap.error(f"--query T={q[3]} must be > 0")
   elif a.out is None:
     ap.error("--out is required (unless --query)")
+  sets = () if a.sets.strip() == "none" else tuple(x.strip() for x in a.sets.split(",") if x.strip())
+  if any(x not in ("paper", "midpoint") for x in sets):
+    ap.error(f"--sets={a.sets!r}: allowed: a comma list of paper, midpoint, or none")
   setup, bank, meta = load(a.checkpoint, over)
   from diverjax import evaluation as EV, plots
   if q is not None:
@@ -82,7 +90,7 @@ def main(argv=None):
     r.pop("traj")
     print(json.dumps(r, indent=2))
     return r
-  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
+  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, sets=sets)
   os.makedirs(os.path.join(a.out, "plots"), exist_ok=True)
   traj = res["fig7"].pop("traj") if "fig7" in res else None
   if traj is not None:

@@ -41,14 +41,16 @@ def report(res) -> str:
     f = res["fig7"]
     lines.append(f"Fig. 7 query: |Δθ err| {f['dtheta_err']:.4f} rad, |Δθ̇ err| {f['dthetadot_err']:.4f} rad/s, "
                  f"|T err| {1e3 * f['T_err']:.2f} ms (paper: 0.098 rad, 0.132 rad/s)")
-  p = res["paper_set"]
-  lines.append(f"paper-style set (Δθ̇_d = 0): unreachable share {p['unreachable_share']:.2f}; on the "
-               f"reachable part |Δθ| median {p['dtheta_err_median']:.4f} rad, |Δθ̇| median "
-               f"{p['dthetadot_err_median']:.4f} rad/s")
+  if "paper_set" in res:
+    p = res["paper_set"]
+    lines.append(f"paper-style set (Δθ̇_d = 0): unreachable share {p['unreachable_share']:.2f}; on the "
+                 f"reachable part |Δθ| median {p['dtheta_err_median']:.4f} rad, |Δθ̇| median "
+                 f"{p['dthetadot_err_median']:.4f} rad/s")
   if "midpoint" in res:
     m = res["midpoint"]
-    lines.append(f"v_s midpoints: |Δθ| median {m['dtheta_err_median']:.4f} rad "
-                 f"({m['ratio_to_grid']:.2f}x the on-grid median)")
+    lines.append(f"v_s midpoints ({m['cells']} cells): |Δθ| median {m['dtheta_err_median']:.4f} rad "
+                 f"({m['ratio_to_grid']:.2f}x the on-grid median); cell over its corners' median: "
+                 f"median {m['ratio_to_corners_median']:.2f}x, max {m['ratio_to_corners_max']:.2f}x")
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
                f"wall {res['wall_s']:.1f} s on {res['device']}")
   return "\n".join(lines)

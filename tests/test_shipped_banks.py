@@ -1,5 +1,6 @@
-"""The shipped full bank (trained on one H200, see README) loads on the CPU and
-gives the Fig. 7 query result that its GPU run recorded."""
+"""The shipped full bank (trained on one H200, see README) loads on the CPU, gives
+the Fig. 7 query result that its GPU run recorded, and its two hardest
+controllers meet the per-controller bound on held-out movements drawn here."""
 import json
 
 import jax
@@ -53,10 +54,7 @@ def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_ba
   idx = np.array([names.index(n) for n in HARD])
   sub = jax.tree.map(lambda x: x[idx], bank)
   table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
-  v, keep = EV.reachable_sets(setup.simulate, sub, table, cfg, spec, jax.random.PRNGKey(20261220))
-  vd, mask = EV.first_k(v, keep, int(cfg.eval.n_heldout))
-  err, ok = EV.errors(setup.simulate, sub, table, spec, vd, mask)
-  _, per = EV.summarise(err, ok, HARD)
+  _, per, _ = EV.heldout(setup.simulate, sub, table, cfg, spec, jax.random.PRNGKey(20261220), HARD)
   with open(GPU_METRICS) as f:
     gpu = json.load(f)["per_controller"]
   for n in HARD:
