@@ -196,6 +196,43 @@ def _reachable(zp, zf, keep, reach_tol: float, n_sub: int = 1000):
   return jax.lax.map(one, (zp, zf, keep))
 
 
+def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, grid_median):
+  """Held-out movements at v_s midpoints (rows of midpoint_rows, or a subset):
+  cfg.eval.n_heldout reachable outcomes per cell, asked of the bilinear blend of
+  its corner controllers. Each cell's median |Δθ error| is set against the median
+  of its corners' (corner_medians: controller name -> median) and the pooled one
+  against grid_median (the on-grid pooled median)."""
+  vm, km = reachable_sets(simulate, bank, table, cfg, spec, key, joint=jnp.asarray(mid["joint"]),
+                          mode=mid["mode"], vs=jnp.asarray(mid["vs"]), ulo=jnp.asarray(mid["ulo"]),
+                          uhi=jnp.asarray(mid["uhi"]), vlo=jnp.asarray(mid["vlo"]),
+                          vhi=jnp.asarray(mid["vhi"]))
+  vdm, mm = first_k(vm, km, int(cfg.eval.n_heldout))
+  u = jax.vmap(lambda i, w, x: BK.blend_u_clipped(bank, i, w, x, spec))(
+      jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vdm))
+  cm = dec.scale(dec.squash(u, spec.beta), jnp.asarray(mid["ulo"])[:, None],
+                 jnp.asarray(mid["uhi"])[:, None])
+  errm, okm = errors(simulate, bank, table, spec, vdm, mm, joint=jnp.asarray(mid["joint"]),
+                     mode=mid["mode"], vs=jnp.asarray(mid["vs"]), controls=cm)
+  cells = midpoint_names(spec, mid)
+  pm, pc = summarise(errm, okm, cells)
+  pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(grid_median, 1e-12)
+  names = controller_names(spec, table)
+  corner = np.array([[corner_medians[names[i]] for i in row] for row in np.asarray(mid["idx"])])
+  with np.errstate(all="ignore"):
+    cmed = np.nanmedian(corner, axis=1)
+  for c, m in zip(cells, cmed):
+    pc[c]["corners_dtheta_err_median"] = float(m)
+    pc[c]["ratio_to_corners"] = pc[c]["dtheta_err_median"] / max(float(m), 1e-12)
+  ratios = [pc[c]["ratio_to_corners"] for c in cells]
+  with np.errstate(all="ignore"):
+    pm["cells"] = len(cells)
+    pm["ratio_to_corners_median"] = float(np.nanmedian(ratios))
+    pm["ratio_to_corners_max"] = float(np.nanmax(ratios))
+    pm["worst_cell_dtheta_median"] = float(np.nanmax([pc[c]["dtheta_err_median"] for c in cells]))
+  pm["per_cell"] = pc
+  return pm
+
+
 def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("paper", "midpoint")):
   """All metrics of a bank (the keys of metrics.json, minus run bookkeeping).
 
@@ -228,34 +265,9 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
   # midpoints between grid points (bilinear blends of the neighbours)
   mid = midpoint_rows(spec, table, bank) if cfg.eval.midpoints and "midpoint" in sets else None
   if mid is not None:
-    vm, km = reachable_sets(simulate, bank, table, cfg, spec, k_mid, joint=jnp.asarray(mid["joint"]),
-                            mode=mid["mode"], vs=jnp.asarray(mid["vs"]), ulo=jnp.asarray(mid["ulo"]),
-                            uhi=jnp.asarray(mid["uhi"]), vlo=jnp.asarray(mid["vlo"]),
-                            vhi=jnp.asarray(mid["vhi"]))
-    vdm, mm = first_k(vm, km, int(cfg.eval.n_heldout))
-    u = jax.vmap(lambda i, w, x: BK.blend_u_clipped(bank, i, w, x, spec))(
-        jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vdm))
-    cm = dec.scale(dec.squash(u, spec.beta), jnp.asarray(mid["ulo"])[:, None],
-                   jnp.asarray(mid["uhi"])[:, None])
-    errm, okm = errors(simulate, bank, table, spec, vdm, mm, joint=jnp.asarray(mid["joint"]),
-                       mode=mid["mode"], vs=jnp.asarray(mid["vs"]), controls=cm)
-    cells = midpoint_names(spec, mid)
-    pm, pc = summarise(errm, okm, cells)
-    pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(pooled["dtheta_err_median"], 1e-12)
-    # each cell against its own corners: median of its four controllers' medians
-    corner = np.array([[per[names[i]]["dtheta_err_median"] for i in row] for row in mid["idx"]])
-    with np.errstate(all="ignore"):
-      cm_med = np.nanmedian(corner, axis=1)
-    for c, m in zip(cells, cm_med):
-      pc[c]["corners_dtheta_err_median"] = float(m)
-      pc[c]["ratio_to_corners"] = pc[c]["dtheta_err_median"] / max(float(m), 1e-12)
-    ratios = [pc[c]["ratio_to_corners"] for c in cells]
-    pm["cells"] = len(cells)
-    pm["ratio_to_corners_median"] = float(np.nanmedian(ratios))
-    pm["ratio_to_corners_max"] = float(np.nanmax(ratios))
-    pm["worst_cell_dtheta_median"] = float(np.nanmax([pc[c]["dtheta_err_median"] for c in cells]))
-    pm["per_cell"] = pc
-    res["midpoint"] = pm
+    res["midpoint"] = midpoint_set(simulate, bank, table, spec, cfg, k_mid, mid,
+                                   {n: p["dtheta_err_median"] for n, p in per.items()},
+                                   pooled["dtheta_err_median"])
   # the Fig. 7 movement is a PHM one (T_d = 0.15 s): a bank without PHM has no answer
   f7 = fig7_query(plant, bank, spec) if BK.select_mode(spec, FIG7_VD[2]) in dec.FAST else None
   if f7 is not None:

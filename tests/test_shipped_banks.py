@@ -63,3 +63,33 @@ def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_ba
     assert med <= 0.01, (n, med)
     assert 0.67 * gpu[n]["dtheta_err_median"] <= med <= 1.5 * gpu[n]["dtheta_err_median"], (n, med)
     assert per[n]["dthetadot_err_median"] <= 0.05, (n, per[n])
+
+
+# v_s-midpoint cells next to those controllers: each blends four slow-mode corners
+MID = ("r_hip/pwml/td-1.50/tau-7.50", "l_shoulder_flex/pwml/td+1.50/tau+1.69")
+
+
+def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank):
+  """Half way between grid points in v_s (both axes), the bilinear blend of the four
+  corner controllers keeps the median |Δθ error| under twice its corners' (their
+  GPU medians) and under the per-controller bound, on movements drawn here."""
+  setup, bank, _ = full_bank
+  spec = setup.spec
+  cfg = setup.cfg.copy_and_resolve_references()
+  cfg.eval.n_fresh, cfg.eval.n_heldout = 2000, 500   # the shapes of the test above: no new compile
+  mid = EV.midpoint_rows(spec, setup.table, bank)
+  cells = EV.midpoint_names(spec, mid)
+  assert len(cells) == 10 * 2 * 4 * 4 and len(set(cells)) == len(cells)
+  sub = {k: np.asarray(v)[[cells.index(c) for c in MID]] for k, v in mid.items()}
+  with open(GPU_METRICS) as f:
+    gpu = json.load(f)
+  corner = {n: p["dtheta_err_median"] for n, p in gpu["per_controller"].items()}
+  m = EV.midpoint_set(setup.simulate, bank, setup.table, spec, cfg, jax.random.PRNGKey(20261221), sub,
+                      corner, gpu["heldout"]["dtheta_err_median"])
+  assert m["cells"] == 2 and set(m["per_cell"]) == set(MID)
+  for c in MID:
+    p = m["per_cell"][c]
+    assert p["n"] >= 200, (c, p["n"])
+    assert p["dtheta_err_median"] <= 0.01, (c, p)
+    assert p["ratio_to_corners"] <= 2.0, (c, p)
+    assert p["dthetadot_err_median"] <= 0.05, (c, p)
