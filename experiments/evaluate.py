@@ -1,4 +1,4 @@
-"""Evaluate a trained single-DOF bank from its checkpoint.
+r"""Evaluate a trained single-DOF bank from its checkpoint.
 
   python -m experiments.evaluate --checkpoint runs/fig7 --out runs/fig7_eval
   python -m experiments.evaluate --checkpoint checkpoints/bank_full --out runs/eval_full
@@ -8,8 +8,15 @@ Runs the Fig. 7 query, a reachable held-out set per controller (outcomes of fres
 random controls, never used in training) and the paper-style set (Δθ̇_d = 0),
 prints a table and writes metrics.json and plots to --out. --sets picks the optional
 sets (with --config.eval.midpoints=True, v_s midpoints are one: each cell's median
-against the pooled on-grid one and against its four corner controllers'). --query runs one
-movement (joint, Δθ_d, Δθ̇_d, T_d) at v_s = (θ̇_0, τ) and prints the result.
+against the pooled on-grid one and against its four corner controllers'). --grid-from
+takes the on-grid figures from an earlier evaluation of the same bank and evaluates only
+the midpoints (every --cell-stride-th cell):
+
+  python -m experiments.evaluate --checkpoint checkpoints/bank_full --out runs/mid \
+    --grid-from docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json --cell-stride 10 \
+    --config.eval.midpoints=True --config.eval.n_fresh=2000 --config.eval.n_heldout=500
+
+--query runs one movement (joint, Δθ_d, Δθ̇_d, T_d) at v_s = (θ̇_0, τ) and prints the result.
 """
 from __future__ import annotations
 
@@ -62,6 +69,11 @@ def main(argv=None):
   ap.add_argument("--sets", default="paper,midpoint",
                   help="optional sets besides the held-out one and the Fig. 7 query: a comma list of "
                        "paper, midpoint (midpoint also needs --config.eval.midpoints=True), or none")
+  ap.add_argument("--grid-from", default=None,
+                  help="metrics.json of an earlier evaluation of this bank: its held-out figures stand "
+                       "in for the on-grid set and only the v_s midpoints are evaluated")
+  ap.add_argument("--cell-stride", type=int, default=1,
+                  help="with --grid-from: evaluate every k-th midpoint cell (1 = all)")
   a, over = _cli.parse(ap, argv)
   q = None
   if a.query is not None:
@@ -81,8 +93,24 @@ def main(argv=None):
   sets = () if a.sets.strip() == "none" else tuple(x.strip() for x in a.sets.split(",") if x.strip())
   if any(x not in ("paper", "midpoint") for x in sets):
     ap.error(f"--sets={a.sets!r}: allowed: a comma list of paper, midpoint, or none")
+  grid = None
+  if a.grid_from is not None:
+    if q is not None:
+      ap.error("--grid-from evaluates midpoints: it does not go with --query")
+    if a.cell_stride < 1:
+      ap.error(f"--cell-stride={a.cell_stride} must be an integer >= 1")
+    if not os.path.isfile(a.grid_from):
+      _cli.fail(f"--grid-from {a.grid_from}: no such file")
+    with open(a.grid_from) as f:
+      grid = json.load(f)
+    if "per_controller" not in grid or "heldout" not in grid:
+      _cli.fail(f"--grid-from {a.grid_from}: not an evaluation's metrics.json (no per_controller/heldout)")
+  elif a.cell_stride != 1:
+    ap.error("--cell-stride needs --grid-from")
   setup, bank, meta = load(a.checkpoint, over)
   from diverjax import evaluation as EV, plots
+  if grid is not None:
+    return _midpoints_only(a, setup, bank, meta, grid, EV)
   if q is not None:
     if q[0] not in setup.spec.joints:
       _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(setup.spec.joints)}")
@@ -105,6 +133,42 @@ def main(argv=None):
   res.setdefault("trials", 0); res.setdefault("dropped", 0); res.setdefault("nonfinite", 0)
   res.setdefault("wall_s", 0.0)
   print(report(res))
+  return res
+
+
+def _midpoints_only(a, setup, bank, meta, grid, EV):
+  """--grid-from: the v_s midpoints (every --cell-stride-th cell) against the
+  on-grid figures of an earlier evaluation of the same bank."""
+  import jax
+  import numpy as np
+  spec, cfg = setup.spec, setup.cfg
+  if not cfg.eval.midpoints:
+    _cli.fail("--grid-from evaluates v_s midpoints: add --config.eval.midpoints=True")
+  mid = EV.midpoint_rows(spec, setup.table, bank)
+  if mid is None:
+    _cli.fail("--grid-from: this bank has one v_s grid point, so no midpoints")
+  names = EV.controller_names(spec, setup.table)
+  missing = [n for n in names if n not in grid["per_controller"]]
+  if missing:
+    _cli.fail(f"--grid-from {a.grid_from}: not this bank's evaluation (no controller {missing[0]})")
+  sel = np.arange(0, len(mid["joint"]), a.cell_stride)
+  mid = {k: np.asarray(v)[sel] for k, v in mid.items()}
+  # the key evaluate() gives its midpoint set
+  k_mid = jax.random.split(jax.random.PRNGKey(int(cfg.eval.seed)), 3)[2]
+  corner = {n: p["dtheta_err_median"] for n, p in grid["per_controller"].items()}
+  m = EV.midpoint_set(setup.sim, bank, setup.table, spec, cfg, k_mid, mid, corner,
+                      grid["heldout"]["dtheta_err_median"])
+  from diverjax.training import device_name
+  res = dict(midpoint=m, grid_from=a.grid_from, cell_stride=a.cell_stride,
+             checkpoint=dict(path=a.checkpoint, step=meta["step"]), device=device_name())
+  os.makedirs(a.out, exist_ok=True)
+  with open(os.path.join(a.out, "metrics.json"), "w") as f:
+    json.dump(res, f, indent=2)
+  print(f"v_s midpoints ({m['cells']} cells, every {a.cell_stride}th): |Δθ| median "
+        f"{m['dtheta_err_median']:.5f} rad over {m['n']} movements ({m['ratio_to_grid']:.2f}x the on-grid "
+        f"{grid['heldout']['dtheta_err_median']:.5f}); cell over its corners' median: median "
+        f"{m['ratio_to_corners_median']:.2f}x, max {m['ratio_to_corners_max']:.2f}x; worst cell "
+        f"{m['worst_cell_dtheta_median']:.5f} rad")
   return res
 
 
