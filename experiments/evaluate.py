@@ -10,7 +10,7 @@ prints a table and writes metrics.json and plots to --out. --sets picks the opti
 sets (with --config.eval.midpoints=True, v_s midpoints are one: each cell's median
 against the pooled on-grid one and against its four corner controllers'). --grid-from
 takes the on-grid figures from an earlier evaluation of the same bank and evaluates only
-the midpoints (every --cell-stride-th cell):
+the midpoints (every --cell-stride-th cell, or the --cells named):
 
   python -m experiments.evaluate --checkpoint checkpoints/bank_full --out runs/mid \
     --grid-from docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json --cell-stride 10 \
@@ -74,6 +74,9 @@ def main(argv=None):
                        "in for the on-grid set and only the v_s midpoints are evaluated")
   ap.add_argument("--cell-stride", type=int, default=1,
                   help="with --grid-from: evaluate every k-th midpoint cell (1 = all)")
+  ap.add_argument("--cells", default=None,
+                  help="with --grid-from: a comma list of midpoint cell names "
+                       "(JOINT/MODE/tdV/tauT, as in metrics.json) instead of --cell-stride")
   a, over = _cli.parse(ap, argv)
   q = None
   if a.query is not None:
@@ -105,8 +108,10 @@ def main(argv=None):
       grid = json.load(f)
     if "per_controller" not in grid or "heldout" not in grid:
       _cli.fail(f"--grid-from {a.grid_from}: not an evaluation's metrics.json (no per_controller/heldout)")
-  elif a.cell_stride != 1:
-    ap.error("--cell-stride needs --grid-from")
+    if a.cells is not None and a.cell_stride != 1:
+      ap.error("--cells and --cell-stride pick cells two ways: give one")
+  elif a.cell_stride != 1 or a.cells is not None:
+    ap.error("--cell-stride and --cells need --grid-from")
   setup, bank, meta = load(a.checkpoint, over)
   from diverjax import evaluation as EV, plots
   if grid is not None:
@@ -151,7 +156,16 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   missing = [n for n in names if n not in grid["per_controller"]]
   if missing:
     _cli.fail(f"--grid-from {a.grid_from}: not this bank's evaluation (no controller {missing[0]})")
-  sel = np.arange(0, len(mid["joint"]), a.cell_stride)
+  if a.cells is not None:
+    cells = EV.midpoint_names(spec, mid)
+    want = [c.strip() for c in a.cells.split(",") if c.strip()]
+    bad = [c for c in want if c not in cells]
+    if bad or not want:
+      _cli.fail(f"--cells: {bad[0] if bad else a.cells!r} is not a midpoint cell of this bank "
+                f"(e.g. {cells[0]}; {len(cells)} cells)")
+    sel = np.array([cells.index(c) for c in want])
+  else:
+    sel = np.arange(0, len(mid["joint"]), a.cell_stride)
   mid = {k: np.asarray(v)[sel] for k, v in mid.items()}
   # the key evaluate() gives its midpoint set
   k_mid = jax.random.split(jax.random.PRNGKey(int(cfg.eval.seed)), 3)[2]
@@ -159,12 +173,13 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   m = EV.midpoint_set(setup.sim, bank, setup.table, spec, cfg, k_mid, mid, corner,
                       grid["heldout"]["dtheta_err_median"])
   from diverjax.training import device_name
-  res = dict(midpoint=m, grid_from=a.grid_from, cell_stride=a.cell_stride,
+  res = dict(midpoint=m, grid_from=a.grid_from, cell_stride=a.cell_stride, cells=a.cells,
              checkpoint=dict(path=a.checkpoint, step=meta["step"]), device=device_name())
   os.makedirs(a.out, exist_ok=True)
   with open(os.path.join(a.out, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
-  print(f"v_s midpoints ({m['cells']} cells, every {a.cell_stride}th): |Δθ| median "
+  how = f"{len(sel)} named" if a.cells is not None else f"every {a.cell_stride}th"
+  print(f"v_s midpoints ({m['cells']} cells, {how}): |Δθ| median "
         f"{m['dtheta_err_median']:.5f} rad over {m['n']} movements ({m['ratio_to_grid']:.2f}x the on-grid "
         f"{grid['heldout']['dtheta_err_median']:.5f}); cell over its corners' median: median "
         f"{m['ratio_to_corners_median']:.2f}x, max {m['ratio_to_corners_max']:.2f}x; worst cell "

@@ -69,24 +69,28 @@ def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_ba
 MID = ("r_hip/pwml/td-1.50/tau-7.50", "l_shoulder_flex/pwml/td+1.50/tau+1.69")
 
 
-def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank):
+def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, tmp_path, capsys):
   """Half way between grid points in v_s (both axes), the bilinear blend of the four
   corner controllers keeps the median |Δθ error| under twice its corners' (their
-  GPU medians) and under the per-controller bound, on movements drawn here."""
+  GPU medians) and under the per-controller bound, on movements drawn here
+  (`experiments.evaluate --grid-from`, the CLI that measured all 320 cells on the GPU)."""
   setup, bank, _ = full_bank
-  spec = setup.spec
-  cfg = setup.cfg.copy_and_resolve_references()
-  cfg.eval.n_fresh, cfg.eval.n_heldout = 2000, 500   # the shapes of the test above: no new compile
-  mid = EV.midpoint_rows(spec, setup.table, bank)
-  cells = EV.midpoint_names(spec, mid)
-  assert len(cells) == 10 * 2 * 4 * 4 and len(set(cells)) == len(cells)
-  sub = {k: np.asarray(v)[[cells.index(c) for c in MID]] for k, v in mid.items()}
-  with open(GPU_METRICS) as f:
-    gpu = json.load(f)
-  corner = {n: p["dtheta_err_median"] for n, p in gpu["per_controller"].items()}
-  m = EV.midpoint_set(setup.simulate, bank, setup.table, spec, cfg, jax.random.PRNGKey(20261221), sub,
-                      corner, gpu["heldout"]["dtheta_err_median"])
-  assert m["cells"] == 2 and set(m["per_cell"]) == set(MID)
+  mid = EV.midpoint_rows(setup.spec, setup.table, bank)
+  cells = EV.midpoint_names(setup.spec, mid)
+  assert len(cells) == 10 * 2 * 4 * 4 and len(set(cells)) == len(cells) and set(MID) <= set(cells)
+  base = ["--checkpoint", "checkpoints/bank_full", "--out", str(tmp_path), "--grid-from", GPU_METRICS,
+          "--config.eval.midpoints=True"]
+  # bad requests stop in one line, before any rollout
+  for extra, msg in ((["--cells", "r_hip/pwml/td+0.00/tau+0.00"], "not a midpoint cell"),
+                     (["--cells", MID[0], "--cell-stride", "2"], "give one")):
+    with pytest.raises(SystemExit) as e:
+      E.main(base + extra)
+    assert e.value.code != 0 and msg in capsys.readouterr().err
+  res = E.main(base + ["--cells", ",".join(MID), "--config.eval.n_fresh=2000",
+                       "--config.eval.n_heldout=500"])
+  with open(tmp_path / "metrics.json") as f:
+    m = json.load(f)["midpoint"]
+  assert m == res["midpoint"] and m["cells"] == 2 and set(m["per_cell"]) == set(MID)
   for c in MID:
     p = m["per_cell"][c]
     assert p["n"] >= 200, (c, p["n"])
