@@ -240,6 +240,25 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
   assert "fig7" in m and os.path.exists(tmp_path / "ev" / "plots" / "fig7.png")
   q = evaluate.main(["--checkpoint", out, "--query", "r_shoulder_abd,-0.5,0,0.15"])
   assert q["dtheta_err"] < 0.5 and q["mode"] == "phm"
+  # --sets none: the same held-out set, without the paper-style one
+  r2 = evaluate.main(["--checkpoint", out, "--out", str(tmp_path / "ev2"), "--sets", "none"])
+  assert "paper_set" not in r2 and "paper_set" in m
+  assert r2["heldout"]["dtheta_err_median"] == pytest.approx(m["heldout"]["dtheta_err_median"], rel=1e-6)
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--sets", "paper,bogus"], "--sets"),
+    (["--cell-stride", "2"], "--grid-from"),
+    (["--cells", "a/b/td+0.00/tau+0.00"], "--grid-from"),
+    (["--grid-from", "/nonexistent/metrics.json"], "no such file"),
+    (["--grid-from", "/nonexistent/metrics.json", "--cell-stride", "0"], "--cell-stride=0"),
+])
+def test_evaluate_cli_bad_arguments_one_line(args, msg, capsys, tmp_path):
+  from experiments import evaluate
+  with pytest.raises(SystemExit) as e:
+    evaluate.main(["--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path / "ev")] + args)
+  err = capsys.readouterr().err.strip().splitlines()
+  assert e.value.code != 0 and msg in err[-1], err
 
 
 @pytest.mark.parametrize("args, field", [
