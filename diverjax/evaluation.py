@@ -95,14 +95,19 @@ def heldout(simulate, bank, table, cfg, spec, key, names):
   return pooled, per, (v, keep)
 
 
+def row_names(spec, joint, mode, vs):
+  """JOINT/MODE/tdV/tauT names of rows given by joint and mode indices and v_s."""
+  return [f"{spec.joints[int(j)]}/{dec.MODES[int(m)]}/td{v[0]:+.2f}/tau{v[1]:+.2f}"
+          for j, m, v in zip(np.asarray(joint), np.asarray(mode), np.asarray(vs))]
+
+
 def controller_names(spec, table):
-  names = []
-  for c in range(spec.n):
-    j = spec.joints[int(table["joint"][c])]
-    m = dec.MODES[int(table["mode"][c])]
-    v0, tau = table["vs"][c]
-    names.append(f"{j}/{m}/td{v0:+.2f}/tau{tau:+.2f}")
-  return names
+  return row_names(spec, table["joint"][:spec.n], table["mode"][:spec.n], table["vs"][:spec.n])
+
+
+def eval_keys(cfg):
+  """The keys of the held-out, paper-style and midpoint sets (from cfg.eval.seed)."""
+  return jax.random.split(jax.random.PRNGKey(int(cfg.eval.seed)), 3)
 
 
 def fig7_query(plant, bank, spec, vd=FIG7_VD, vs=FIG7_VS, joint=FIG7_JOINT, t_max=0.4):
@@ -168,8 +173,7 @@ def midpoint_rows(spec, table, bank):
 
 def midpoint_names(spec, mid):
   """Names of midpoint rows, in controller_names' form (v_s halfway between grid points)."""
-  return [f"{spec.joints[int(j)]}/{dec.MODES[int(m)]}/td{v[0]:+.2f}/tau{v[1]:+.2f}"
-          for j, m, v in zip(mid["joint"], mid["mode"], mid["vs"])]
+  return row_names(spec, mid["joint"], mid["mode"], mid["vs"])
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4))
@@ -224,8 +228,8 @@ def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, gri
     pc[c]["corners_dtheta_err_median"] = float(m)
     pc[c]["ratio_to_corners"] = pc[c]["dtheta_err_median"] / max(float(m), 1e-12)
   ratios = [pc[c]["ratio_to_corners"] for c in cells]
+  pm["cells"] = len(cells)
   with np.errstate(all="ignore"):
-    pm["cells"] = len(cells)
     pm["ratio_to_corners_median"] = float(np.nanmedian(ratios))
     pm["ratio_to_corners_max"] = float(np.nanmax(ratios))
     pm["worst_cell_dtheta_median"] = float(np.nanmax([pc[c]["dtheta_err_median"] for c in cells]))
@@ -238,8 +242,7 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
 
   sets: the optional sets besides the held-out one and the Fig. 7 query
   (midpoints also need cfg.eval.midpoints)."""
-  key = jax.random.PRNGKey(int(cfg.eval.seed))
-  k_fresh, k_paper, k_mid = jax.random.split(key, 3)
+  k_fresh, k_paper, k_mid = eval_keys(cfg)
   names = controller_names(spec, table)
   pooled, per, (v, keep) = heldout(simulate, bank, table, cfg, spec, k_fresh, names)
   res = dict(heldout=pooled, per_controller=per)

@@ -144,7 +144,6 @@ def main(argv=None):
 def _midpoints_only(a, setup, bank, meta, grid, EV):
   """--grid-from: the v_s midpoints (every --cell-stride-th cell) against the
   on-grid figures of an earlier evaluation of the same bank."""
-  import jax
   import numpy as np
   spec, cfg = setup.spec, setup.cfg
   if not cfg.eval.midpoints:
@@ -167,8 +166,7 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   else:
     sel = np.arange(0, len(mid["joint"]), a.cell_stride)
   mid = {k: np.asarray(v)[sel] for k, v in mid.items()}
-  # the key evaluate() gives its midpoint set
-  k_mid = jax.random.split(jax.random.PRNGKey(int(cfg.eval.seed)), 3)[2]
+  k_mid = EV.eval_keys(cfg)[2]   # the key evaluate() gives its midpoint set
   corner = {n: p["dtheta_err_median"] for n, p in grid["per_controller"].items()}
   m = EV.midpoint_set(setup.sim, bank, setup.table, spec, cfg, k_mid, mid, corner,
                       grid["heldout"]["dtheta_err_median"])
