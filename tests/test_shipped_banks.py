@@ -1,6 +1,7 @@
 """The shipped full bank (trained on one H200, see README) loads on the CPU, gives
-the Fig. 7 query result that its GPU run recorded, and its two hardest
-controllers meet the per-controller bound on held-out movements drawn here."""
+the Fig. 7 query result that its GPU run recorded, its two hardest controllers
+meet the per-controller bound on held-out movements drawn here, and two v_s
+midpoint cells beside them stay within twice their corners' error."""
 import json
 
 import jax
