@@ -246,19 +246,18 @@ class SingleDofPlant:
     self.theta_start = jnp.asarray(start, jnp.float32)
     self.d0 = mjx.make_data(self.mj_models[0], impl=impl)
     # base velocity per unit joint velocity (zero total momentum) and the
-    # joint's effective inertia in free flight, at the start pose
+    # joint's effective inertia in free flight, at the start pose. The free
+    # joint's rows of the mass matrix give the whole body's linear momentum and
+    # its angular momentum about the base: both zero <=> M[:6, :6] v_b = -M[:6, 6].
+    # (Native MuJoCo in float64: the mjx route ran ~300 small ops eagerly per joint.)
     gains, ieff = [], []
     for m, s in zip(self.mj_models, start):
       d = mujoco.MjData(m)
       d.qpos[7] = s
       mujoco.mj_forward(m, d)
-      md = mjx.put_data(m, d)
-      mxm = mjx.put_model(m)
-      qv = jnp.zeros(m.nv).at[6].set(1.0)
-      gains.append(np.asarray(solve_base_velocity(mxm, md.replace(qvel=qv), jnp.zeros(3),
-                                                  jnp.zeros(3))[:6]))
       Mfull = np.zeros((m.nv, m.nv))
       mujoco.mj_fullM(m, d, Mfull)
+      gains.append(-np.linalg.solve(Mfull[:6, :6], Mfull[:6, 6]))
       ieff.append(1.0 / np.linalg.inv(Mfull)[6, 6])
     self.base_gain = jnp.asarray(np.stack(gains), jnp.float32)   # (J, 6)
     self.i_eff = jnp.asarray(ieff, jnp.float32)                  # (J,)
