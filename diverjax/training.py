@@ -61,7 +61,8 @@ class Setup:
     self._jit = {}
 
   def sim(self, c, joint, mode, vs, chunk: int = 1024):
-    """Jitted simulate, chunked over trials (mode is static: one compile per layout)."""
+    """Simulate in jitted blocks of ``chunk`` trials (mode is static: one compile
+    per row layout and block size, shared by every K over chunk // 2)."""
     return self._sim(c, joint, tuple(int(x) for x in np.asarray(mode)), vs, int(chunk))
 
   def place(self, bank):
@@ -121,17 +122,28 @@ def _plant_side(cfg, spec, table) -> dict:
                            substeps=spec.substeps, exact_end=spec.exact_end)
   simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
 
-  def chunked(c, joint, mode, vs, chunk):
-    R, K = c.shape[:2]
-    if K <= chunk:
-      return simulate(c, joint, np.asarray(mode), vs)
-    nch = -(-K // chunk)
-    cp = jnp.pad(c, ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
-    cc = cp.reshape(R, nch, chunk, 3).transpose(1, 0, 2, 3)
-    o = jax.lax.map(lambda x: simulate(x, joint, np.asarray(mode), vs), cc)
-    return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((R, nch * chunk) + x.shape[3:])[:, :K], o)
+  # one compiled program per row layout (joints, modes, v_s of the rows) and
+  # block size: the initial-dataset pieces, the fresh draws of the evaluation
+  # and its held-out set all run blocks of `chunk` trials, so one compile serves
+  # them, where a jit over the whole (R, K) compiled once per K (~50 s each on
+  # the GPU for the full bank). The loop over blocks only dispatches (no host sync).
+  block = jax.jit(lambda c, joint, mode, vs: simulate(c, joint, np.asarray(mode), vs), static_argnums=2)
+  take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
 
-  out = dict(plant=plant, simulate=simulate, sim=jax.jit(chunked, static_argnums=(2, 4)), mesh=mesh)
+  def chunked(c, joint, mode, vs, chunk):
+    """Rollouts of c (R, K, 3): one block when K <= chunk // 2, else blocks of
+    `chunk` trials (the last padded with its final control, the pad dropped)."""
+    R, K = c.shape[:2]
+    if K <= max(chunk // 2, 1):
+      return block(c, joint, mode, vs)
+    nch = -(-K // chunk)
+    cp = jnp.pad(jnp.asarray(c), ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
+    outs = [block(take(cp, i, chunk), joint, mode, vs) for i in range(nch)]
+    if nch == 1:
+      return jax.tree.map(lambda x: x[:, :K], outs[0])
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :K], *outs)
+
+  out = dict(plant=plant, simulate=simulate, sim=chunked, mesh=mesh)
   _PLANT_SIDE[key] = out
   return out
 
