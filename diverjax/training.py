@@ -143,6 +143,7 @@ def _plant_side(cfg, spec, table) -> dict:
       return jax.tree.map(lambda x: x[:, :K], outs[0])
     return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :K], *outs)
 
+  chunked.block = block                # the compiled block program (tests count its compiles)
   out = dict(plant=plant, simulate=simulate, sim=chunked, mesh=mesh)
   _PLANT_SIDE[key] = out
   return out

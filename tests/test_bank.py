@@ -217,6 +217,34 @@ def test_initial_dataset_in_saved_pieces_resumes_to_the_same_bank(smoke_run, tmp
     CF.validate(_smoke_cfg(**{"init.piece_trials": -1}))
 
 
+def test_chunked_simulation_shares_one_compiled_block_across_trial_counts(smoke_run):
+  """Setup.sim runs blocks of `chunk` trials: K = 100 and K = 200 in blocks of 64
+  compile the block program once between them, give every trial the outcome
+  the same controls get in any other block layout (bit for bit), and agree with
+  one unchunked call to float32 round-off."""
+  import jax
+  import jax.numpy as jnp
+  from diverjax import bank as BK, training
+  cfg = _smoke_cfg()
+  setup = training.get_setup(cfg)
+  tb = setup.table
+  c, _ = BK.random_controls(jax.random.PRNGKey(3), jnp.asarray(tb["ulo"]), jnp.asarray(tb["uhi"]), 200,
+                            cfg.controls.eps, setup.spec.beta, tb["mode"])
+  args = (jnp.asarray(tb["joint"]), np.asarray(tb["mode"]), jnp.asarray(tb["vs"]))
+  block = setup._sim.block
+  n0 = block._cache_size()
+  a = setup.sim(c[:, :100], *args, chunk=64)              # 2 blocks, the last padded
+  b = setup.sim(c, *args, chunk=64)                       # 4 blocks
+  assert block._cache_size() == n0 + 1
+  assert np.asarray(a.dtheta).shape == (setup.spec.n, 100)
+  for f in ("dtheta", "dthetadot", "T", "finite"):
+    np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))[:, :100])
+  whole = setup.sim(c[:, :100], *args, chunk=1024)        # K <= chunk / 2: one unpadded call
+  np.testing.assert_allclose(np.asarray(a.dtheta), np.asarray(whole.dtheta), atol=1e-5)
+  np.testing.assert_allclose(np.asarray(a.dthetadot), np.asarray(whole.dthetadot), atol=1e-3)
+  np.testing.assert_array_equal(np.asarray(a.finite), np.asarray(whole.finite))
+
+
 @pytest.mark.parametrize("override, named", [
     ("--config.sigma=0.3", "config.sigma=0.3"),
     ("--config.rbf.tail=none", "config.rbf.tail='none'"),
