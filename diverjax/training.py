@@ -685,14 +685,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   res["method"] = str(setup.cfg.method)
   res["phase_wall_s"] = dict(init=info.get("init_wall_s"), rls=float(sum(r["wall_s"] for r in rls_rows)),
                              grad=float(sum(r["wall_s"] for r in grad_rows)))
-  if grad_rows:
-    from diverjax import refine as RF
-    res["grad"] = RF.summary(grad_rows)
-    idx = refine_subset(setup, workdir)
-    if idx is not None:
-      names = EV.controller_names(setup.spec, setup.table)
-      res["grad"]["subset"] = [names[i] for i in idx]
   stage = os.path.join(workdir, RLS_STAGE)
+  before = None
   if os.path.exists(stage) and setup.cfg.method == "rls+grad":
     with open(stage) as f:
       before = json.load(f)
@@ -700,6 +694,16 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
                         if k in before}
     res["rls_stage"]["per_controller_dtheta_median"] = {
         n: p["dtheta_err_median"] for n, p in before.get("per_controller", {}).items()}
+  if grad_rows:
+    from diverjax import refine as RF
+    res["grad"] = RF.summary(grad_rows)
+    idx = refine_subset(setup, workdir)
+    if idx is not None:
+      names = EV.controller_names(setup.spec, setup.table)
+      res["grad"]["subset"] = [names[i] for i in idx]
+      if before is not None:
+        res["grad"]["subset_compare"] = subset_compare(before["per_controller"], res["per_controller"],
+                                                       res["grad"]["subset"])
   traj = res.get("fig7", {}).pop("traj", None) if "fig7" in res else None
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots.fig6(rls_rows, os.path.join(workdir, "plots", "fig6.png"))
@@ -710,6 +714,19 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   with open(os.path.join(workdir, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
   return res
+
+
+def subset_compare(before: dict, after: dict, names: list) -> dict:
+  """The refined controllers alone, before (RLS stage) and after refinement, on
+  the same held-out sets: the median over them of each controller's median
+  |Δθ error| and |Δθ̇ error|, and before / after (the full bank's pooled median
+  moves little when only a few controllers are refined)."""
+  out = dict(controllers=len(names))
+  for k, key in (("dtheta", "dtheta_err_median"), ("dthetadot", "dthetadot_err_median")):
+    b = float(np.median([before[n][key] for n in names]))
+    a = float(np.median([after[n][key] for n in names]))
+    out.update({f"{k}_before": b, f"{k}_after": a, f"{k}_ratio": b / max(a, 1e-12)})
+  return out
 
 
 def device_name() -> str:

@@ -51,6 +51,19 @@ def report(res) -> str:
     lines.append(f"v_s midpoints ({m['cells']} cells): |Δθ| median {m['dtheta_err_median']:.4f} rad "
                  f"({m['ratio_to_grid']:.2f}x the on-grid median); cell over its corners' median: "
                  f"median {m['ratio_to_corners_median']:.2f}x, max {m['ratio_to_corners_max']:.2f}x")
+  if "rls_stage" in res:
+    b = res["rls_stage"]["heldout"]
+    lines.append(f"least-squares stage, same held-out set: |Δθ| median {b['dtheta_err_median']:.4g} -> "
+                 f"{h['dtheta_err_median']:.4g} rad ({b['dtheta_err_median'] / max(h['dtheta_err_median'], 1e-12):.2f}x), "
+                 f"|Δθ̇| median {b['dthetadot_err_median']:.4g} -> {h['dthetadot_err_median']:.4g} rad/s "
+                 f"({b['dthetadot_err_median'] / max(h['dthetadot_err_median'], 1e-12):.2f}x)")
+  sc = res.get("grad", {}).get("subset_compare")
+  if sc:
+    n = sc["controllers"]
+    lines.append(f"the {n} refined controller{'s' if n != 1 else ''}, median of their medians: |Δθ| "
+                 f"{sc['dtheta_before']:.4g} -> {sc['dtheta_after']:.4g} rad ({sc['dtheta_ratio']:.2f}x), "
+                 f"|Δθ̇| {sc['dthetadot_before']:.4g} -> {sc['dthetadot_after']:.4g} rad/s "
+                 f"({sc['dthetadot_ratio']:.2f}x)")
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
                f"wall {res['wall_s']:.1f} s on {res['device']}")
   return "\n".join(lines)

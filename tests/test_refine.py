@@ -169,6 +169,15 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   assert len(names) == 2
   worst = max(names, key=lambda n: stage[n]["dtheta_err_median"])
   assert res["grad"]["subset"] == [worst]
+  sc = res["grad"]["subset_compare"]           # the refined controller alone, before and after
+  assert sc["controllers"] == 1
+  assert sc["dtheta_before"] == stage[worst]["dtheta_err_median"]
+  assert sc["dtheta_after"] == res["per_controller"][worst]["dtheta_err_median"]
+  assert sc["dthetadot_ratio"] == pytest.approx(stage[worst]["dthetadot_err_median"]
+                                                / res["per_controller"][worst]["dthetadot_err_median"])
+  from experiments.train_grid import report
+  text = report(res)
+  assert "least-squares stage, same held-out set" in text and "the 1 refined controller, median of their medians" in text
   assert res["trials"] == 2 * cfg.init.n_trials + 20 * 64          # refinement trials: one controller
   i = names.index(worst)
   ls, _, _ = CK.restore(os.path.join(a, "checkpoints"), 0)
