@@ -672,7 +672,11 @@ def check_compatible(meta, spec: BK.BankSpec):
 def finish(setup: Setup, bank, info, rows, workdir, wall):
   """Final evaluation, metrics.json and plots."""
   from diverjax import plots
+  t0 = time.time()
   res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
+  res["eval_wall_s"] = time.time() - t0
+  _log(f"final evaluation {res['eval_wall_s']:.1f} s: held-out median |dtheta| "
+       f"{res['heldout']['dtheta_err_median']:.4g} rad")
   online_trials = sum(r["trials"] for r in rows)
   res.update(trials=int(info["init_trials"] + online_trials),
              dropped=int(sum(r["dropped"] for r in rows)),
