@@ -125,8 +125,9 @@ def _plant_side(cfg, spec, table) -> dict:
   # one compiled program per row layout (joints, modes, v_s of the rows) and
   # block size: the initial-dataset pieces, the fresh draws of the evaluation
   # and its held-out set all run blocks of `chunk` trials, so one compile serves
-  # them, where a jit over the whole (R, K) compiled once per K (~50 s each on
-  # the GPU for the full bank). The loop over blocks only dispatches (no host sync).
+  # them, where a jit over the whole (R, K) compiled once per K (on an H200 the
+  # full bank's first initial piece took 60 s, the next ones 10 s). The loop
+  # over blocks only dispatches (no host sync).
   block = jax.jit(lambda c, joint, mode, vs: simulate(c, joint, np.asarray(mode), vs), static_argnums=2)
   take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
 
