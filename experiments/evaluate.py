@@ -176,7 +176,8 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   os.makedirs(a.out, exist_ok=True)
   with open(os.path.join(a.out, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
-  how = f"{len(sel)} named" if a.cells is not None else f"every {a.cell_stride}th"
+  how = (f"{len(sel)} named" if a.cells is not None
+         else "all" if a.cell_stride == 1 else f"1 in {a.cell_stride}")
   print(f"v_s midpoints ({m['cells']} cells, {how}): |Δθ| median "
         f"{m['dtheta_err_median']:.5f} rad over {m['n']} movements ({m['ratio_to_grid']:.2f}x the on-grid "
         f"{grid['heldout']['dtheta_err_median']:.5f}); cell over its corners' median: median "
