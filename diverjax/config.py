@@ -7,6 +7,7 @@ one-line message naming the field and its allowed range.
 from __future__ import annotations
 
 import math
+import os
 
 import ml_collections
 
@@ -64,6 +65,10 @@ def base() -> ml_collections.ConfigDict:
   c.init.min_kept = 32             # fewer kept trials than this is an error
   c.init.piece_trials = 0          # > 0: simulate the initial dataset this many trials per controller
                                    #   at a time, each piece saved (a killed run resumes mid-collection)
+  c.init.from_checkpoint = ""      # a least-squares bank's checkpoint directory (e.g. checkpoints/bank_full)
+                                   #   to start from instead of the initial dataset (method rls+grad)
+  c.init.rls_stage = ""            # with from_checkpoint: that bank's rls_stage.json (its held-out
+                                   #   evaluation), so the run does not evaluate it again
 
   c.rbf = ml_collections.ConfigDict()
   c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
@@ -327,6 +332,13 @@ def validate(c) -> None:
   _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
   _req(isinstance(i.piece_trials, int) and not isinstance(i.piece_trials, bool) and i.piece_trials >= 0,
        f"config.init.piece_trials={i.piece_trials!r} must be an integer >= 0 (0 = one piece, nothing saved)")
+  src, stage = str(i.get("from_checkpoint", "")), str(i.get("rls_stage", ""))
+  _req(not src or c.method == "rls+grad",
+       f"config.init.from_checkpoint needs config.method=rls+grad (got {c.method!r}): it starts the refinement "
+       "from a finished least-squares bank")
+  _req(not src or os.path.isdir(src), f"config.init.from_checkpoint={src!r} is not a directory")
+  _req(not stage or src, "config.init.rls_stage needs config.init.from_checkpoint (the bank it evaluates)")
+  _req(not stage or os.path.isfile(stage), f"config.init.rls_stage={stage!r} is not a file")
   _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
   from diverjax.rbf import TAILS
   _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")

@@ -94,6 +94,12 @@ def get_setup(cfg) -> Setup:
   """Setup cached per resolved config, so repeated runs in one process (tests,
   resumes, sweeps) reuse the compiled functions."""
   key = cfg.to_json_best_effort(sort_keys=True)
+  if str(cfg.init.get("from_checkpoint", "")) or str(cfg.init.get("rls_stage", "")):
+    # where a run starts from changes nothing compiled: share the setup
+    plain = cfg.copy_and_resolve_references()
+    with plain.unlocked():
+      plain.init.from_checkpoint, plain.init.rls_stage = "", ""
+    return get_setup(plain)
   if key not in _SETUPS:
     _SETUPS[key] = Setup(cfg)
   return _SETUPS[key]
@@ -199,23 +205,13 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   K = int(cfg.init.n_trials)
   c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta, table["mode"])
   chunk = min(chunk, K)
-  nch = -(-K // chunk)
-  pad = nch * chunk - K
   joint, vs, mode_np = jnp.asarray(table["joint"]), jnp.asarray(table["vs"]), np.asarray(table["mode"])
 
   def post(o):
-    v = BK.outcome_vector(o, False)
-    keep = BK.prune_mask(o, mode_np, cfg.init, spec.t_crit)
-    lo, hi = BK.effective_range(v, keep, cfg.init.range_pct)
-    keep = keep & BK.in_range(v, lo, hi)
-    return v, keep, lo, hi, jnp.sum(~o.finite, 1)
+    return _post(setup, o, mode_np)
 
   def run(c):
-    cp = jnp.pad(c, ((0, 0), (0, pad), (0, 0)), mode="edge")
-    cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
-    o = jax.lax.map(lambda x: setup.simulate(x, joint, mode_np, vs), cc)
-    o = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], nch * chunk))[:, :K], o)
-    return post(o)
+    return post(_lax_chunks(setup, c, joint, mode_np, vs, chunk))
 
   piece = int(cfg.init.get("piece_trials", 0))
   if piece and data_dir is not None and piece < K:
@@ -257,6 +253,27 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
               centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
   return bank, info
+
+
+def _post(setup: Setup, o, mode_np):
+  """Initial outcomes -> (outcome vectors, kept, effective ranges, non-finite counts)."""
+  cfg = setup.cfg
+  v = BK.outcome_vector(o, False)
+  keep = BK.prune_mask(o, mode_np, cfg.init, setup.spec.t_crit)
+  lo, hi = BK.effective_range(v, keep, cfg.init.range_pct)
+  keep = keep & BK.in_range(v, lo, hi)
+  return v, keep, lo, hi, jnp.sum(~o.finite, 1)
+
+
+def _lax_chunks(setup: Setup, c, joint, mode_np, vs, chunk: int):
+  """Outcomes of controls c (C, K, 3) in one traced program, ``chunk`` trials a
+  controller at a time (lax.map; the last chunk padded by repetition)."""
+  K = c.shape[1]
+  nch = -(-K // chunk)
+  cp = jnp.pad(c, ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
+  cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
+  o = jax.lax.map(lambda x: setup.simulate(x, joint, mode_np, vs), cc)
+  return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], nch * chunk))[:, :K], o)
 
 
 INIT_DATA = "init_data"
@@ -370,6 +387,8 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   method = str(cfg.method)
   R = int(cfg.train.rounds) if method != "grad" else 0   # grad: refinement instead of RLS rounds
   start = CK.latest_step(ckdir)
+  if start is None and str(cfg.init.get("from_checkpoint", "")):
+    start = _start_from(cfg, setup, mngr, workdir)
   cov = None                           # covariances of the refined rows, when kept apart (_cov_plan)
   if start is not None:
     state, meta, start = CK.restore(ckdir, start)
@@ -464,50 +483,187 @@ def _has_full_cov(bank) -> bool:
 
 
 def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
-  """(bank, cov) holding the covariances the refinement under ``plan`` needs.
+  """(bank, cov) holding the covariances the refinement under ``plan`` needs,
+  and the data pool its targets come from.
 
   A bank in memory after least squares or rounds has them all; a fresh run
-  with a Gauss-Newton subset saves the subset's (Orbax, ``workdir/subset_cov``)
-  so that a resume skips the initial dataset. Restored checkpoints may lack
-  them: checkpoint 0 of a subset run (saved before the rows were known) reads
-  them back from ``subset_cov``, and any checkpoint after least squares alone
-  (R = 0; say an rls run resumed as rls+grad) recomputes them, the initial
-  dataset being a pure function of the seed. A refinement checkpoint always
-  holds what its plan needed, so a mismatch there means the config changed."""
+  with a Gauss-Newton subset saves the subset's (Orbax, ``workdir/subset_cov``,
+  with their pool rows) so that a resume skips the initial dataset. Restored
+  checkpoints may lack them: checkpoint 0 of a subset run (saved before the rows
+  were known) reads them back from ``subset_cov``, and any checkpoint after
+  least squares alone (R = 0; say an rls run resumed as rls+grad, or a shipped
+  bank, which has no pool either: ``config.init.from_checkpoint``) recomputes
+  them, the initial dataset being a pure function of the seed; for a subset,
+  those rows alone (``recompute_rows``). A refinement checkpoint always holds
+  what its plan needed, so a mismatch there means the config changed."""
   idx = plan if isinstance(plan, np.ndarray) else None
   d = os.path.join(workdir, SIDE_COV)
+  key = jax.random.fold_in(base, 0)
   if plan is None:
+    if not _has_pool(bank):            # Adam after a shipped bank: the targets' pool, every row
+      _log("data pool not in the checkpoint: recomputing the initial dataset (a function of the seed)")
+      fresh, _ = initial_bank(setup, key)
+      bank = setup.place(bank.replace(pool=fresh.pool, pool_n=fresh.pool_n))
     return bank, None
   if _has_full_cov(bank):
     if idx is not None:
-      _save_side_cov(d, bank.rls.P, idx)
+      _save_side_cov(d, dict(cov=bank.rls.P[idx], pool=bank.pool[idx], pool_n=bank.pool_n[idx]), idx)
     return bank, None
   if idx is not None and cov is not None and len(cov) == len(idx):
     return bank, cov
   if grad_step == 0 and idx is not None and CK.latest_step(d) is not None:
     st, _, _ = CK.restore(d)
     if np.array_equal(np.asarray(st["idx"]), idx):
-      return bank, st["cov"]
+      return _with_pool(setup, bank, idx, st), st["cov"]
   if grad_step > 0 or R > 0:
     raise CF.ConfigError(
         f"{ckdir}: the checkpoint lacks the covariances this run needs (config.train.rounds, "
         "config.method, config.grad.optimizer or config.grad.subset changed since it was written); "
         "use a new --out")
-  _log("covariances not in the checkpoint: recomputing the initial dataset (a function of the seed)")
-  fresh, _ = initial_bank(setup, jax.random.fold_in(base, 0))
   if idx is None:
-    return bank.replace(rls=bank.rls.replace(P=fresh.rls.P)), None
-  _save_side_cov(d, fresh.rls.P, idx)
-  return bank, np.asarray(fresh.rls.P[idx])
+    _log("covariances not in the checkpoint: recomputing the initial dataset (a function of the seed)")
+    fresh, _ = initial_bank(setup, key)
+    bank = bank.replace(rls=bank.rls.replace(P=fresh.rls.P))
+    if not _has_pool(bank):
+      bank = bank.replace(pool=fresh.pool, pool_n=fresh.pool_n)
+    return setup.place(bank), None
+  t0 = time.time()
+  rows = recompute_rows(setup, bank, idx, key)
+  dev = rows.pop("range_dev")
+  _log(f"covariances not in the checkpoint: the initial dataset of the {len(idx)} refined controllers "
+       f"recomputed from the seed in {time.time() - t0:.1f} s (its ranges within {dev:.1e} of their "
+       "spans of the checkpoint's)")
+  _save_side_cov(d, rows, idx)
+  return _with_pool(setup, bank, idx, rows), np.asarray(rows["cov"])
 
 
-def _save_side_cov(d: str, P, idx: np.ndarray) -> None:
-  """The subset rows' covariances beside checkpoint 0 (once per run)."""
+def _has_pool(bank) -> bool:
+  """False for a bank shipped without its data pool (a (C, 1, 3) placeholder)."""
+  return np.shape(bank.pool)[-2] > 1
+
+
+def _with_pool(setup, bank, idx, rows):
+  """The bank with the pool rows of controllers idx filled in, where it has none
+  (the other rows stay empty: nothing reads them)."""
+  if _has_pool(bank):
+    return bank
+  pool = np.asarray(rows["pool"])
+  C = bank.vlo.shape[0]
+  full = np.zeros((C,) + pool.shape[1:], pool.dtype)
+  full[idx] = pool
+  n = np.zeros(C, np.int32)
+  n[idx] = np.asarray(rows["pool_n"])
+  return setup.place(bank.replace(pool=jnp.asarray(full), pool_n=jnp.asarray(n)))
+
+
+RANGE_TOL = 1e-3      # recomputed ranges further than this share of their span from the checkpoint's: refused
+
+
+def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
+  """The least-squares covariances P, data pool and pool size of controllers
+  ``idx`` as ``initial_bank`` makes them, from the seed's random controls but
+  simulating those rows alone; features and targets on the bank's own ranges
+  and centres, so P belongs to its weights. The ranges the recomputed outcomes
+  give are compared with the bank's (``range_dev``, the largest gap as a share
+  of the span): over RANGE_TOL means the bank came from other data (seed, trial
+  count, controls), and the run stops with an error."""
+  cfg, spec, table = setup.cfg, setup.spec, setup.table
+  idx = np.asarray(idx)
+  ulo, uhi = jnp.asarray(table["ulo"]), jnp.asarray(table["uhi"])
+  K = int(cfg.init.n_trials)
+  c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta, table["mode"])
+  sub = {k: np.asarray(v)[idx] for k, v in table.items()}
+  joint, mode, vs = jnp.asarray(sub["joint"]), sub["mode"], jnp.asarray(sub["vs"])
+  cs = c[idx]
+  piece = int(cfg.init.get("piece_trials", 0))
+  # the simulation initial_bank ran (pieces through Setup.sim, or one lax.map program)
+  if piece and piece < K:
+    o = [jax.tree.map(np.asarray, setup.sim(cs[:, s0:s0 + piece], joint, mode, vs)) for s0 in range(0, K, piece)]
+    o = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *o)
+    v, keep, lo0, hi0, _ = jax.jit(lambda o: _post(setup, o, mode))(o)
+  else:
+    v, keep, lo0, hi0, _ = jax.jit(lambda c: _post(setup, _lax_chunks(setup, c, joint, mode, vs, min(1024, K)),
+                                                   mode))(cs)
+  lo, hi = jnp.asarray(bank.vlo)[idx], jnp.asarray(bank.vhi)[idx]
+  dev = float(jnp.max(jnp.maximum(jnp.abs(lo0 - lo), jnp.abs(hi0 - hi)) / jnp.maximum(hi - lo, 1e-12)))
+  if not dev <= RANGE_TOL:
+    raise CF.ConfigError(
+        f"the bank's effective ranges are {dev:.2g} of their span away from those of the initial dataset of "
+        f"config.seed={cfg.seed}, config.init.n_trials={K}: it was trained on other data; use its own config")
+  keep = keep & BK.in_range(v, lo, hi)         # as _post did, on the bank's own ranges
+  z = rbf.normalise(v, lo[:, None], hi[:, None])
+  # initial_bank's compiled fit over all C rows, the others empty (nothing kept):
+  # a row's result does not depend on the rest, so these rows' P are the ones it made
+  C = len(table["joint"])
+  zf = jnp.zeros((C,) + z.shape[1:], z.dtype).at[idx].set(z)
+  kf = jnp.zeros((C,) + keep.shape[1:], bool).at[idx].set(keep)
+  centres = np.asarray(bank.centres)
+  wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+  ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
+      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w, tail=spec.tail, refine=int(cfg.rls.ls_refine)))
+  st = ls(jnp.asarray(centres), zf, u, kf, wt)
+  order = jnp.argsort(~keep, axis=1, stable=True)
+  pool = jnp.take_along_axis(v, order[..., None], axis=1)
+  return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=dev)
+
+
+def _save_side_cov(d: str, rows: dict, idx: np.ndarray) -> None:
+  """The subset rows' covariances (and pool rows) beside checkpoint 0 (once per run)."""
   if CK.latest_step(d) is not None:
     return
   t0 = time.time()
-  CK.save(CK.manager(d, 1), 0, {"cov": P[idx], "idx": idx}, {"rows": idx.tolist()})
+  CK.save(CK.manager(d, 1), 0, {"cov": rows["cov"], "pool": rows["pool"], "pool_n": rows["pool_n"], "idx": idx},
+          {"rows": idx.tolist()})
   _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
+
+
+# fields that decide a least-squares bank's data; a start from a checkpoint needs them unchanged
+DATA_FIELDS = ("seed", "init.n_trials", "init.vel_prune", "init.vel_max", "init.range_pct", "init.t_margin",
+               "controls", "rls.p0", "rls.ls_refine", "rls.weighting", "rbf.prune_centres",
+               "rbf.prune_radius", "backend")
+
+
+def _start_from(cfg, setup: Setup, mngr, workdir: str) -> int:
+  """config.init.from_checkpoint: a finished least-squares bank (a run's
+  checkpoints or a shipped bank) becomes this run's checkpoint 0, in place of
+  the initial dataset and its fit; config.init.rls_stage, that bank's held-out
+  evaluation, becomes its rls_stage.json. Refused (one line) unless the bank is
+  least squares alone, of the same grid and plant, from the same data."""
+  src = str(cfg.init.from_checkpoint)
+  try:
+    state, meta, step = CK.restore(src)
+  except Exception as e:                                        # noqa: BLE001 (any unreadable dir)
+    raise CF.ConfigError(f"config.init.from_checkpoint={src!r}: no readable checkpoint ({e})") from None
+  if meta.get("kind", "bank") != "bank" or int(meta.get("round", -1)) != 0 or int(meta.get("grad_step", 0)):
+    raise CF.ConfigError(f"config.init.from_checkpoint={src!r}: step {step} is not a least-squares bank "
+                         "(round 0, no refinement)")
+  check_compatible(meta, setup.spec)
+  old = meta.get("config", {})
+  now = json.loads(cfg.to_json_best_effort())
+  for f in DATA_FIELDS:
+    a, b = old, now
+    for part in f.split("."):
+      a, b = (a or {}).get(part), (b or {}).get(part)
+    if isinstance(a, dict) and isinstance(b, dict):       # fields added since: not the bank's concern
+      a, b = ({k: x[k] for k in a if k in b} for x in (a, b))
+    if a is not None and a != b:
+      raise CF.ConfigError(f"config.{f}={b!r} differs from the checkpoint's {a!r} ({src}); "
+                           "the bank's covariances and data pool are recomputed from its own data")
+  info = dict(meta["info"], from_checkpoint=os.path.abspath(src))
+  CK.save(mngr, 0, {"bank": state["bank"]}, _meta(cfg, setup.spec, info, 0))
+  stage = str(cfg.init.get("rls_stage", ""))
+  if stage:
+    with open(stage) as f:
+      res = json.load(f)
+    names = EV.controller_names(setup.spec, setup.table)
+    if set(res.get("per_controller", {})) != set(names) or "heldout" not in res:
+      raise CF.ConfigError(f"config.init.rls_stage={stage!r} is not a held-out evaluation of this grid's "
+                           f"{len(names)} controllers")
+    with open(os.path.join(workdir, RLS_STAGE), "w") as f:
+      json.dump(dict(res, source=os.path.abspath(stage)), f, indent=2)
+  _log(f"{workdir}: started from the least-squares bank {src} (step {step})"
+       + (f" and its RLS-stage evaluation {stage}" if stage else ""))
+  return 0
 
 
 def _evaluate_rls_stage(setup, bank, workdir):
@@ -683,6 +839,7 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
              dropped=int(sum(r["dropped"] for r in rows)),
              nonfinite=int(info["init_nonfinite"] + sum(r["nonfinite"] for r in rows)),
              wall_s=float(wall), device=device_name(), centres=info["centres_padded"],
+             **({"from_checkpoint": info["from_checkpoint"]} if "from_checkpoint" in info else {}),
              init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"],
                        wall_s=info.get("init_wall_s")))
   rls_rows = [r for r in rows if r.get("phase") != "grad"]

@@ -150,7 +150,21 @@ def test_resumed_refinement_equals_uninterrupted(refined):
   assert [r["round"] for r in rows] == [1, 2, 3, 13, 23, 33, 43]
 
 
-def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
+def _subset_cfg(**over):
+  return _cfg(**{"grid.n_thetadot0": 2, "train.rounds": 0, "train.max_to_keep": 3, "grad.subset": 1,
+                 "grad.steps": 20, "grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0, **over})
+
+
+@pytest.fixture(scope="module")
+def subset_run(tmp_path_factory):
+  """One uninterrupted grad.subset=1 run of a two-controller smoke bank: (cfg, run dir, metrics)."""
+  from diverjax import training
+  cfg = _subset_cfg()
+  a = str(tmp_path_factory.mktemp("subset") / "uninterrupted")
+  return cfg, a, training.train(cfg, a, progress=False)
+
+
+def test_refining_a_subset_leaves_the_other_controllers_alone(subset_run, tmp_path):
   """grad.subset=1 (Gauss-Newton, as in the full preset) on a two-controller
   smoke bank refines only the controller with the larger RLS-stage held-out
   error: the other keeps its least-squares weights bit for bit (and its
@@ -160,10 +174,7 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   from them ends with the same weights. (That refinement lowers the error is
   the smoke test above.)"""
   from diverjax import checkpoint as CK, training
-  cfg = _cfg(**{"grid.n_thetadot0": 2, "train.rounds": 0, "train.max_to_keep": 3, "grad.subset": 1,
-                "grad.steps": 20, "grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0})
-  a = str(tmp_path / "uninterrupted")
-  res = training.train(cfg, a, progress=False)
+  cfg, a, res = subset_run
   stage = json.load(open(os.path.join(a, training.RLS_STAGE)))["per_controller"]
   names = list(res["per_controller"])
   assert len(names) == 2
@@ -193,13 +204,17 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
   assert np.all(np.isfinite(ref["cov"])) and np.all(np.diagonal(ref["cov"], 0, 1, 2) > 0)
   np.testing.assert_array_equal(side["idx"], [i])
   np.testing.assert_array_equal(ref["cov"], side["cov"])          # refinement moves weights only
-  # cut before they were saved: recomputed from the seed, the same numbers
+  np.testing.assert_array_equal(side["pool_n"], [res["init"]["kept"][i]])   # and its data pool
+  np.testing.assert_array_equal(side["pool"], ls["bank"]["pool"][[i]])
+  # cut before they were saved: recomputed from the seed (that row alone), the same numbers
   setup = training.get_setup(cfg)
   lean = setup.place(training.bank_from_state(setup, ls["bank"]))
   key = jax.random.PRNGKey(int(cfg.seed))
   nowhere = str(tmp_path / "nowhere")
   _, got = training._covariances(setup, nowhere, lean, None, np.array([i]), nowhere, key, 0, 0)
   np.testing.assert_array_equal(got, side["cov"])
+  again, _, _ = CK.restore(os.path.join(nowhere, training.SIDE_COV))
+  np.testing.assert_array_equal(again["pool"], side["pool"])
   # (an rls run resumed as rls+grad over every controller: all rows recomputed)
   full, none = training._covariances(setup, nowhere, lean, None, "all", nowhere, key, 0, 0)
   assert none is None and full.rls.P.shape == (2, N, N)
@@ -226,6 +241,57 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(tmp_path):
     training.train(_cfg(**{"grid.n_thetadot0": 2, "train.rounds": 0, "grad.steps": 20,
                            "grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0}),
                    c, progress=False, evaluate=False)
+
+
+def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_path):
+  """config.init.from_checkpoint: the subset run's least-squares checkpoint,
+  exported and shipped as the repository ships banks (weights, ranges, centres;
+  no covariances, no data pool), with that run's rls_stage.json. A run started
+  from it simulates no initial dataset for the whole bank and does not evaluate
+  the RLS stage again: it recomputes the refined controller's covariance and
+  pool from the seed, that row alone, and ends with the uninterrupted run's
+  refined weights bit for bit. A bank made from other data is refused."""
+  from diverjax import checkpoint as CK, config as CF, training
+  cfg, a, res = subset_run
+  ls_run = str(tmp_path / "ls_run")
+  shutil.copytree(os.path.join(a, "checkpoints", "0"), os.path.join(ls_run, "checkpoints", "0"))
+  shipped = str(tmp_path / "shipped")
+  training.ship(training.export(ls_run, str(tmp_path / "ls.npz")), shipped)
+  st, _, _ = CK.restore(shipped)
+  assert st["bank"]["pool"].shape[1] == 1 and st["bank"]["rls"]["P"].shape[1:] == (1, 1)
+  stage = os.path.join(a, training.RLS_STAGE)
+
+  def started(**over):
+    c = cfg.copy_and_resolve_references()
+    c.init.from_checkpoint, c.init.rls_stage = shipped, stage
+    for k, v in over.items():
+      setattr(c, k, v)
+    return c
+
+  b = str(tmp_path / "from_shipped")
+  done = training.train(started(), b, progress=False, evaluate=False)["bank"]
+  ref, _, step = CK.restore(os.path.join(a, "checkpoints"))
+  assert step == 20
+  np.testing.assert_array_equal(np.asarray(done.rls.w), ref["bank"]["rls"]["w"])
+  assert not os.path.exists(os.path.join(b, training.INIT_DATA))
+  got = json.load(open(os.path.join(b, training.RLS_STAGE)))
+  assert got["heldout"] == json.load(open(stage))["heldout"] and got["source"] == os.path.abspath(stage)
+  side_a, _, _ = CK.restore(os.path.join(a, training.SIDE_COV))
+  side_b, _, _ = CK.restore(os.path.join(b, training.SIDE_COV))
+  for k in ("cov", "pool", "pool_n", "idx"):
+    np.testing.assert_array_equal(side_b[k], side_a[k])
+  _, meta, _ = CK.restore(os.path.join(b, "checkpoints"), 0)
+  assert meta["info"]["from_checkpoint"] == os.path.abspath(shipped)
+  # another seed's data: refused before anything is simulated
+  with pytest.raises(CF.ConfigError, match=r"config.seed=1 differs from the checkpoint's 0"):
+    training.train(started(seed=1), str(tmp_path / "other_seed"), progress=False, evaluate=False)
+  # only the refinement can start from a bank, and only with a bank to start from
+  with pytest.raises(CF.ConfigError, match="config.init.from_checkpoint needs config.method=rls"):
+    CF.validate(started(method="rls"))
+  c = cfg.copy_and_resolve_references()
+  c.init.rls_stage = stage
+  with pytest.raises(CF.ConfigError, match="config.init.rls_stage needs config.init.from_checkpoint"):
+    CF.validate(c)
 
 
 def test_subset_needs_rls_plus_grad():
