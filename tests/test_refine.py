@@ -282,6 +282,23 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
     np.testing.assert_array_equal(side_b[k], side_a[k])
   _, meta, _ = CK.restore(os.path.join(b, "checkpoints"), 0)
   assert meta["info"]["from_checkpoint"] == os.path.abspath(shipped)
+  # the other plans after a shipped bank refill what it lacks from the whole
+  # initial dataset: Adam (plan None) its data pool, every row; Gauss-Newton over
+  # every controller ("all") its covariances too; the numbers checkpoint 0 held
+  setup = training.get_setup(cfg)
+  bare = setup.place(training.bank_from_state(setup, st["bank"]))
+  ls, _, _ = CK.restore(os.path.join(a, "checkpoints"), 0)
+  key = jax.random.PRNGKey(int(cfg.seed))
+  nowhere = str(tmp_path / "nowhere")
+  for plan in (None, "all"):
+    got, cov = training._covariances(setup, nowhere, bare, None, plan, nowhere, key, 0, 0)
+    assert cov is None
+    np.testing.assert_array_equal(np.asarray(got.pool), ls["bank"]["pool"])
+    np.testing.assert_array_equal(np.asarray(got.pool_n), ls["bank"]["pool_n"])
+    np.testing.assert_array_equal(np.asarray(got.rls.w), st["bank"]["rls"]["w"])
+  N = st["bank"]["rls"]["w"].shape[1]
+  assert got.rls.P.shape == (2, N, N)
+  np.testing.assert_array_equal(np.asarray(got.rls.P)[side_a["idx"]], side_a["cov"])
   # another seed's data: refused before anything is simulated
   with pytest.raises(CF.ConfigError, match=r"config.seed=1 differs from the checkpoint's 0"):
     training.train(started(seed=1), str(tmp_path / "other_seed"), progress=False, evaluate=False)
