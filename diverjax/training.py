@@ -578,13 +578,13 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   piece = int(cfg.init.get("piece_trials", 0))
   # the simulation initial_bank ran (pieces through Setup.sim, or one lax.map program)
   # compiled once per row set (mode, a host array, is baked into the program)
-  rows = ("rows", tuple(idx.tolist()), K, piece)
+  jit_key = ("recompute_rows", tuple(idx.tolist()), K, piece)
   if piece and piece < K:
     o = [jax.tree.map(np.asarray, setup.sim(cs[:, s0:s0 + piece], joint, mode, vs)) for s0 in range(0, K, piece)]
     o = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *o)
-    v, keep, lo0, hi0, _ = setup.jitted(rows, lambda: lambda o: _post(setup, o, mode))(o)
+    v, keep, lo0, hi0, _ = setup.jitted(jit_key, lambda: lambda o: _post(setup, o, mode))(o)
   else:
-    v, keep, lo0, hi0, _ = setup.jitted(rows, lambda: lambda c, j, s: _post(
+    v, keep, lo0, hi0, _ = setup.jitted(jit_key, lambda: lambda c, j, s: _post(
         setup, _lax_chunks(setup, c, j, mode, s, min(1024, K)), mode))(cs, joint, vs)
   lo, hi = jnp.asarray(bank.vlo)[idx], jnp.asarray(bank.vhi)[idx]
   dev = float(jnp.max(jnp.maximum(jnp.abs(lo0 - lo), jnp.abs(hi0 - hi)) / jnp.maximum(hi - lo, 1e-12)))
