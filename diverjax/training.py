@@ -580,7 +580,7 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   # compiled once per row set (mode, a host array, is baked into the program)
   jit_key = ("recompute_rows", tuple(idx.tolist()), K, piece)
   if piece and piece < K:
-    # the pieces stay on the device (no host sync between them; 64 rows' outcomes are small)
+    # the pieces stay on the device (no host sync between them; outcomes are a few numbers a trial)
     o = [setup.sim(cs[:, s0:s0 + piece], joint, mode, vs) for s0 in range(0, K, piece)]
     o = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *o)
     v, keep, lo0, hi0, _ = setup.jitted(jit_key, lambda: lambda o: _post(setup, o, mode))(o)
