@@ -62,7 +62,8 @@ class Setup:
 
   def sim(self, c, joint, mode, vs, chunk: int = 1024):
     """Simulate in jitted blocks of ``chunk`` trials (mode is static: one compile
-    per row layout and block size, shared by every K over chunk // 2)."""
+    per row layout and block size: blocks of chunk trials for K over chunk // 2,
+    one block of chunk // 2 for any smaller K)."""
     return self._sim(c, joint, tuple(int(x) for x in np.asarray(mode)), vs, int(chunk))
 
   def place(self, bank):
@@ -138,11 +139,18 @@ def _plant_side(cfg, spec, table) -> dict:
   take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
 
   def chunked(c, joint, mode, vs, chunk):
-    """Rollouts of c (R, K, 3): one block when K <= chunk // 2, else blocks of
-    `chunk` trials (the last padded with its final control, the pad dropped)."""
+    """Rollouts of c (R, K, 3): one block of chunk // 2 trials when K <= chunk // 2,
+    else blocks of `chunk` trials (padded with the final control, the pad dropped).
+    The half block serves every small K, so an evaluation's fresh draws, its
+    held-out and paper sets share one compiled program (tracing and compiling a
+    block took about 50 s for the smoke bank on a 2-core CPU)."""
     R, K = c.shape[:2]
     if K <= max(chunk // 2, 1):
-      return block(c, joint, mode, vs)
+      half = max(chunk // 2, 1)
+      if K == half:
+        return block(c, joint, mode, vs)
+      cp = jnp.pad(jnp.asarray(c), ((0, 0), (0, half - K), (0, 0)), mode="edge")
+      return jax.tree.map(lambda x: x[:, :K], block(cp, joint, mode, vs))
     nch = -(-K // chunk)
     cp = jnp.pad(jnp.asarray(c), ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
     outs = [block(take(cp, i, chunk), joint, mode, vs) for i in range(nch)]

@@ -2,7 +2,17 @@
 needs a rollout reuses one of these few shapes."""
 from __future__ import annotations
 
+import os
 
+# A persistent XLA compilation cache shared by both pytest-xdist workers and the
+# subprocesses some tests start (the environment is inherited): a program that
+# another process already compiled is loaded, not compiled again. Set before any
+# test imports JAX. A size cap turns on JAX's file lock, so concurrent writers
+# do not leave half-written entries (the `filelock` package, a dev dependency).
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_ROOT, ".pytest_cache", "jax_compilation_cache"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 << 30))
 
 import numpy as np
 import pytest

@@ -239,10 +239,41 @@ def test_chunked_simulation_shares_one_compiled_block_across_trial_counts(smoke_
   assert np.asarray(a.dtheta).shape == (setup.spec.n, 100)
   for f in ("dtheta", "dthetadot", "T", "finite"):
     np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))[:, :100])
-  whole = setup.sim(c[:, :100], *args, chunk=1024)        # K <= chunk / 2: one unpadded call
+  whole = setup.sim(c[:, :100], *args, chunk=1024)        # K <= chunk / 2: one block of 512, padded
+  n1 = block._cache_size()
+  half = setup.sim(c[:, :7], *args, chunk=1024)            # any K that small: the same program
+  assert block._cache_size() == n1
+  np.testing.assert_array_equal(np.asarray(half.dtheta), np.asarray(whole.dtheta)[:, :7])
   np.testing.assert_allclose(np.asarray(a.dtheta), np.asarray(whole.dtheta), atol=1e-5)
   np.testing.assert_allclose(np.asarray(a.dthetadot), np.asarray(whole.dthetadot), atol=1e-3)
   np.testing.assert_array_equal(np.asarray(a.finite), np.asarray(whole.finite))
+
+
+def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
+  """--mode round on the smoke bank: end-to-end round time, its breakdown,
+  block-RLS FLOP/s and the steps/s-vs-batch plot (100 trials shares the
+  evaluation's compiled rollout when the smoke bank ran in this session). Here,
+  beside smoke_run, rather than in test_bench.py: the benchmark's smoke config is
+  smoke_run's, so it reuses that Setup's compiled round (pytest-xdist runs a file
+  on one worker)."""
+  from experiments import bench, bench_round
+  out = tmp_path / "round" / "round.json"
+  r = bench.main(["--mode", "round", "--preset", "smoke", "--rounds", "1", "--repeats", "1",
+                  "--round-batches", "100", "--out", str(out)])
+  on_disk = json.loads(out.read_text())
+  assert on_disk["mode"] == "round" and (out.parent / "round_steps_per_s.png").is_file()
+  assert r["bank"]["controllers"] == 1 and r["bank"]["trials_per_round"] == 64 * 2
+  assert r["round_s"] > 0 and r["trials_per_s"] == pytest.approx(128 / r["round_s"])
+  b = r["breakdown_s"]
+  assert b["rollouts"] > 0 and b["rls_update"] > 0 and b["host_metrics"] >= 0 and b["checkpoint_write"] > 0
+  assert b["rollouts"] + b["rls_update"] + b["rls_features"] + b["other_device"] == pytest.approx(r["round_s"])
+  assert r["rls"]["tflops"] > 0 and r["rls"]["precision"] == "highest"
+  # FLOPs count every feature: the centres and the smoke preset's quadratic tail (10 terms)
+  assert r["bank"]["features"] == r["bank"]["centres_padded"] + 10
+  assert r["rls"]["flops_per_block"] == pytest.approx(bench_round.rls_flops(1, 64, r["bank"]["features"]))
+  (row,) = r["batches"]
+  assert row["batch"] == 100 and row["steps_per_s"] > 0
+  assert r["round_metrics"]["kept"] > 0
 
 
 @pytest.mark.parametrize("override, named", [

@@ -76,29 +76,6 @@ def test_bad_substeps_exit_2(bad, capsys):
   assert "--substeps" in capsys.readouterr().err
 
 
-def test_round_mode_times_one_round_with_breakdown(tmp_path):
-  """--mode round on the smoke bank: end-to-end round time, its breakdown,
-  block-RLS FLOP/s and the steps/s-vs-batch plot (100 trials shares the
-  evaluation's compiled rollout when the smoke bank ran in this session)."""
-  out = tmp_path / "round" / "round.json"
-  r = bench.main(["--mode", "round", "--preset", "smoke", "--rounds", "1", "--repeats", "1",
-                  "--round-batches", "100", "--out", str(out)])
-  on_disk = json.loads(out.read_text())
-  assert on_disk["mode"] == "round" and (out.parent / "round_steps_per_s.png").is_file()
-  assert r["bank"]["controllers"] == 1 and r["bank"]["trials_per_round"] == 64 * 2
-  assert r["round_s"] > 0 and r["trials_per_s"] == pytest.approx(128 / r["round_s"])
-  b = r["breakdown_s"]
-  assert b["rollouts"] > 0 and b["rls_update"] > 0 and b["host_metrics"] >= 0 and b["checkpoint_write"] > 0
-  assert b["rollouts"] + b["rls_update"] + b["rls_features"] + b["other_device"] == pytest.approx(r["round_s"])
-  assert r["rls"]["tflops"] > 0 and r["rls"]["precision"] == "highest"
-  # FLOPs count every feature: the centres and the smoke preset's quadratic tail (10 terms)
-  assert r["bank"]["features"] == r["bank"]["centres_padded"] + 10
-  assert r["rls"]["flops_per_block"] == pytest.approx(bench_round.rls_flops(1, 64, r["bank"]["features"]))
-  (row,) = r["batches"]
-  assert row["batch"] == 100 and row["steps_per_s"] > 0
-  assert r["round_metrics"]["kept"] > 0
-
-
 def test_round_mode_bad_override_exits_2(tmp_path, capsys):
   with pytest.raises(SystemExit) as e:
     bench.main(["--mode", "round", "--preset", "smoke", "--config.rls.lam=2", "--out", str(tmp_path / "x.json")])
