@@ -37,7 +37,7 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(subset_run, tmp_pa
   covariance of the refined controller only (``cov``; the bank's P is a
   placeholder), and a run killed after the first refinement call and resumed
   from them ends with the same weights. (That refinement lowers the error is
-  the smoke test above.)"""
+  test_refine.py's smoke test.)"""
   from diverjax import checkpoint as CK, training
   cfg, a, res = subset_run
   stage = json.load(open(os.path.join(a, training.RLS_STAGE)))["per_controller"]
