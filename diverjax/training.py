@@ -130,13 +130,23 @@ def _plant_side(cfg, spec, table) -> dict:
   simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
 
   # one compiled program per row layout (joints, modes, v_s of the rows) and
-  # block size: the initial-dataset pieces, the fresh draws of the evaluation
-  # and its held-out set all run blocks of `chunk` trials, so one compile serves
-  # them, where a jit over the whole (R, K) compiled once per K (on an H200 the
+  # block size: the initial dataset (whole or in pieces), the fresh draws of the
+  # evaluation and its held-out set all run blocks of `chunk` trials, so one
+  # compile serves them, where a jit over the whole (R, K) compiled once per K (on an H200 the
   # full bank's first initial piece took 60 s, the next ones 10 s). The loop
   # over blocks only dispatches (no host sync).
   block = jax.jit(lambda c, joint, mode, vs: simulate(c, joint, np.asarray(mode), vs), static_argnums=2)
   take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
+
+  def lay(x):
+    # every call's inputs in one layout (the mesh's, as the rollouts constrain
+    # them): jit keys its cache on input shardings, so controls drawn on the host
+    # (initial dataset) and ones made from a placed bank (evaluation) would
+    # otherwise compile the block twice
+    return SH.put(jnp.asarray(x), mesh, SH.CTRL, SH.TRIAL)
+
+  def run_block(c, joint, mode, vs):
+    return block(lay(c), lay(joint), mode, lay(vs))
 
   def chunked(c, joint, mode, vs, chunk):
     """Rollouts of c (R, K, 3): one block of chunk // 2 trials when K <= chunk // 2,
@@ -148,12 +158,12 @@ def _plant_side(cfg, spec, table) -> dict:
     if K <= max(chunk // 2, 1):
       half = max(chunk // 2, 1)
       if K == half:
-        return block(c, joint, mode, vs)
+        return run_block(c, joint, mode, vs)
       cp = jnp.pad(jnp.asarray(c), ((0, 0), (0, half - K), (0, 0)), mode="edge")
-      return jax.tree.map(lambda x: x[:, :K], block(cp, joint, mode, vs))
+      return jax.tree.map(lambda x: x[:, :K], run_block(cp, joint, mode, vs))
     nch = -(-K // chunk)
     cp = jnp.pad(jnp.asarray(c), ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
-    outs = [block(take(cp, i, chunk), joint, mode, vs) for i in range(nch)]
+    outs = [run_block(take(cp, i, chunk), joint, mode, vs) for i in range(nch)]
     if nch == 1:
       return jax.tree.map(lambda x: x[:, :K], outs[0])
     return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :K], *outs)
@@ -212,21 +222,19 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   ulo, uhi = jnp.asarray(table["ulo"]), jnp.asarray(table["uhi"])
   K = int(cfg.init.n_trials)
   c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta, table["mode"])
-  chunk = min(chunk, K)
   joint, vs, mode_np = jnp.asarray(table["joint"]), jnp.asarray(table["vs"]), np.asarray(table["mode"])
 
   def post(o):
     return _post(setup, o, mode_np)
 
-  def run(c):
-    return post(_lax_chunks(setup, c, joint, mode_np, vs, chunk))
-
+  # the rollouts run through Setup.sim's compiled block, the program the
+  # evaluation's draws use too (one trace and compile fewer per configuration)
   piece = int(cfg.init.get("piece_trials", 0))
   if piece and data_dir is not None and piece < K:
     o = _simulate_in_pieces(setup, c, key, piece, data_dir)
-    v, keep, lo, hi, nonfinite = setup.jitted(("init_post", K), lambda: post)(o)
   else:
-    v, keep, lo, hi, nonfinite = setup.jitted(("init", K, chunk), lambda: run)(c)
+    o = setup.sim(c, joint, mode_np, vs, chunk)
+  v, keep, lo, hi, nonfinite = setup.jitted(("init_post", K), lambda: post)(o)
   kept = np.asarray(jnp.sum(keep, 1))
   if kept.min() < cfg.init.min_kept:
     bad = int(np.argmin(kept))
@@ -271,17 +279,6 @@ def _post(setup: Setup, o, mode_np):
   lo, hi = BK.effective_range(v, keep, cfg.init.range_pct)
   keep = keep & BK.in_range(v, lo, hi)
   return v, keep, lo, hi, jnp.sum(~o.finite, 1)
-
-
-def _lax_chunks(setup: Setup, c, joint, mode_np, vs, chunk: int):
-  """Outcomes of controls c (C, K, 3) in one traced program, ``chunk`` trials a
-  controller at a time (lax.map; the last chunk padded by repetition)."""
-  K = c.shape[1]
-  nch = -(-K // chunk)
-  cp = jnp.pad(c, ((0, 0), (0, nch * chunk - K), (0, 0)), mode="edge")
-  cc = cp.reshape(cp.shape[0], nch, chunk, 3).transpose(1, 0, 2, 3)
-  o = jax.lax.map(lambda x: setup.simulate(x, joint, mode_np, vs), cc)
-  return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1).reshape((x.shape[1], nch * chunk))[:, :K], o)
 
 
 INIT_DATA = "init_data"
@@ -584,17 +581,16 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   joint, mode, vs = jnp.asarray(sub["joint"]), sub["mode"], jnp.asarray(sub["vs"])
   cs = c[idx]
   piece = int(cfg.init.get("piece_trials", 0))
-  # the simulation initial_bank ran (pieces through Setup.sim, or one lax.map program)
-  # compiled once per row set (mode, a host array, is baked into the program)
-  jit_key = ("recompute_rows", tuple(idx.tolist()), K, piece)
-  if piece and piece < K:
-    # the pieces stay on the device (no host sync between them; outcomes are a few numbers a trial)
-    o = [setup.sim(cs[:, s0:s0 + piece], joint, mode, vs) for s0 in range(0, K, piece)]
-    o = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *o)
-    v, keep, lo0, hi0, _ = setup.jitted(jit_key, lambda: lambda o: _post(setup, o, mode))(o)
-  else:
-    v, keep, lo0, hi0, _ = setup.jitted(jit_key, lambda: lambda c, j, s: _post(
-        setup, _lax_chunks(setup, c, j, mode, s, min(1024, K)), mode))(cs, joint, vs)
+  # the simulation initial_bank ran (Setup.sim, in pieces or whole; the pieces
+  # stay on the device: no host sync between them, outcomes are a few numbers a
+  # trial), its post-processing compiled once per row set (mode, a host array, is
+  # baked into the program)
+  jit_key = ("recompute_rows", tuple(idx.tolist()), K)
+  starts = range(0, K, piece) if piece and piece < K else [0]
+  step = piece if piece and piece < K else K
+  o = [setup.sim(cs[:, s0:s0 + step], joint, mode, vs) for s0 in starts]
+  o = o[0] if len(o) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *o)
+  v, keep, lo0, hi0, _ = setup.jitted(jit_key, lambda: lambda o: _post(setup, o, mode))(o)
   lo, hi = jnp.asarray(bank.vlo)[idx], jnp.asarray(bank.vhi)[idx]
   dev = float(jnp.max(jnp.maximum(jnp.abs(lo0 - lo), jnp.abs(hi0 - hi)) / jnp.maximum(hi - lo, 1e-12)))
   if not dev <= RANGE_TOL:
@@ -765,7 +761,7 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
       return b
     return setup.place(full.replace(rls=full.rls.replace(w=full.rls.w.at[idx].set(b.rls.w))))
 
-  opt = RF.init_state(g, bank.rls.w)
+  opt = init_opt(setup, g, bank.rls.w)
   if s0 > 0:
     # restored leaves laid out like fresh ones (same shardings: no recompile)
     opt = jax.tree.map(lambda x, t: jax.device_put(jnp.asarray(x, t.dtype), t.sharding),
@@ -801,6 +797,16 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
       return None
   bar.close()
   return merged(bank)
+
+
+def init_opt(setup: Setup, gcfg, w):
+  """The refinement's first optimiser state for weights w, laid out as its jitted
+  call returns it (moments like the weights, scalars replicated over the mesh):
+  jit keys its cache on input shardings, and a host-laid first state compiled
+  the refinement twice (the second call's inputs are the first call's outputs)."""
+  from diverjax import refine as RF
+  return jax.tree.map(lambda x: jax.device_put(x, w.sharding) if x.shape == w.shape
+                      else SH.put(x, setup.mesh), RF.init_state(gcfg, w))
 
 
 def refine_subset(setup: Setup, workdir: str):

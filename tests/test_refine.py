@@ -186,10 +186,10 @@ def test_refinement_skips_and_counts_a_nonfinite_controller(refined):
   _, b, _, _ = refined
   state, _, _ = CK.restore(os.path.join(b, "checkpoints"))
   bank = setup.place(training.bank_from_state(setup, state["bank"]))
-  bad = bank.replace(pool=jnp.full_like(bank.pool, jnp.nan))
+  bad = setup.place(bank.replace(pool=jnp.full_like(bank.pool, jnp.nan)))
   run = setup.jitted(("refine", cfg.grad.to_json_best_effort(sort_keys=True)),
                      lambda: RF.make_refine(setup.plant, setup.spec, setup.table, cfg.controls, cfg.grad))
-  opt = RF.init_state(cfg.grad, bank.rls.w)
+  opt = training.init_opt(setup, cfg.grad, bank.rls.w)       # laid out as the fixture's run: no recompile
   out, opt2, st = run(bad, opt, jax.random.PRNGKey(3), jnp.int32(0))
   assert np.asarray(st.skipped).all()
   np.testing.assert_array_equal(np.asarray(out.rls.w), np.asarray(bank.rls.w))
@@ -206,7 +206,7 @@ def test_fresh_targets_are_new_reachable_movements(refined):
   random controls that pass the pruning (how the held-out set is made), inside
   the controller's range and not rows of its pool; a Gauss-Newton call on them
   runs finite, moves the weights and counts the fresh targets."""
-  from diverjax import checkpoint as CK, config as CF, refine as RF, training
+  from diverjax import checkpoint as CK, config as CF, evaluation as EV, refine as RF, training
   cfg = _cfg(**{"grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0, "grad.targets": "fresh"})
   CF.validate(cfg)
   setup = training.get_setup(cfg)
@@ -219,11 +219,14 @@ def test_fresh_targets_are_new_reachable_movements(refined):
   draw = make(int(cfg.grad.fresh_draws))
   vd, keep = (np.asarray(x) for x in draw(bank, jax.random.PRNGKey(1)))
   vd2, keep2 = (np.asarray(x) for x in draw(bank, jax.random.PRNGKey(2)))
-  _, keep1 = (np.asarray(x) for x in make(1)(bank, jax.random.PRNGKey(1)))
+  # the share of single random controls that pass: the evaluation's fresh draws
+  # (cfg.eval.n_fresh of them, through the rollout the evaluation compiled)
+  _, keep1 = (np.asarray(x) for x in EV.reachable_sets(setup.sim, bank, setup.table, cfg, setup.spec,
+                                                        jax.random.PRNGKey(1)))
   assert vd.shape == (setup.spec.n, B, 3) and keep.shape == (setup.spec.n, B)
-  assert 0.2 < keep1.mean() and keep2.any()
-  # drawing fresh_draws x B controls fills more of the batch than B alone, kept ones first
-  assert keep.sum() > keep1.sum() and np.all(np.diff(keep.astype(int), axis=1) <= 0)
+  assert 0.2 < keep1.mean() < 0.95 and keep2.any()
+  # drawing fresh_draws x B controls fills more of the batch than B alone would, kept ones first
+  assert keep.mean() > keep1.mean() and np.all(np.diff(keep.astype(int), axis=1) <= 0)
   lo, hi = np.asarray(bank.vlo)[:, None], np.asarray(bank.vhi)[:, None]
   assert np.all(vd >= lo - 1e-6) and np.all(vd <= hi + 1e-6)
   pool, pool_n = np.asarray(bank.pool), np.asarray(bank.pool_n)
