@@ -243,6 +243,9 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     if it == 0:
       qs = trainer.place_centres(ep)
     tr = trainer.transitions(ep)
+    # replicated over the mesh as _td returns it: the first Q state (host-made)
+    # would otherwise compile both calls again at the second iteration
+    qs = SH.replicate(qs, trainer.mesh)
     mse = trainer._mse(qs, tr)
     qs = trainer._td(qs, tr)
     jax.block_until_ready(qs)

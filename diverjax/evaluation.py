@@ -258,7 +258,9 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
                     lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
     zf = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
     zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
-    reach = np.array(_reachable(zp, zf, jnp.asarray(keep), float(cfg.eval.reach_tol)))
+    # host arrays in: one layout whether the bank is placed on a mesh or not (jit
+    # keys its cache on input shardings)
+    reach = np.array(_reachable(np.asarray(zp), np.asarray(zf), np.asarray(keep), float(cfg.eval.reach_tol)))
     inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
     reach &= inr[..., 0]
     errp, okp = errors(simulate, bank, table, spec, vdp, reach)
