@@ -84,11 +84,13 @@ def summarise(err, ok, names):
   return pooled, out
 
 
-def heldout(simulate, bank, table, cfg, spec, key, names):
+def heldout(simulate, bank, table, cfg, spec, key, names, fresh=None):
   """The held-out set of each row: cfg.eval.n_heldout outcomes of fresh random
   controls (drawn with key) asked back of the bank. Returns summarise's
-  (pooled, per-row) and the kept outcomes (v, keep) the set was taken from."""
-  v, keep = reachable_sets(simulate, bank, table, cfg, spec, key)
+  (pooled, per-row) and the kept outcomes (v, keep) the set was taken from.
+  fresh: those outcomes from an earlier call with the same key and ranges (they
+  depend on neither the weights nor the centres), reused instead of drawn."""
+  v, keep = reachable_sets(simulate, bank, table, cfg, spec, key) if fresh is None else fresh
   vd, mask = first_k(v, keep, int(cfg.eval.n_heldout))
   err, ok = errors(simulate, bank, table, spec, vd, mask)
   pooled, per = summarise(err, ok, names)
@@ -237,14 +239,22 @@ def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, gri
   return pm
 
 
-def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("paper", "midpoint")):
+def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("paper", "midpoint"),
+             memo: dict | None = None):
   """All metrics of a bank (the keys of metrics.json, minus run bookkeeping).
 
   sets: the optional sets besides the held-out one and the Fig. 7 query
-  (midpoints also need cfg.eval.midpoints)."""
+  (midpoints also need cfg.eval.midpoints). memo: where memo["fresh"] holds the
+  held-out set's fresh outcomes (v, keep) of an earlier evaluation of a bank
+  with the same ranges (e.g. before its refinement), they are reused, not
+  simulated again (two thirds of an evaluation's rollouts); otherwise they are
+  drawn and stored there."""
   k_fresh, k_paper, k_mid = eval_keys(cfg)
   names = controller_names(spec, table)
-  pooled, per, (v, keep) = heldout(simulate, bank, table, cfg, spec, k_fresh, names)
+  fresh = None if memo is None else memo.get("fresh")
+  pooled, per, (v, keep) = heldout(simulate, bank, table, cfg, spec, k_fresh, names, fresh=fresh)
+  if memo is not None:
+    memo["fresh"] = (np.asarray(v), np.asarray(keep))
   res = dict(heldout=pooled, per_controller=per)
   res["heldout"]["worst_controller_dtheta_median"] = float(np.nanmax(
       [p["dtheta_err_median"] for p in per.values()]))

@@ -682,13 +682,52 @@ def _evaluate_rls_stage(setup, bank, workdir):
     return
   t0 = time.time()
   # the held-out set and the Fig. 7 query: what the subset and the comparison read
+  memo = {}
   res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False,
-                    sets=())
+                    sets=(), memo=memo)
   res["eval_wall_s"] = time.time() - t0
+  _save_fresh(setup, bank, workdir, memo["fresh"])
   with open(path, "w") as f:
     json.dump(res, f, indent=2)
   _log(f"RLS-stage evaluation {res['eval_wall_s']:.1f} s: held-out median |dtheta| "
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
+
+
+FRESH = "eval_fresh.npz"
+
+
+def _fresh_key(setup: Setup, bank) -> dict:
+  """What the held-out set's fresh outcomes depend on: the rows and their ranges
+  (not the weights or centres, which refinement changes) and the config fields
+  that draw and prune them."""
+  c = setup.cfg
+  cfg = dict(n_fresh=int(c.eval.n_fresh), seed=int(c.eval.seed), spec=dataclasses.asdict(setup.spec),
+             controls=json.loads(c.controls.to_json_best_effort()),
+             init=json.loads(c.init.to_json_best_effort()),
+             backend=str(c.get("backend", "jax")), devices=len(setup.mesh.devices.flat))
+  key = {k: np.asarray(getattr(bank, k)) for k in ("joint", "mode", "vs", "ulo", "uhi", "vlo", "vhi")}
+  key["cfg"] = np.asarray(json.dumps(cfg, sort_keys=True, default=str))
+  return key
+
+
+def _save_fresh(setup: Setup, bank, workdir: str, fresh) -> None:
+  """The RLS-stage evaluation's fresh outcomes, for the final evaluation to reuse."""
+  tmp = os.path.join(workdir, FRESH + ".tmp.npz")
+  np.savez(tmp, v=fresh[0], keep=fresh[1], **{"key_" + k: x for k, x in _fresh_key(setup, bank).items()})
+  os.replace(tmp, os.path.join(workdir, FRESH))
+
+
+def _load_fresh(setup: Setup, bank, workdir: str) -> dict:
+  """{"fresh": (v, keep)} where the saved outcomes were drawn for these rows,
+  ranges and config (the RLS stage of this run); {} otherwise."""
+  path = os.path.join(workdir, FRESH)
+  if not os.path.exists(path):
+    return {}
+  with np.load(path) as z:
+    key = _fresh_key(setup, bank)
+    same = all("key_" + k in z.files and z["key_" + k].shape == x.shape and np.array_equal(z["key_" + k], x)
+               for k, x in key.items())
+    return {"fresh": (z["v"], z["keep"])} if same else {}
 
 
 def _cov_plan(setup: Setup, workdir: str, R: int, picked: bool = True):
@@ -847,8 +886,12 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   """Final evaluation, metrics.json and plots."""
   from diverjax import plots
   t0 = time.time()
-  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
+  memo = _load_fresh(setup, bank, workdir)      # the RLS stage's fresh draws, where it saved them
+  reused = "fresh" in memo
+  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, memo=memo)
   res["eval_wall_s"] = time.time() - t0
+  res["eval_reused_fresh"] = reused
+  _log(f"final evaluation: fresh draws {'reused from the RLS stage' if reused else 'simulated'}")
   _log(f"final evaluation {res['eval_wall_s']:.1f} s: held-out median |dtheta| "
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
   online_trials = sum(r["trials"] for r in rows)

@@ -129,6 +129,35 @@ def test_refinement_lowers_plant_output_error_on_smoke(refined):
   assert res["trials"] == res_rls["trials"] + 40 * 64
 
 
+def test_final_evaluation_reuses_the_rls_stage_fresh_draws_exactly(refined):
+  """The final evaluation of an rls+grad run takes the held-out set's fresh
+  outcomes from the RLS-stage evaluation (they depend on the ranges, not the
+  weights) and reports what a from-scratch evaluation of the refined bank does;
+  saved draws for other ranges are not reused."""
+  from diverjax import checkpoint as CK, evaluation as EV, training
+  _, b, res_rls, res = refined
+  assert res["eval_reused_fresh"] and not res_rls["eval_reused_fresh"]
+  assert os.path.exists(os.path.join(b, training.FRESH))
+  setup = training.get_setup(_cfg())
+  state, _, step = CK.restore(os.path.join(b, "checkpoints"))
+  assert step == 43
+  bank = setup.place(training.bank_from_state(setup, state["bank"]))
+  memo = training._load_fresh(setup, bank, b)
+  assert "fresh" in memo
+  scratch = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False)
+  for k in ("heldout", "paper_set"):
+    assert scratch[k] == pytest.approx(res[k], rel=1e-6, nan_ok=True), k
+  assert set(scratch["per_controller"]) == set(res["per_controller"])
+  for name, row in scratch["per_controller"].items():
+    assert row == pytest.approx(res["per_controller"][name], rel=1e-6, nan_ok=True), name
+  v, keep = (np.asarray(x) for x in EV.reachable_sets(setup.sim, bank, setup.table, setup.cfg, setup.spec,
+                                                       EV.eval_keys(setup.cfg)[0]))
+  np.testing.assert_array_equal(memo["fresh"][0][keep], v[keep])
+  np.testing.assert_array_equal(memo["fresh"][1], keep)
+  moved = bank.replace(vhi=bank.vhi + 0.1)
+  assert training._load_fresh(setup, moved, b) == {}
+
+
 def test_resumed_refinement_equals_uninterrupted(refined):
   """A run killed after refinement step 30 (its checkpoint 33 = 3 rounds + 30
   steps) and resumed ends with the same weights and Adam state as the
