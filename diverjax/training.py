@@ -724,9 +724,8 @@ def _load_fresh(setup: Setup, bank, workdir: str) -> dict:
   if not os.path.exists(path):
     return {}
   with np.load(path) as z:
-    key = _fresh_key(setup, bank)
-    same = all("key_" + k in z.files and z["key_" + k].shape == x.shape and np.array_equal(z["key_" + k], x)
-               for k, x in key.items())
+    same = all("key_" + k in z.files and np.array_equal(z["key_" + k], x)
+               for k, x in _fresh_key(setup, bank).items())
     return {"fresh": (z["v"], z["keep"])} if same else {}
 
 
