@@ -890,8 +890,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, memo=memo)
   res["eval_wall_s"] = time.time() - t0
   res["eval_reused_fresh"] = reused
-  _log(f"final evaluation: fresh draws {'reused from the RLS stage' if reused else 'simulated'}")
-  _log(f"final evaluation {res['eval_wall_s']:.1f} s: held-out median |dtheta| "
+  _log(f"final evaluation {res['eval_wall_s']:.1f} s (fresh draws "
+       f"{'reused from the RLS stage' if reused else 'simulated'}): held-out median |dtheta| "
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
   online_trials = sum(r["trials"] for r in rows)
   res.update(trials=int(info["init_trials"] + online_trials),
