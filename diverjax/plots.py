@@ -8,6 +8,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+# legend entries of the three v_p components, with the scale each is plotted at
+# (mathtext: a combining dot over θ is lost at legend size)
+VP_LABELS = ((r"$\Delta\theta$ (×10)", 10), (r"$\Delta\dot\theta$", 1), (r"$T$ (×100)", 100))
+
+
 def _group(x, n=100):
   x = np.asarray(x, np.float64)
   m = len(x) // n
@@ -26,7 +31,7 @@ def fig6(rows, path, group=100):
   fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
   for k, (lab, ls) in enumerate(zip(("u1 (ph1 / pw1)", "u2 (ph2 / pw2)", "u3 (pw / ph)"), ("-", "--", "-."))):
     ax[0].plot(x, gu[:, k], ls, label=lab)
-  for k, (lab, ls, s) in enumerate(zip(("Δθ (x10)", "Δθ̇", "T (x100)"), ("-", "--", "-."), (10, 1, 100))):
+  for k, ((lab, s), ls) in enumerate(zip(VP_LABELS, ("-", "--", "-."))):
     ax[1].plot(xv, s * gv[:, k], ls, label=lab)
   ax[0].set_ylabel("squared error of u")
   src = rows[0].get("plot_vp_source", "box") if rows else "box"

@@ -535,10 +535,12 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
   t0 = time.time()
   rows = recompute_rows(setup, bank, idx, key)
   dev = rows.pop("range_dev")
+  wall = time.time() - t0
   _log(f"covariances not in the checkpoint: the initial dataset of the {len(idx)} refined controllers "
-       f"recomputed from the seed in {time.time() - t0:.1f} s (its ranges within {dev:.1e} of their "
+       f"recomputed from the seed in {wall:.1f} s (its ranges within {dev:.1e} of their "
        "spans of the checkpoint's)")
-  _save_side_cov(d, rows, idx)
+  _save_side_cov(d, rows, idx, recompute=dict(wall_s=wall, trials=len(idx) * int(setup.cfg.init.n_trials),
+                                              controllers=len(idx)))
   return _with_pool(setup, bank, idx, rows), np.asarray(rows["cov"])
 
 
@@ -614,13 +616,15 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=dev)
 
 
-def _save_side_cov(d: str, rows: dict, idx: np.ndarray) -> None:
-  """The subset rows' covariances (and pool rows) beside checkpoint 0 (once per run)."""
+def _save_side_cov(d: str, rows: dict, idx: np.ndarray, recompute: dict | None = None) -> None:
+  """The subset rows' covariances (and pool rows) beside checkpoint 0 (once per
+  run); ``recompute``, when their data were simulated again (recompute_rows): its
+  wall time, trials and rows, which finish reports (metrics.json ``recompute``)."""
   if CK.latest_step(d) is not None:
     return
   t0 = time.time()
   CK.save(CK.manager(d, 1), 0, {"cov": rows["cov"], "pool": rows["pool"], "pool_n": rows["pool_n"], "idx": idx},
-          {"rows": idx.tolist()})
+          {"rows": idx.tolist(), **({"recompute": recompute} if recompute else {})})
   _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
 
 
@@ -894,17 +898,31 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
        f"{'reused from the RLS stage' if reused else 'simulated'}): held-out median |dtheta| "
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
   online_trials = sum(r["trials"] for r in rows)
-  res.update(trials=int(info["init_trials"] + online_trials),
+  # a run started from a finished bank (config.init.from_checkpoint) did not
+  # simulate that bank's initial dataset: its trials, non-finite count and wall
+  # time are the checkpoint's (``checkpoint_init``), not counted as this run's;
+  # the rows whose data it simulated again are (``recompute``)
+  from_ck = "from_checkpoint" in info
+  sd = os.path.join(workdir, SIDE_COV)
+  recompute = CK.read_meta(sd).get("recompute") if CK.latest_step(sd) is not None else None
+  init_wall = None if from_ck else info.get("init_wall_s")
+  res.update(trials=int((0 if from_ck else info["init_trials"]) + (recompute or {}).get("trials", 0)
+                        + online_trials),
              dropped=int(sum(r["dropped"] for r in rows)),
-             nonfinite=int(info["init_nonfinite"] + sum(r["nonfinite"] for r in rows)),
+             nonfinite=int((0 if from_ck else info["init_nonfinite"]) + sum(r["nonfinite"] for r in rows)),
              wall_s=float(wall), device=device_name(), centres=info["centres_padded"],
-             **({"from_checkpoint": info["from_checkpoint"]} if "from_checkpoint" in info else {}),
-             init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"],
-                       wall_s=info.get("init_wall_s")))
+             init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"], wall_s=init_wall))
+  if from_ck:
+    res["from_checkpoint"] = info["from_checkpoint"]
+    res["checkpoint_init"] = dict(trials=int(info["init_trials"]), nonfinite=int(info["init_nonfinite"]),
+                                  wall_s=info.get("init_wall_s"))
+  if recompute:
+    res["recompute"] = recompute
   rls_rows = [r for r in rows if r.get("phase") != "grad"]
   grad_rows = [r for r in rows if r.get("phase") == "grad"]
   res["method"] = str(setup.cfg.method)
-  res["phase_wall_s"] = dict(init=info.get("init_wall_s"), rls=float(sum(r["wall_s"] for r in rls_rows)),
+  res["phase_wall_s"] = dict(init=init_wall, recompute=(recompute or {}).get("wall_s"),
+                             rls=float(sum(r["wall_s"] for r in rls_rows)),
                              grad=float(sum(r["wall_s"] for r in grad_rows)))
   stage = os.path.join(workdir, RLS_STAGE)
   before = None
@@ -929,7 +947,9 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots.fig6(rls_rows, os.path.join(workdir, "plots", "fig6.png"))
   if grad_rows:
-    RF.plot(grad_rows, os.path.join(workdir, "plots", "refine.png"))
+    opt = {"adam": "Adam", "gn": "Gauss-Newton"}[setup.cfg.grad.optimizer]
+    n = len(res["grad"].get("subset", ())) or "all"
+    RF.plot(grad_rows, os.path.join(workdir, "plots", "refine.png"), f"{opt}, {n} controllers")
   if traj is not None:
     plots.fig7(traj, res["fig7"], os.path.join(workdir, "plots", "fig7.png"))
   with open(os.path.join(workdir, "metrics.json"), "w") as f:

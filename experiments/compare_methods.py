@@ -86,7 +86,7 @@ def main(argv=None):
 def _row(res) -> dict:
   h = res["heldout"]
   pw = res.get("phase_wall_s", {})
-  train_wall = sum(float(pw.get(k) or 0.0) for k in ("init", "rls", "grad"))
+  train_wall = sum(float(pw.get(k) or 0.0) for k in ("init", "recompute", "rls", "grad"))
   row = dict(dtheta_err_median=h["dtheta_err_median"], dtheta_err_p90=h["dtheta_err_p90"],
              dthetadot_err_median=h["dthetadot_err_median"], T_err_median=h["T_err_median"], n=h["n"],
              train_wall_s=train_wall, phase_wall_s=pw, call_wall_s=res.get("call_wall_s"),
@@ -108,7 +108,7 @@ def markdown(summary: dict) -> str:
     pw = r["phase_wall_s"]
     lines.append(f"| {m} | {r['dtheta_err_median']:.4f} | {r['dtheta_err_p90']:.4f} | "
                  f"{r['dthetadot_err_median']:.4f} | {1e3 * r['T_err_median']:.2f} | {f7} | "
-                 f"{r['train_wall_s']:.0f} = {float(pw.get('init') or 0):.0f} + {pw.get('rls', 0):.0f} + "
+                 f"{r['train_wall_s']:.0f} = {float(pw.get('init') or 0) + float(pw.get('recompute') or 0):.0f} + {pw.get('rls', 0):.0f} + "
                  f"{pw.get('grad', 0):.0f} | {r['device']} |")
   if "rls" in summary and "rls+grad" in summary:
     a, b = summary["rls"], summary["rls+grad"]

@@ -64,8 +64,16 @@ def report(res) -> str:
                  f"{sc['dtheta_before']:.4g} -> {sc['dtheta_after']:.4g} rad ({sc['dtheta_ratio']:.2f}x), "
                  f"|Δθ̇| {sc['dthetadot_before']:.4g} -> {sc['dthetadot_after']:.4g} rad/s "
                  f"({sc['dthetadot_ratio']:.2f}x)")
+  ci, rc = res.get("checkpoint_init"), res.get("recompute")
+  if ci:
+    w = f", {ci['wall_s']:.0f} s" if ci.get("wall_s") is not None else ""
+    lines.append(f"started from {res['from_checkpoint']}: its initial dataset ({ci['trials']} trials{w}) "
+                 "was not simulated again and is not counted below")
+  if rc:
+    lines.append(f"initial data of the {rc['controllers']} refined controllers simulated again: "
+                 f"{rc['trials']} trials in {rc['wall_s']:.1f} s")
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
-               f"wall {res['wall_s']:.1f} s on {res['device']}")
+               f"wall of this call {res['wall_s']:.1f} s on {res['device']}")
   return "\n".join(lines)
 
 

@@ -152,10 +152,24 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
     return c
 
   b = str(tmp_path / "from_shipped")
-  done = training.train(started(), b, progress=False, evaluate=False)["bank"]
+  got_res = training.train(started(), b, progress=False)
   ref, _, step = CK.restore(os.path.join(a, "checkpoints"))
   assert step == 20
-  np.testing.assert_array_equal(np.asarray(done.rls.w), ref["bank"]["rls"]["w"])
+  done, _, step_b = CK.restore(os.path.join(b, "checkpoints"))
+  assert step_b == 20
+  np.testing.assert_array_equal(done["bank"]["rls"]["w"], ref["bank"]["rls"]["w"])
+  # it reports the trials it simulated (the refined row's initial data again, and
+  # the refinement's), not the shipped bank's initial dataset, whose numbers it
+  # keeps apart; the refined weights give the uninterrupted run's held-out errors
+  K = int(cfg.init.n_trials)
+  assert got_res["recompute"]["trials"] == K and got_res["recompute"]["controllers"] == 1
+  assert got_res["trials"] == K + 20 * 64 and res["trials"] == 2 * K + 20 * 64
+  assert got_res["checkpoint_init"]["trials"] == 2 * K
+  assert got_res["phase_wall_s"]["init"] is None and got_res["phase_wall_s"]["recompute"] > 0
+  assert got_res["init"]["wall_s"] is None and res["init"]["wall_s"] > 0
+  assert got_res["heldout"] == res["heldout"]
+  from experiments.train_grid import report
+  assert f"its initial dataset ({2 * K} trials" in report(got_res)
   assert not os.path.exists(os.path.join(b, training.INIT_DATA))
   got = json.load(open(os.path.join(b, training.RLS_STAGE)))
   assert got["heldout"] == json.load(open(stage))["heldout"] and got["source"] == os.path.abspath(stage)
