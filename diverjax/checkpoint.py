@@ -37,15 +37,6 @@ def restore(directory: str, step: int | None = None):
   return state, dict(out.meta), step
 
 
-def read_meta(directory: str, step: int | None = None) -> dict:
-  """The JSON metadata alone of the latest or given step (its arrays are not read)."""
-  mngr = manager(os.path.abspath(directory))
-  step = mngr.latest_step() if step is None else step
-  if step is None:
-    raise FileNotFoundError(f"no checkpoint found in {directory}")
-  return dict(mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta)
-
-
 def latest_step(directory: str):
   if not os.path.isdir(directory):
     return None

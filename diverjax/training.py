@@ -507,7 +507,9 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
   if plan is None:
     if not _has_pool(bank):            # Adam after a shipped bank: the targets' pool, every row
       _log("data pool not in the checkpoint: recomputing the initial dataset (a function of the seed)")
+      t0 = time.time()
       fresh, _ = initial_bank(setup, key)
+      _note_recompute(setup, workdir, t0, len(setup.table["joint"]))
       bank = setup.place(bank.replace(pool=fresh.pool, pool_n=fresh.pool_n))
     return bank, None
   if _has_full_cov(bank):
@@ -527,7 +529,9 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
         "use a new --out")
   if idx is None:
     _log("covariances not in the checkpoint: recomputing the initial dataset (a function of the seed)")
+    t0 = time.time()
     fresh, _ = initial_bank(setup, key)
+    _note_recompute(setup, workdir, t0, len(setup.table["joint"]))
     bank = bank.replace(rls=bank.rls.replace(P=fresh.rls.P))
     if not _has_pool(bank):
       bank = bank.replace(pool=fresh.pool, pool_n=fresh.pool_n)
@@ -535,12 +539,11 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
   t0 = time.time()
   rows = recompute_rows(setup, bank, idx, key)
   dev = rows.pop("range_dev")
-  wall = time.time() - t0
+  rec = _note_recompute(setup, workdir, t0, len(idx))
   _log(f"covariances not in the checkpoint: the initial dataset of the {len(idx)} refined controllers "
-       f"recomputed from the seed in {wall:.1f} s (its ranges within {dev:.1e} of their "
+       f"recomputed from the seed in {rec['wall_s']:.1f} s (its ranges within {dev:.1e} of their "
        "spans of the checkpoint's)")
-  _save_side_cov(d, rows, idx, recompute=dict(wall_s=wall, trials=len(idx) * int(setup.cfg.init.n_trials),
-                                              controllers=len(idx)))
+  _save_side_cov(d, rows, idx)
   return _with_pool(setup, bank, idx, rows), np.asarray(rows["cov"])
 
 
@@ -616,15 +619,30 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=dev)
 
 
-def _save_side_cov(d: str, rows: dict, idx: np.ndarray, recompute: dict | None = None) -> None:
-  """The subset rows' covariances (and pool rows) beside checkpoint 0 (once per
-  run); ``recompute``, when their data were simulated again (recompute_rows): its
-  wall time, trials and rows, which finish reports (metrics.json ``recompute``)."""
+RECOMPUTE = "recompute.json"
+
+
+def _note_recompute(setup: Setup, workdir: str, t0: float, controllers: int) -> dict:
+  """Record (``workdir/recompute.json``, for finish: metrics.json ``recompute``)
+  that this run simulated the initial data of ``controllers`` rows again, a
+  restored checkpoint lacking them: the wall time since t0 and the trials. Once
+  a run has what it needs in its checkpoints it does not recompute again, so
+  the file holds the one recompute the run needed."""
+  rec = dict(wall_s=time.time() - t0, trials=int(controllers) * int(setup.cfg.init.n_trials),
+             controllers=int(controllers))
+  os.makedirs(workdir, exist_ok=True)
+  with open(os.path.join(workdir, RECOMPUTE), "w") as f:
+    json.dump(rec, f)
+  return rec
+
+
+def _save_side_cov(d: str, rows: dict, idx: np.ndarray) -> None:
+  """The subset rows' covariances (and pool rows) beside checkpoint 0 (once per run)."""
   if CK.latest_step(d) is not None:
     return
   t0 = time.time()
   CK.save(CK.manager(d, 1), 0, {"cov": rows["cov"], "pool": rows["pool"], "pool_n": rows["pool_n"], "idx": idx},
-          {"rows": idx.tolist(), **({"recompute": recompute} if recompute else {})})
+          {"rows": idx.tolist()})
   _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
 
 
@@ -903,8 +921,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
   # time are the checkpoint's (``checkpoint_init``), not counted as this run's;
   # the rows whose data it simulated again are (``recompute``)
   from_ck = "from_checkpoint" in info
-  sd = os.path.join(workdir, SIDE_COV)
-  recompute = CK.read_meta(sd).get("recompute") if CK.latest_step(sd) is not None else None
+  rp = os.path.join(workdir, RECOMPUTE)
+  recompute = json.load(open(rp)) if os.path.exists(rp) else None
   init_wall = None if from_ck else info.get("init_wall_s")
   res.update(trials=int((0 if from_ck else info["init_trials"]) + (recompute or {}).get("trials", 0)
                         + online_trials),
