@@ -21,6 +21,7 @@ from flax import serialization
 from diverjax import bank as BK
 from diverjax import decoders as dec
 from diverjax import checkpoint as CK
+from diverjax.compile_time import CompileTimer
 from diverjax import config as CF
 from diverjax import evaluation as EV
 from diverjax import plant as P
@@ -377,7 +378,14 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   """Train a bank into ``workdir``; resumes from its latest checkpoint.
 
   stop_after: return after that many rounds of this call (simulates a kill).
-  Returns the final metrics dict (or None when stopped early)."""
+  Returns the final metrics dict (or None when stopped early); its
+  ``compile_s`` is the part of this call's wall time spent tracing, lowering
+  and compiling (``diverjax.compile_time``)."""
+  with CompileTimer() as timer:
+    return _train(cfg, workdir, progress, stop_after, evaluate, callback, timer)
+
+
+def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer):
   from tqdm.auto import tqdm
   t_start = time.time()
   setup = get_setup(cfg)
@@ -467,8 +475,7 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
     _log(f"refinement done ({int(cfg.grad.steps)} steps)")
   if not evaluate:
     return dict(bank=bank)
-  res = finish(setup, bank, info, rows, workdir, time.time() - t_start)
-  return res
+  return finish(setup, bank, info, rows, workdir, time.time() - t_start, timer)
 
 
 RLS_STAGE = "rls_stage.json"
@@ -903,9 +910,13 @@ def check_compatible(meta, spec: BK.BankSpec):
                            "use a new --out directory or the checkpoint's value")
 
 
-def finish(setup: Setup, bank, info, rows, workdir, wall):
-  """Final evaluation, metrics.json and plots."""
+def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None):
+  """Final evaluation, metrics.json and plots. ``wall`` is this call's training
+  wall time; ``timer`` (a CompileTimer) gives the part of it spent compiling
+  (``compile_s``, ``compiles``: the same span, the final evaluation's own in
+  ``eval_wall_s``)."""
   from diverjax import plots
+  compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
   t0 = time.time()
   memo = _load_fresh(setup, bank, workdir)      # the RLS stage's fresh draws, where it saved them
   reused = "fresh" in memo
@@ -970,6 +981,7 @@ def finish(setup: Setup, bank, info, rows, workdir, wall):
     RF.plot(grad_rows, os.path.join(workdir, "plots", "refine.png"), f"{opt}, {n} controllers")
   if traj is not None:
     plots.fig7(traj, res["fig7"], os.path.join(workdir, "plots", "fig7.png"))
+  res.update(compiled)
   with open(os.path.join(workdir, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
   return res
