@@ -20,6 +20,7 @@ import numpy as np
 from flax import serialization
 
 from diverjax import checkpoint as CK
+from diverjax.compile_time import CompileTimer
 from diverjax import dive_config as DC
 from diverjax import dives as DV
 from diverjax import episode as E
@@ -205,7 +206,13 @@ def q_from_state(trainer: Trainer, state) -> Q.QState:
 def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = None,
           trainer: Trainer | None = None):
   """Train into workdir (resumes from its latest checkpoint). Returns the final
-  metrics dict, or None when stopped early by stop_after (simulated kill)."""
+  metrics dict, or None when stopped early by stop_after (simulated kill); its
+  ``compile_s`` is the part of this call's wall time spent compiling."""
+  with CompileTimer() as timer:
+    return _train(cfg, workdir, progress, stop_after, trainer, timer)
+
+
+def _train(cfg, workdir, progress, stop_after, trainer, timer):
   from tqdm.auto import tqdm
   t_start = time.time()
   trainer = trainer or Trainer(cfg)
@@ -262,8 +269,7 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
       bar.close()
       return None
   bar.close()
-  res = finish(trainer, qs, rows, workdir, time.time() - t_start)
-  return res
+  return finish(trainer, qs, rows, workdir, time.time() - t_start, timer)
 
 
 def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
@@ -271,13 +277,17 @@ def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
   return {c: dive_metrics(ep, k, trainer.spec, c) for k, c in enumerate(trainer.codes)}
 
 
-def finish(trainer: Trainer, qs, rows, workdir, wall) -> dict:
+def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None) -> dict:
+  """Greedy evaluation, metrics.json and the learning curve; ``timer`` (a
+  CompileTimer over the call) gives ``compile_s`` for the same span as ``wall``."""
   from diverjax import plots_dive
+  compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
   dives = evaluate(trainer, qs)
   d = jax.devices()[0]
   res = dict(dives=dives, iterations=len(rows), episodes=int(sum(r["episodes"] for r in rows)),
              nonfinite=int(sum(r["nonfinite"] for r in rows)), wall_s=float(wall),
-             device=f"{d.platform}:{getattr(d, 'device_kind', '')}", n_actions=trainer.spec.n_actions)
+             device=f"{d.platform}:{getattr(d, 'device_kind', '')}", n_actions=trainer.spec.n_actions,
+             **compiled)
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots_dive.learning_curve(rows, os.path.join(workdir, "plots", "learning_curve.png"))
   with open(os.path.join(workdir, "metrics.json"), "w") as f:

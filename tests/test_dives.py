@@ -245,6 +245,8 @@ def test_train_dive_resumes_to_the_same_result(tmp_path):
   rows = [json.loads(l) for l in open(tmp_path / "b" / "metrics.jsonl")]
   assert [r["iteration"] for r in rows] == [0, 1]
   assert (tmp_path / "a" / "plots" / "learning_curve.png").exists()
+  # the first call compiled its programs, the resumed one found them in the trainer's cache
+  assert 0 < a["compile_s"] <= a["wall_s"] and b["compile_s"] < a["compile_s"]
 
 
 def test_shipped_checkpoint_meets_103B_targets():
