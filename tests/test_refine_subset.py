@@ -168,7 +168,9 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
   assert got_res["phase_wall_s"]["init"] is None and got_res["phase_wall_s"]["recompute"] > 0
   assert got_res["init"]["wall_s"] is None and res["init"]["wall_s"] > 0
   assert got_res["heldout"] == res["heldout"]
-  assert 0 < got_res["compile_s"] <= got_res["wall_s"] and got_res["compiles"] >= 1
+  # its compile share (0 where this process had compiled all of it before:
+  # in-memory cache hits record no compile; tests/test_compile_time.py)
+  assert 0 <= got_res["compile_s"] <= got_res["wall_s"] and got_res["compiles"] >= 0
   from experiments.train_grid import report
   assert f"its initial dataset ({2 * K} trials" in report(got_res)
   assert not os.path.exists(os.path.join(b, training.INIT_DATA))
