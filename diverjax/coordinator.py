@@ -21,6 +21,7 @@ from flax import serialization
 
 from diverjax import checkpoint as CK
 from diverjax.compile_time import CompileTimer
+from diverjax.run_clock import RunClock
 from diverjax import dive_config as DC
 from diverjax import dives as DV
 from diverjax import episode as E
@@ -208,11 +209,11 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   """Train into workdir (resumes from its latest checkpoint). Returns the final
   metrics dict, or None when stopped early by stop_after (simulated kill); its
   ``compile_s`` is the part of this call's wall time spent compiling."""
-  with CompileTimer() as timer:
-    return _train(cfg, workdir, progress, stop_after, trainer, timer)
+  with CompileTimer() as timer, RunClock(workdir, timer) as clock:
+    return _train(cfg, workdir, progress, stop_after, trainer, timer, clock)
 
 
-def _train(cfg, workdir, progress, stop_after, trainer, timer):
+def _train(cfg, workdir, progress, stop_after, trainer, timer, clock=None):
   from tqdm.auto import tqdm
   t_start = time.time()
   trainer = trainer or Trainer(cfg)
@@ -269,7 +270,7 @@ def _train(cfg, workdir, progress, stop_after, trainer, timer):
       bar.close()
       return None
   bar.close()
-  return finish(trainer, qs, rows, workdir, time.time() - t_start, timer)
+  return finish(trainer, qs, rows, workdir, time.time() - t_start, timer, clock)
 
 
 def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
@@ -277,9 +278,10 @@ def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
   return {c: dive_metrics(ep, k, trainer.spec, c) for k, c in enumerate(trainer.codes)}
 
 
-def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None) -> dict:
+def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) -> dict:
   """Greedy evaluation, metrics.json and the learning curve; ``timer`` (a
-  CompileTimer over the call) gives ``compile_s`` for the same span as ``wall``."""
+  CompileTimer over the call) gives ``compile_s`` for the same span as ``wall``;
+  ``clock`` (a RunClock) gives ``calls``, every call on this run directory."""
   from diverjax import plots_dive
   compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
   dives = evaluate(trainer, qs)
@@ -290,6 +292,8 @@ def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None) -> dict:
              **compiled)
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots_dive.learning_curve(rows, os.path.join(workdir, "plots", "learning_curve.png"))
+  if clock is not None:
+    res["calls"] = clock.totals()
   with open(os.path.join(workdir, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
   return res

@@ -22,6 +22,7 @@ from diverjax import bank as BK
 from diverjax import decoders as dec
 from diverjax import checkpoint as CK
 from diverjax.compile_time import CompileTimer
+from diverjax.run_clock import RunClock
 from diverjax import config as CF
 from diverjax import evaluation as EV
 from diverjax import plant as P
@@ -381,11 +382,11 @@ def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = Non
   Returns the final metrics dict (or None when stopped early); its
   ``compile_s`` is the part of this call's wall time spent tracing, lowering
   and compiling (``diverjax.compile_time``)."""
-  with CompileTimer() as timer:
-    return _train(cfg, workdir, progress, stop_after, evaluate, callback, timer)
+  with CompileTimer() as timer, RunClock(workdir, timer) as clock:
+    return _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock)
 
 
-def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer):
+def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock=None):
   from tqdm.auto import tqdm
   t_start = time.time()
   setup = get_setup(cfg)
@@ -475,7 +476,7 @@ def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer):
     _log(f"refinement done ({int(cfg.grad.steps)} steps)")
   if not evaluate:
     return dict(bank=bank)
-  return finish(setup, bank, info, rows, workdir, time.time() - t_start, timer)
+  return finish(setup, bank, info, rows, workdir, time.time() - t_start, timer, clock)
 
 
 RLS_STAGE = "rls_stage.json"
@@ -910,11 +911,13 @@ def check_compatible(meta, spec: BK.BankSpec):
                            "use a new --out directory or the checkpoint's value")
 
 
-def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None):
+def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None):
   """Final evaluation, metrics.json and plots. ``wall`` is this call's training
   wall time; ``timer`` (a CompileTimer) gives the part of it spent compiling
   (``compile_s``, ``compiles``: the same span, the final evaluation's own in
-  ``eval_wall_s``)."""
+  ``eval_wall_s``); ``clock`` (a RunClock) gives ``calls``: every call that
+  worked on this run directory, killed ones included, with their summed wall
+  and compile time up to the writing of metrics.json (``diverjax.run_clock``)."""
   from diverjax import plots
   compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
   t0 = time.time()
@@ -933,7 +936,10 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None):
   # the rows whose data it simulated again are (``recompute``)
   from_ck = "from_checkpoint" in info
   rp = os.path.join(workdir, RECOMPUTE)
-  recompute = json.load(open(rp)) if os.path.exists(rp) else None
+  recompute = None
+  if os.path.exists(rp):
+    with open(rp) as f:
+      recompute = json.load(f)
   init_wall = None if from_ck else info.get("init_wall_s")
   res.update(trials=int((0 if from_ck else info["init_trials"]) + (recompute or {}).get("trials", 0)
                         + online_trials),
@@ -982,6 +988,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None):
   if traj is not None:
     plots.fig7(traj, res["fig7"], os.path.join(workdir, "plots", "fig7.png"))
   res.update(compiled)
+  if clock is not None:
+    res["calls"] = clock.totals()
   with open(os.path.join(workdir, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
   return res

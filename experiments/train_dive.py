@@ -31,6 +31,7 @@ def main(argv=None):
 
 
 def report(res) -> str:
+  from diverjax import run_clock as RC
   lines = []
   for code, m in res["dives"].items():
     lines.append(f"{code}: somersault {m['somersault_rev']:.3f} rev, twist {m['twist_rev']:.3f} rev, "
@@ -40,7 +41,8 @@ def report(res) -> str:
     lines.append("  " + " -> ".join(f"{x['action']}@{x['t']:.2f}s" for x in m["actions"]))
   comp = f" ({res['compile_s']:.1f} s of it compiling)" if res.get("compile_s") is not None else ""
   lines.append(f"{res['iterations']} iterations, {res['episodes']} episodes, non-finite {res['nonfinite']}, "
-               f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}")
+               f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}"
+               + RC.describe(res.get("calls")))
   return "\n".join(lines)
 
 

@@ -33,6 +33,7 @@ def main(argv=None):
 
 
 def report(res) -> str:
+  from diverjax import run_clock as RC
   h = res["heldout"]
   lines = [f"held-out (reachable) over {h['n']} movements: |Δθ| median {h['dtheta_err_median']:.4f} rad, "
            f"p90 {h['dtheta_err_p90']:.4f} rad; |Δθ̇| median {h['dthetadot_err_median']:.4f} rad/s; "
@@ -74,7 +75,8 @@ def report(res) -> str:
                  f"{rc['trials']} trials in {rc['wall_s']:.1f} s")
   comp = f" ({res['compile_s']:.1f} s of it compiling)" if res.get("compile_s") is not None else ""
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
-               f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}")
+               f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}"
+               + RC.describe(res.get("calls")))
   return "\n".join(lines)
 
 

@@ -247,6 +247,12 @@ def test_train_dive_resumes_to_the_same_result(tmp_path):
   assert (tmp_path / "a" / "plots" / "learning_curve.png").exists()
   # the first call compiled its programs, the resumed one found them in the trainer's cache
   assert 0 < a["compile_s"] <= a["wall_s"] and b["compile_s"] < a["compile_s"]
+  # both calls on b are in its calls.json (diverjax.run_clock), their sum in metrics.json
+  assert a["calls"]["calls"] == 1 and a["calls"]["wall_s"] >= a["wall_s"]
+  assert b["calls"]["calls"] == 2 and b["calls"]["cut"] == 0
+  assert b["calls"]["wall_s"] > b["wall_s"] and b["calls"]["compile_s"] >= b["compile_s"]
+  calls = json.load(open(tmp_path / "b" / "calls.json"))
+  assert [c["status"] for c in calls] == ["returned", "returned"]
 
 
 def test_shipped_checkpoint_meets_103B_targets():

@@ -171,6 +171,7 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
   # its compile share (0 where this process had compiled all of it before:
   # in-memory cache hits record no compile; tests/test_compile_time.py)
   assert 0 <= got_res["compile_s"] <= got_res["wall_s"] and got_res["compiles"] >= 0
+  assert got_res["calls"]["calls"] == 1 and got_res["calls"]["wall_s"] >= got_res["wall_s"]
   from experiments.train_grid import report
   assert f"its initial dataset ({2 * K} trials" in report(got_res)
   assert not os.path.exists(os.path.join(b, training.INIT_DATA))
