@@ -6,7 +6,9 @@ end-to-end time only if each call leaves a record. ``RunClock`` appends one
 entry to ``RUN/calls.json`` when a call starts and a background thread
 rewrites it every few seconds, so a call killed without warning loses at most
 that much of its record; an entry still marked ``running`` when the next call
-starts is one that was killed. ``totals()`` sums them.
+starts is one that was killed. ``totals()`` sums them. The clock never creates the
+run directory: it writes once the call has made it, so input refused before
+that (a bad config) leaves nothing behind.
 """
 from __future__ import annotations
 
@@ -30,7 +32,6 @@ class RunClock:
     self._thread = None
 
   def __enter__(self):
-    os.makedirs(os.path.dirname(self.path), exist_ok=True)
     self.calls = read(self.path)
     for c in self.calls:                  # an earlier call that never marked its end was killed
       if c.get("status") == "running":
@@ -55,6 +56,8 @@ class RunClock:
         self.entry["compile_s"] = self.timer.seconds
       if status is not None:
         self.entry["status"] = status
+      if not os.path.isdir(os.path.dirname(self.path)):
+        return                            # not made yet (or the call stopped before making it)
       tmp = self.path + ".tmp"
       with open(tmp, "w") as f:
         json.dump(self.calls, f, indent=1)

@@ -32,6 +32,8 @@ from diverjax import checkpoint as CK
 from diverjax import config as CF
 from diverjax import sharding as SH
 from diverjax import training as TR
+from diverjax.compile_time import CompileTimer
+from diverjax.run_clock import RunClock
 
 jax.config.update("jax_default_matmul_precision", "highest")
 
@@ -186,12 +188,17 @@ def run_job(sweep_json: str, job: Job, out: str, progress: bool = False,
   stop_after: return None after that many rounds of this call (a simulated kill)."""
   s = ml_collections.ConfigDict(json.loads(sweep_json))
   SH.maybe_initialize(bool(s.get("distributed", False)))
+  jdir = os.path.join(out, "jobs", job.name)
+  with CompileTimer() as timer, RunClock(jdir, timer) as clock:
+    return _run_job(s, job, out, progress, stop_after, jdir, timer, clock)
+
+
+def _run_job(s, job, out, progress, stop_after, jdir, timer, clock):
   t_call = time.time()
   cfgs = [point_config(s, p) for p in job.points()]
   setup = TR.get_setup(cfgs[0])
   cfg, spec = setup.cfg, setup.spec
   nb = len(job.betas)
-  jdir = os.path.join(out, "jobs", job.name)
   ckdir = os.path.join(jdir, "checkpoints")
   os.makedirs(jdir, exist_ok=True)
   mngr = CK.manager(ckdir, cfg.train.max_to_keep)
@@ -241,6 +248,7 @@ def run_job(sweep_json: str, job: Job, out: str, progress: bool = False,
       return None
   bar.close()
   train_wall = time.time() - t_call
+  train_compile = timer.seconds        # the job's compiling up to here (its rounds are shared by its points)
   results = []
   for i, p in enumerate(job.points()):
     t0 = time.time()
@@ -260,7 +268,8 @@ def run_job(sweep_json: str, job: Job, out: str, progress: bool = False,
       json.dump(sweep_info, f, indent=2)
     res = TR.finish(psetup, bank_i, info, rows[i], pdir, train_wall)   # writes metrics.json last
     sweep_info.update(eval_wall_s=time.time() - t0,
-                      wall_s_per_point=train_wall / nb + (time.time() - t0))
+                      wall_s_per_point=train_wall / nb + (time.time() - t0),
+                      job_train_compile_s=train_compile, job_calls=clock.totals())
     with open(os.path.join(pdir, "sweep.json"), "w") as f:
       json.dump(sweep_info, f, indent=2)
     results.append(dict(point=p.name, heldout=res["heldout"]["dtheta_err_median"]))
@@ -298,7 +307,7 @@ def stacked_round(setup, s):
 COLUMNS = ("sigma", "beta", "seed", "heldout_dtheta_median", "heldout_dtheta_p90",
            "heldout_dthetadot_median", "heldout_T_median_ms", "fig7_dtheta_err", "paper_dtheta_median",
            "centres", "trials", "dropped", "nonfinite", "wall_s_per_point", "job_train_wall_s",
-           "job_points", "device", "dir")
+           "job_train_compile_s", "job_points", "device", "dir")
 
 
 def point_row(out: str, p: Point) -> dict:
@@ -318,6 +327,7 @@ def point_row(out: str, p: Point) -> dict:
               trials=m.get("trials"), dropped=m.get("dropped"), nonfinite=m.get("nonfinite"),
               wall_s_per_point=sw.get("wall_s_per_point", m.get("wall_s")),
               job_train_wall_s=sw.get("job_train_wall_s", m.get("wall_s")),
+              job_train_compile_s=sw.get("job_train_compile_s", m.get("compile_s")),
               job_points=sw.get("job_points", 1), device=m.get("device"),
               dir=os.path.relpath(pdir, out))
 
@@ -343,7 +353,8 @@ def summarise(out: str, points: list[Point]) -> dict:
   with open(md_path, "w") as f:
     f.write(f"# sweep summary ({len(rows)} of {len(points)} points finished)\n\n")
     f.write("Errors: |v_p - v_d| on reachable held-out movements (rad, rad/s, ms); "
-            "wall_s_per_point = the job's training wall / its points + the point's evaluation.\n\n")
+            "wall_s_per_point = the job's training wall / its points + the point's evaluation; "
+            "job_train_compile_s = the part of the job's training wall spent compiling.\n\n")
     f.write("\n".join(lines) + "\n")
   pngs = heat_maps(rows, out) if rows else []
   return dict(csv=csv_path, md=md_path, png=pngs, rows=rows)

@@ -89,7 +89,11 @@ def run(a) -> dict:
   mode_np = np.asarray(table["mode"])
   kc = jax.random.fold_in(key, 10 ** 6)
   c, _ = BK.random_controls(kc, bank.ulo, bank.uhi, K, cfg.controls.eps, spec.beta, mode_np)
-  sim = lambda c: jax.block_until_ready(setup.sim(c, bank.joint, mode_np, bank.vs))   # jitted, cached per shape
+  # exactly the trials asked for: setup.sim's default chunk pads any K <= 512 to one
+  # block of 512 (so evaluations share a program), which would time up to 512 / K
+  # times a round's rollouts; chunk = 2K gives one unpadded block of K (compiled per K)
+  sim = lambda c: jax.block_until_ready(setup.sim(c, bank.joint, mode_np, bank.vs,
+                                                  chunk=2 * int(c.shape[1])))
 
   def time_sim(c, k):
     """(compile s = first call - median, median s, RK4 steps) of k trials per controller."""
@@ -158,6 +162,8 @@ def run(a) -> dict:
       batches=batches, round_metrics=dict(kept=row["kept"], dropped=row["dropped"], nonfinite=row["nonfinite"]),
       notes=["round_s: median wall of --rounds jitted rounds after a warm-up call; round_compile_s = "
              "warm-up call - round_s (0 when this process had compiled the round already).",
+             "rollouts (the piece and the batches): one unpadded jitted block of exactly the trials "
+             "per controller named, the round's own rollout program at that shape.",
              "breakdown: rollouts and rls_* are separately jitted pieces at the round's shapes times "
              "blocks_per_round; other_device = round_s - those (predictions, statistics, fusion "
              "differences; may be negative when the fused round overlaps work).",

@@ -37,8 +37,15 @@ def test_each_call_is_recorded_while_it_runs_and_a_killed_one_counts(tmp_path):
 
 
 def test_a_call_that_raises_is_marked_and_the_thread_stops(tmp_path):
+  # refused before the call made its directory: nothing is written
+  with pytest.raises(ValueError):
+    with RC.RunClock(str(tmp_path / "refused"), every=0.01):
+      time.sleep(0.05)
+      raise ValueError("bad config")
+  assert not (tmp_path / "refused").exists()
   with pytest.raises(ValueError):
     with RC.RunClock(str(tmp_path / "new_run"), every=0.01) as clock:
+      os.makedirs(tmp_path / "new_run")         # as train() makes its run directory
       raise ValueError("boom")
   assert not clock._thread.is_alive()
   calls = RC.read(os.path.join(tmp_path, "new_run", RC.CALLS))

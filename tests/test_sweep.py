@@ -46,6 +46,11 @@ def test_smoke_sweep_one_row_and_directory_per_point(smoke_sweep):
     lines = open(os.path.join(d, "metrics.jsonl")).read().strip().splitlines()
     assert [json.loads(l)["round"] for l in lines] == [1, 2]
     assert os.path.isdir(os.path.join(d, "checkpoints"))
+  # each job's compile share of its training wall (its rounds' programs are this module's own)
+  comp = [float(r["job_train_compile_s"]) for r in rows]
+  assert all(0 <= c <= float(r["job_train_wall_s"]) for c, r in zip(comp, rows)) and max(comp) > 0
+  sw = json.load(open(os.path.join(out, rows[0]["dir"], "sweep.json")))
+  assert sw["job_calls"]["calls"] == 1 and sw["job_calls"]["cut"] == 0
   for png in ("heatmap_heldout.png", "heatmap_wall.png"):
     assert os.path.getsize(os.path.join(out, png)) > 1000
   assert "| 0.3 | 0.8 |" in open(os.path.join(out, "summary.md")).read()
@@ -90,6 +95,11 @@ def test_killed_job_resumes_to_the_same_points(smoke_sweep, tmp_path):
     b = json.load(open(os.path.join(SW.point_dir(new, p), "metrics.json")))
     assert b["heldout"] == a["heldout"] and b["fig7"]["v_p"] == a["fig7"]["v_p"]
   assert not os.path.exists(os.path.join(new, "jobs", job.name, "checkpoints"))
+  # both calls of the job are on its record (diverjax.run_clock)
+  sw = json.load(open(os.path.join(SW.point_dir(new, job.points()[0]), "sweep.json")))
+  assert sw["job_calls"]["calls"] == 2 and sw["job_calls"]["cut"] == 0
+  calls = json.load(open(os.path.join(new, "jobs", job.name, "calls.json")))
+  assert [c["status"] for c in calls] == ["returned", "returned"]
 
 
 def test_changed_base_config_is_refused(smoke_sweep, capsys):
