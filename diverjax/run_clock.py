@@ -95,7 +95,9 @@ def summarise(calls: list) -> dict:
 
 
 def describe(totals: dict | None) -> str:
-  """The report's clause for a run finished over several calls ("" for one)."""
+  """The report's clause for a run finished over several calls ("" for one).
+  Unlike the report's "wall of this call" (training only), each call's record
+  runs to its end, final evaluation included."""
   if not totals or totals["calls"] <= 1:
     return ""
   cut = f", {totals['cut']} of them cut" if totals["cut"] else ""
@@ -103,4 +105,5 @@ def describe(totals: dict | None) -> str:
   if totals["compile_s"] is not None:
     part = "" if totals["compile_known"] == totals["calls"] else f" in the {totals['compile_known']} that recorded it"
     comp = f" ({totals['compile_s']:.1f} s compiling{part})"
-  return f"; {totals['calls']} calls on this run{cut}: {totals['wall_s']:.1f} s in all{comp}"
+  return (f"; {totals['calls']} calls on this run{cut}: {totals['wall_s']:.1f} s in all, "
+          f"evaluations included{comp}")
