@@ -48,8 +48,10 @@ class CompileTimer:
   def seconds(self) -> float | None:
     if not self._ok:
       return None
+    with self._lock:                      # RunClock's thread reads this while compiles append
+      spans = sorted(self.spans)
     total, end = 0.0, float("-inf")
-    for a, b in sorted(self.spans):
+    for a, b in spans:
       if b <= end:
         continue
       total += b - max(a, end)

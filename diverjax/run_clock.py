@@ -107,3 +107,11 @@ def describe(totals: dict | None) -> str:
     comp = f" ({totals['compile_s']:.1f} s compiling{part})"
   return (f"; {totals['calls']} calls on this run{cut}: {totals['wall_s']:.1f} s in all, "
           f"evaluations included{comp}")
+
+
+def time_clause(res: dict) -> str:
+  """The end of a training report's last line, shared by train_grid and
+  train_dive: this call's training wall, its compile share, the device, and
+  the calls' sum where there were several."""
+  comp = f" ({res['compile_s']:.1f} s of it compiling)" if res.get("compile_s") is not None else ""
+  return f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}" + describe(res.get("calls"))

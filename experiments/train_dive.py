@@ -39,10 +39,8 @@ def report(res) -> str:
                  f"arms {m['arm_error_deg']:.1f} deg, tilt {m['tilt_deg_at_entry']:.1f} deg, "
                  f"{m['energy_J']:.0f} J, flight {m['flight_s']:.2f} s; targets met: {m['all_targets_met']}")
     lines.append("  " + " -> ".join(f"{x['action']}@{x['t']:.2f}s" for x in m["actions"]))
-  comp = f" ({res['compile_s']:.1f} s of it compiling)" if res.get("compile_s") is not None else ""
   lines.append(f"{res['iterations']} iterations, {res['episodes']} episodes, non-finite {res['nonfinite']}, "
-               f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}"
-               + RC.describe(res.get("calls")))
+               + RC.time_clause(res))
   return "\n".join(lines)
 
 

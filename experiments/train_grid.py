@@ -73,10 +73,8 @@ def report(res) -> str:
   if rc:
     lines.append(f"initial data of the {rc['controllers']} refined controllers simulated again: "
                  f"{rc['trials']} trials in {rc['wall_s']:.1f} s")
-  comp = f" ({res['compile_s']:.1f} s of it compiling)" if res.get("compile_s") is not None else ""
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
-               f"wall of this call {res['wall_s']:.1f} s{comp} on {res['device']}"
-               + RC.describe(res.get("calls")))
+               + RC.time_clause(res))
   return "\n".join(lines)
 
 

@@ -34,6 +34,8 @@ def test_each_call_is_recorded_while_it_runs_and_a_killed_one_counts(tmp_path):
   assert not os.path.exists(str(path) + ".tmp")
   assert "2 calls on this run, 1 of them cut" in RC.describe(RC.summarise(done))
   assert RC.describe(RC.summarise(done[:1])) == ""
+  line = RC.time_clause(dict(wall_s=3.0, compile_s=1.5, device="cpu:cpu", calls=RC.summarise(done)))
+  assert line.startswith("wall of this call 3.0 s (1.5 s of it compiling) on cpu:cpu; 2 calls on this run")
 
 
 def test_a_call_that_raises_is_marked_and_the_thread_stops(tmp_path):
