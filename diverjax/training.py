@@ -818,7 +818,11 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
   if idx is not None:                  # refine only these rows; the others keep their RLS weights
     bank = jax.tree.map(lambda x: jnp.asarray(x)[idx], full)
     if cov is not None:                # their covariances, kept apart in the checkpoint
-      bank = bank.replace(rls=bank.rls.replace(P=jnp.asarray(cov, bank.rls.w.dtype)))
+      # laid out like the weights, as the jitted call returns them: a host array
+      # here (restored, or recomputed for a shipped bank) made the second call's
+      # inputs differ from the first's, and the refinement compiled twice
+      P = jax.device_put(jnp.asarray(cov, bank.rls.w.dtype), bank.rls.w.sharding)
+      bank = bank.replace(rls=bank.rls.replace(P=P))
     table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
   else:
     table = setup.table

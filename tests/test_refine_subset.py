@@ -152,7 +152,17 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
     return c
 
   b = str(tmp_path / "from_shipped")
+  # the uninterrupted run compiled the refinement in this process; a run from the
+  # shipped bank reuses that program for both its calls of 10 steps: the refined
+  # row's covariance, recomputed on the host, is laid out as the jitted call
+  # returns it (it was not, and the second call compiled the refinement again)
+  setup = training.get_setup(cfg)
+  refine_programs = lambda: {k: f._cache_size() for k, f in setup._jit.items()
+                             if isinstance(k, tuple) and k[0] == "refine"}
+  compiled = refine_programs()
+  assert list(compiled.values()) == [1]
   got_res = training.train(started(), b, progress=False)
+  assert refine_programs() == compiled
   ref, _, step = CK.restore(os.path.join(a, "checkpoints"))
   assert step == 20
   done, _, step_b = CK.restore(os.path.join(b, "checkpoints"))
@@ -186,7 +196,6 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
   # the other plans after a shipped bank refill what it lacks from the whole
   # initial dataset: Adam (plan None) its data pool, every row; Gauss-Newton over
   # every controller ("all") its covariances too; the numbers checkpoint 0 held
-  setup = training.get_setup(cfg)
   bare = setup.place(training.bank_from_state(setup, st["bank"]))
   ls, _, _ = CK.restore(os.path.join(a, "checkpoints"), 0)
   key = jax.random.PRNGKey(int(cfg.seed))
