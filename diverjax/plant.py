@@ -195,6 +195,14 @@ def _check_substeps(k) -> int:
   return int(k)
 
 
+# What a single-DOF trial's lax.scan carries from step to step: "data", the whole
+# mjx.Data; "state", qpos and qvel alone, each step's Data rebuilt from the
+# model's zero data (nothing else of it is read: no contacts, constraints, warm
+# starts or activations). The outcomes are the same bit for bit; only the bytes a
+# step moves differ, so the choice is a speed knob (experiments.bench --carry).
+CARRIES = ("data", "state")
+
+
 def _stack(trees):
   return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
@@ -208,11 +216,16 @@ class SingleDofPlant:
 
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
-               unroll: int = 1, substeps: int = 1, exact_end: bool = False):
+               unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data"):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
     self.unroll = _check_unroll(unroll)
+    if carry not in CARRIES:
+      raise ValueError(f"carry={carry!r} must be one of {', '.join(CARRIES)}")
+    if carry == "state" and impl != "jax":
+      raise ValueError("carry='state' needs impl='jax' (the warp data is not rebuilt per step)")
+    self.carry = carry
     self.substeps = _check_substeps(substeps)
     if exact_end and impl != "jax":
       raise ValueError("exact_end=True needs impl='jax' (it shortens one step per trial)")
@@ -282,8 +295,12 @@ class SingleDofPlant:
     def law_mean(t, h, q, qd, target):
       return step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise)
 
+    slim = self.carry == "state"
+
     def step(carry, k):
       d, target, found, q_T, qd_T, over, a1, a2, fin, lag = carry
+      if slim:
+        d = self.d0.replace(qpos=d[0], qvel=d[1])
       t = k * dt
       q, qd = d.qpos[7:8], d.qvel[6:7]
       before = t < T
@@ -308,14 +325,16 @@ class SingleDofPlant:
       fin = fin & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
       lag = lag + (dt - h)             # the state's time runs this far behind k dt after the cut
       out = (t + dt - lag, q1, qd1, tau[0]) if record else None
+      d = (d.qpos, d.qvel) if slim else d
       return (d, target, found, q_T, qd_T, over, a1, a2, fin, lag), out
 
     def dec_follow(t, q, target):
       return follow_target(t, q, p, active, target, rise)
 
     z = jnp.zeros((), jnp.float32)
-    init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
-    (d, _, found, q_T, qd_T, over, a1, a2, fin, _), rec = jax.lax.scan(
+    init = ((qpos, qvel) if slim else d, qpos[7:8], jnp.array(False), z, z, z, z, z,
+            jnp.array(True), z)
+    (_, _, found, q_T, qd_T, over, a1, a2, fin, _), rec = jax.lax.scan(
         step, init, jnp.arange(n_steps, dtype=jnp.float32), unroll=self.unroll)
     ie = self.i_eff[jidx]
     ok = fin & found & jnp.isfinite(q_T) & jnp.isfinite(qd_T)

@@ -140,6 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
   ap.add_argument("--unroll", default="1",
                   help="throughput mode: comma list of time steps per lax.scan iteration to compare "
                        "(rows named PLANT@unrollK when more than one)")
+  ap.add_argument("--carry", default="data",
+                  help="single-DOF scan carry(s), comma-separated: data (the whole mjx.Data) or "
+                       "state (qpos, qvel alone; same outcomes bit for bit); rows named "
+                       "single_dof@carry=C when more than one")
   ap.add_argument("--substeps", default="1",
                   help="throughput mode: points of each step the MJX torque law is averaged at, "
                        "1 to 16 (train_grid's config.substeps; 1 is the mid-step sample)")
@@ -201,6 +205,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
   except ValueError:
     parser.error(f"--unroll: expected comma-separated positive integers, got {a.unroll!r}")
   a.unroll = list(dict.fromkeys(a.unroll))
+  a.carry = list(dict.fromkeys(c.strip() for c in a.carry.split(",")))
+  bad = [c for c in a.carry if c not in P.CARRIES]
+  if bad or not a.carry:
+    parser.error(f"--carry: unknown carry {bad}; allowed: {', '.join(P.CARRIES)}")
+  if a.carry != ["data"] and (a.plants != ["single_dof"] or a.backend != "jax"):
+    parser.error("--carry other than data applies to --plants single_dof with --backend jax only")
   a.repeats = _int_flag(parser, "--repeats", a.repeats)
   try:
     a.substeps = P._check_substeps(int(a.substeps))
@@ -293,8 +303,8 @@ class Case:
 
 
 def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1,
-                    substeps: int = 1) -> Case:
-  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps)
+                    substeps: int = 1, carry: str = "data") -> Case:
+  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps, carry=carry)
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -349,11 +359,11 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def make_case(name: str, a: argparse.Namespace, unroll: int = 1) -> Case:
+def make_case(name: str, a: argparse.Namespace, unroll: int = 1, carry: str = "data") -> Case:
   impl = getattr(a, "backend", "jax")
   k = a.substeps
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry)
   return dive_case(a.dive_steps, a.seed, impl, unroll, k)
 
 
@@ -446,17 +456,20 @@ def run(a: argparse.Namespace) -> dict:
   """All measurements of the validated arguments; returns the report."""
   results: dict[str, list] = {}
   unrolls = list(getattr(a, "unroll", [1]))
-  bar = tqdm(total=len(a.plants) * len(a.batches) * len(unrolls), file=sys.stderr, desc="bench")
+  carries = list(getattr(a, "carry", ["data"]))
+  variants = [(u, c) for u in unrolls for c in carries]
+  bar = tqdm(total=len(a.plants) * len(a.batches) * len(variants), file=sys.stderr, desc="bench")
   for name in a.plants:
-    cache: dict[int, dict] = {}          # native timings: the same for every unroll
-    for u in unrolls:
-      key = name if len(unrolls) == 1 else f"{name}@unroll{u}"
+    cache: dict[int, dict] = {}          # native timings: the same for every variant
+    for u, cr in variants:
+      key = (name + (f"@unroll{u}" if len(unrolls) > 1 else "")
+             + (f"@carry={cr}" if len(carries) > 1 else ""))
       bar.set_description(f"{key} setup")
-      case = make_case(name, a, u)
+      case = make_case(name, a, u, cr)
       rows = results.setdefault(key, [])
       for b in a.batches:
         bar.set_description(f"{key} B={b}")
-        rows.append(dict(measure(case, b, a, cache), unroll=u))
+        rows.append(dict(measure(case, b, a, cache), unroll=u, carry=cr))
         bar.set_postfix(ratio=f"{rows[-1]['ratio']:.3g}")
         bar.update(1)
   bar.close()
@@ -469,7 +482,7 @@ def run(a: argparse.Namespace) -> dict:
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
-                  substeps=a.substeps,
+                  carry=carries, substeps=a.substeps,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch,
       ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)

@@ -15,28 +15,36 @@ ROW_KEYS = ("batch", "mjx_steps_per_s", "native_steps_per_s", "ratio", "compile_
 
 
 def test_single_dof_bench_writes_json_and_png(tmp_path):
+  """One batch, both scan carries side by side (rows named by carry; the native
+  timing is measured once and reused for the second)."""
   out = tmp_path / "bench" / "bench.json"
   report = bench.main(["--plants", "single_dof", "--batches", "8", "--repeats", "1",
-                       "--native-max-batch", "8", "--substeps", "4", "--out", str(out)])
+                       "--native-max-batch", "8", "--substeps", "4", "--carry", "data,state",
+                       "--out", str(out)])
   assert out.is_file()
   assert (out.parent / bench.PNG_NAME).is_file()
   on_disk = json.loads(out.read_text())
+  keys = ["single_dof@carry=data", "single_dof@carry=state"]
   for r in (report, on_disk):
     for k in TOP_KEYS:
       assert k in r, k
     assert set(r["device"]) >= {"kind", "platform"}
     assert r["config"]["substeps"] == 4       # the training plant's torque quadrature
-    assert list(r["results"]) == ["single_dof"]
-    (row,) = r["results"]["single_dof"]
-    for k in ROW_KEYS:
-      assert k in row, k
-    assert row["batch"] == 8 and row["native_batch"] == 8
-    assert row["mjx_steps_per_s"] > 0 and row["native_steps_per_s"] > 0
-    assert row["ratio"] == pytest.approx(row["mjx_steps_per_s"] / row["native_steps_per_s"])
-    assert row["compile_s"] > 0
-    assert row["mjx_finite_frac"] == 1.0
-    assert r["best_ratio"]["single_dof"] == pytest.approx(row["ratio"])
-    assert r["ratio_vs_native_best"]["single_dof"]["ratio"] == pytest.approx(row["ratio"])
+    assert r["config"]["carry"] == ["data", "state"]
+    assert list(r["results"]) == keys
+    for key, carry in zip(keys, ("data", "state")):
+      (row,) = r["results"][key]
+      for k in ROW_KEYS:
+        assert k in row, k
+      assert row["carry"] == carry
+      assert row["native_reused"] == (carry == "state")
+      assert row["batch"] == 8 and row["native_batch"] == 8
+      assert row["mjx_steps_per_s"] > 0 and row["native_steps_per_s"] > 0
+      assert row["ratio"] == pytest.approx(row["mjx_steps_per_s"] / row["native_steps_per_s"])
+      assert row["compile_s"] > 0
+      assert row["mjx_finite_frac"] == 1.0
+      assert r["best_ratio"][key] == pytest.approx(row["ratio"])
+      assert r["ratio_vs_native_best"][key]["ratio"] == pytest.approx(row["ratio"])
   assert os.path.samefile(on_disk["png"], out.parent / bench.PNG_NAME)
 
 
@@ -66,6 +74,16 @@ def test_bad_unroll_exit_2(bad, capsys):
     bench.main(["--unroll", bad, "--out", "/nonexistent/never.json"])
   assert e.value.code == 2
   assert "--unroll" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", [["--carry", "qpos"], ["--carry", "state"],
+                                 ["--carry", "data,", "--plants", "single_dof"]])
+def test_bad_carry_exit_2(bad, capsys):
+  """An unknown carry, or the state carry on the dive plant (the default plants)."""
+  with pytest.raises(SystemExit) as e:
+    bench.main(bad + ["--out", "/nonexistent/never.json"])
+  assert e.value.code == 2
+  assert "error: --carry" in capsys.readouterr().err.splitlines()[-1]
 
 
 @pytest.mark.parametrize("bad", ["0", "17", "x"])

@@ -193,6 +193,34 @@ def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
       P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
 
 
+def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
+  """carry='state' (qpos and qvel alone through the scan, each step's mjx.Data
+  rebuilt from the zero data) is a speed knob: outcomes and trajectories equal
+  the whole-Data carry's exactly, on the training plant's quadrature."""
+  from diverjax import decoders as dec
+  from diverjax import plant as P
+  B = 64
+  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
+  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
+                              pw_max_pwm=0.4, height_frac=0.5)
+  c = lo + (hi - lo) * rng.random((B, 3))
+  args = (np.zeros(B, int), c, np.zeros(B, int), rng.uniform(-2, 2, B), rng.uniform(-20, 20, B))
+  outs = {}
+  for carry in P.CARRIES:
+    pl = P.SingleDofPlant(["r_shoulder_abd"], substeps=4, exact_end=True, carry=carry)
+    assert pl.carry == carry
+    outs[carry] = P.make_single_dof_rollout(pl, ONE_DOF_TMAX, record=True)(*args)
+  (o_d, tr_d), (o_s, tr_s) = outs["data"], outs["state"]
+  assert np.asarray(o_d.finite).all()
+  for f in ("dtheta", "dthetadot", "T", "overshoot", "virt_dtheta", "virt_dthetadot", "finite"):
+    np.testing.assert_array_equal(np.asarray(getattr(o_s, f)), np.asarray(getattr(o_d, f)), f)
+  for f in ("t", "theta", "thetadot", "tau"):
+    np.testing.assert_array_equal(np.asarray(getattr(tr_s, f)), np.asarray(getattr(tr_d, f)), f)
+  assert np.abs(np.asarray(o_d.dtheta)).max() > 0.05          # the joint really moved
+  with pytest.raises(ValueError, match="carry"):
+    P.SingleDofPlant(["r_shoulder_abd"], carry="qpos")
+
+
 def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   """The pulse edges fall anywhere inside a 2 ms step. Sampling the torque law at
   mid-step and interpolating the state at T make the outcome a saw-tooth function
