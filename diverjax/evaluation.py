@@ -20,11 +20,16 @@ FIG7_VS = (0.0, 0.0)
 
 
 def _stats(err, mask):
-  """Median / p90 of |err| (..., K) over masked entries, NaN-safe."""
+  """Median / p90 / root mean square of |err| (..., K) over masked entries, NaN-safe.
+
+  The medians are the targets' measure; the RMS is what a squared-error loss
+  (the gradient refinement's) lowers, and the tail moves it far more."""
   e = np.where(mask, np.abs(np.asarray(err)), np.nan)
+  if not np.any(mask):
+    return dict(median=float("nan"), p90=float("nan"), rms=float("nan"))
   with np.errstate(all="ignore"):
-    return dict(median=float(np.nanmedian(e)) if np.any(mask) else float("nan"),
-                p90=float(np.nanpercentile(e, 90)) if np.any(mask) else float("nan"))
+    return dict(median=float(np.nanmedian(e)), p90=float(np.nanpercentile(e, 90)),
+                rms=float(np.sqrt(np.nanmean(np.square(e.astype(np.float64))))))
 
 
 def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None, vs=None,
@@ -80,7 +85,8 @@ def summarise(err, ok, names):
                      dthetadot_err_median=s1["median"], T_err_median=s2["median"], n=int(ok[r].sum()))
   a0, a1, a2 = _stats(err[..., 0], ok), _stats(err[..., 1], ok), _stats(err[..., 2], ok)
   pooled = dict(dtheta_err_median=a0["median"], dtheta_err_p90=a0["p90"],
-                dthetadot_err_median=a1["median"], T_err_median=a2["median"], n=int(ok.sum()))
+                dthetadot_err_median=a1["median"], T_err_median=a2["median"], n=int(ok.sum()),
+                dtheta_err_rms=a0["rms"], dthetadot_err_rms=a1["rms"], T_err_rms=a2["rms"])
   return pooled, out
 
 

@@ -58,6 +58,11 @@ def report(res) -> str:
                  f"{h['dtheta_err_median']:.4g} rad ({b['dtheta_err_median'] / max(h['dtheta_err_median'], 1e-12):.2f}x), "
                  f"|Δθ̇| median {b['dthetadot_err_median']:.4g} -> {h['dthetadot_err_median']:.4g} rad/s "
                  f"({b['dthetadot_err_median'] / max(h['dthetadot_err_median'], 1e-12):.2f}x)")
+    if "dtheta_err_rms" in b and "dtheta_err_rms" in h:      # (RLS-stage files before 2026-12-22 lack it)
+      lines.append(f"  root mean square: |Δθ| {b['dtheta_err_rms']:.4g} -> {h['dtheta_err_rms']:.4g} rad "
+                   f"({b['dtheta_err_rms'] / max(h['dtheta_err_rms'], 1e-12):.2f}x), |Δθ̇| "
+                   f"{b['dthetadot_err_rms']:.4g} -> {h['dthetadot_err_rms']:.4g} rad/s "
+                   f"({b['dthetadot_err_rms'] / max(h['dthetadot_err_rms'], 1e-12):.2f}x)")
   sc = res.get("grad", {}).get("subset_compare")
   if sc:
     n = sc["controllers"]

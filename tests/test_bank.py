@@ -140,6 +140,26 @@ def test_linear_plant_coordinates_beat_the_pulse_controls(smoke_run, tmp_path):
   assert lin["fig7"]["mode"] == "phml" and lin["fig7"]["dtheta_err"] < 0.01
 
 
+def test_heldout_summary_gives_median_p90_and_root_mean_square():
+  """The pooled summary over masked entries: medians (the targets' measure) and the
+  root mean square (what a squared-error refinement lowers)."""
+  from diverjax import evaluation as EV
+  err = np.zeros((2, 4, 3))
+  err[0, :, 0] = [1.0, -2.0, 3.0, -4.0]
+  err[1, :, 0] = [10.0, 99.0, 99.0, 99.0]
+  err[..., 1] = -2.0 * err[..., 0]
+  ok = np.array([[True] * 4, [True, False, False, False]])
+  pooled, per = EV.summarise(err, ok, ["a", "b"])
+  assert pooled["n"] == 5 and per["a"]["n"] == 4 and per["b"]["n"] == 1
+  assert pooled["dtheta_err_median"] == 3.0 and per["a"]["dtheta_err_median"] == 2.5
+  assert pooled["dtheta_err_rms"] == pytest.approx(np.sqrt((1 + 4 + 9 + 16 + 100) / 5))
+  assert pooled["dthetadot_err_rms"] == pytest.approx(2 * pooled["dtheta_err_rms"])
+  assert pooled["T_err_rms"] == 0.0
+  assert pooled["dtheta_err_p90"] == pytest.approx(np.percentile([1, 2, 3, 4, 10], 90))
+  none = EV.summarise(err, np.zeros_like(ok), ["a", "b"])[0]
+  assert np.isnan(none["dtheta_err_rms"]) and none["n"] == 0
+
+
 def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
   out, res = smoke_run
   for f in ("config.json", "metrics.jsonl", "metrics.json", "plots/fig6.png", "plots/fig7.png"):
@@ -150,8 +170,11 @@ def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
   m = json.load(open(os.path.join(out, "metrics.json")))
   for k in ("dtheta_err", "dthetadot_err", "T_err"):
     assert np.isfinite(m["fig7"][k])
-  for k in ("dtheta_err_median", "dtheta_err_p90", "dthetadot_err_median", "T_err_median"):
+  for k in ("dtheta_err_median", "dtheta_err_p90", "dthetadot_err_median", "T_err_median",
+            "dtheta_err_rms", "dthetadot_err_rms", "T_err_rms"):
     assert np.isfinite(m["heldout"][k])
+  for c in ("dtheta", "dthetadot"):        # over half the errors reach the median: rms >= median / sqrt 2
+    assert m["heldout"][f"{c}_err_rms"] >= m["heldout"][f"{c}_err_median"] / np.sqrt(2)
   for k in ("per_controller", "trials", "dropped", "nonfinite", "wall_s", "device"):
     assert k in m
   assert m["trials"] == 512 + 3 * 2 * 64 and m["nonfinite"] == 0
