@@ -199,7 +199,8 @@ def _check_substeps(k) -> int:
 # mjx.Data; "state", qpos and qvel alone, each step's Data rebuilt from the
 # model's zero data (nothing else of it is read: no contacts, constraints, warm
 # starts or activations). The outcomes are the same bit for bit; only the bytes a
-# step moves differ, so the choice is a speed knob (experiments.bench --carry).
+# step moves differ, so the choice is a speed knob (experiments.bench --carry). On
+# an H100 (2026-12-22) the two ran within 0.4 % of each other: "data" stays the default.
 CARRIES = ("data", "state")
 
 
