@@ -278,10 +278,15 @@ def sample_weight(u, beta, kind: str):
 
 
 def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None,
-            tail: str = "none", refine: int = 0):
+            tail: str = "none", refine: int = 0, solve_batch: int = 64):
   """Least-squares initial RLS states from the kept initial data, per controller.
 
-  Moments are accumulated over chunks of trials so Phi is never held whole."""
+  Moments are accumulated over chunks of trials so Phi is never held whole, and
+  the N x N solves run ``solve_batch`` controllers at a time (``lax.map``): the
+  solve's working copies (scaled A, its Cholesky factor, the inverse factor)
+  are each as large as all the moments G, so solving the `full` bank's 500
+  controllers at once needed ~57 GB beside G and P and ran out of memory on an
+  80 GB H100 (2026-12-22)."""
   C, K, _ = z.shape
   N = centres.shape[1] + rbf.n_tail(tail)
   nch = -(-K // chunk)
@@ -305,7 +310,8 @@ def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, wei
   B0 = jnp.zeros((C, N, 3), jnp.float32)
   (G, B), _ = jax.lax.scan(body, (G0, B0), jnp.arange(nch))
   cnt = jnp.sum(keep, axis=1)
-  return jax.vmap(lambda g, b, n: rls.least_squares_from_moments(g, b, n, p0, refine))(G, B, cnt)
+  return jax.lax.map(lambda a: rls.least_squares_from_moments(*a, p0, refine), (G, B, cnt),
+                     batch_size=max(1, min(int(solve_batch), C)))
 
 
 # --------------------------------------------------------------------------- online RLS

@@ -304,3 +304,33 @@ def test_float32_least_squares_solves_its_normal_equations():
   assert 1e-3 < bound < 0.5
   assert np.abs(np.asarray(s1.P) - P64).max() < bound * np.abs(P64).max()
   assert int(s1.count) == k
+
+
+def test_bank_least_squares_solved_a_few_controllers_at_a_time_equals_all_at_once():
+  """bank.ls_init solves its controllers' normal equations solve_batch at a time
+  (lax.map; the full bank's 500 at once ran out of memory on an 80 GB H100): a
+  batch that divides C, one that leaves a remainder, and all at once give the
+  same states, each the closed-form least squares of that controller alone."""
+  from diverjax import bank as BK
+  rng = np.random.default_rng(3)
+  C, K = 5, 300
+  z = jnp.asarray(rng.uniform(size=(C, K, 3)), jnp.float32)
+  u = jnp.asarray(rng.normal(size=(C, K, 3)), jnp.float32)
+  keep = jnp.asarray(rng.uniform(size=(C, K)) < 0.8)
+  wt = jnp.asarray(rng.uniform(0.5, 1.5, size=(C, K)), jnp.float32)
+  cen = jnp.broadcast_to(jnp.asarray(CENTRES), (C,) + CENTRES.shape)
+  fit = jax.jit(lambda sb: BK.ls_init(cen, z, u, keep, SIGMA, 100.0, chunk=128, weight=wt,
+                                      tail="linear", refine=1, solve_batch=sb), static_argnums=0)
+  ref = fit(C)
+  for sb in (1, 2):
+    got = fit(sb)
+    for name in ("w", "P", "count"):
+      np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-7,
+                                 err_msg=f"solve_batch={sb} {name}")
+  phi = np.asarray(BK.features(cen, z, SIGMA, "linear"), np.float64) * np.asarray(wt)[..., None]
+  for c in range(C):
+    m = np.asarray(keep[c])
+    A = np.eye(phi.shape[-1]) / 100.0 + phi[c, m].T @ phi[c, m]
+    w = np.linalg.solve(A, phi[c, m].T @ (np.asarray(u[c], np.float64)[m] * np.asarray(wt[c])[m, None]))
+    assert _rel(ref.w[c], w) < 1e-3, c
+    assert int(ref.count[c]) == int(m.sum())
