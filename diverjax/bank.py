@@ -278,7 +278,7 @@ def sample_weight(u, beta, kind: str):
 
 
 def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None,
-            tail: str = "none", refine: int = 0, solve_batch: int = 64):
+            tail: str = "none", refine: int = 0, solve_batch: int = 50):
   """Least-squares initial RLS states from the kept initial data, per controller.
 
   Moments are accumulated over chunks of trials so Phi is never held whole, and
