@@ -9,6 +9,7 @@ bilinearly; PWM or PHM is picked by T_d against T_crit.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Sequence
 
@@ -452,6 +453,16 @@ def blend_u(bank: Bank, idx, w, v, sigma, tail: str = "none"):
 
 def blend_u_clipped(bank: Bank, idx, w, v, spec: "BankSpec"):
   return jnp.clip(blend_u(bank, idx, w, v, spec.sigma, spec.tail), -spec.u_clip, spec.u_clip)
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "batch"))
+def blend_rows_clipped(bank: Bank, idx, w, v, spec: "BankSpec", batch: int = 8):
+  """blend_u_clipped for many rows: idx, w (R, 4), v (R, K, 3) -> u (R, K, 3),
+  jitted and ``batch`` rows at a time (lax.map). An eager vmap over the `full`
+  bank's 320 v_s-midpoint cells held each (cells, 4, K, N) feature array whole
+  (11 GB at K = 1000) and ran out of memory on an 80 GB H100 (2026-12-22)."""
+  return jax.lax.map(lambda a: blend_u_clipped(bank, *a, spec), (idx, w, v),
+                     batch_size=max(1, min(int(batch), int(idx.shape[0]))))
 
 
 def interp_controls(bank: Bank, spec: BankSpec, joint: int, mode: int, vs, v):

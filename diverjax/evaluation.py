@@ -219,8 +219,7 @@ def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, gri
                           uhi=jnp.asarray(mid["uhi"]), vlo=jnp.asarray(mid["vlo"]),
                           vhi=jnp.asarray(mid["vhi"]))
   vdm, mm = first_k(vm, km, int(cfg.eval.n_heldout))
-  u = jax.vmap(lambda i, w, x: BK.blend_u_clipped(bank, i, w, x, spec))(
-      jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vdm))
+  u = BK.blend_rows_clipped(bank, jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vdm), spec)
   cm = dec.scale(dec.squash(u, spec.beta), jnp.asarray(mid["ulo"])[:, None],
                  jnp.asarray(mid["uhi"])[:, None])
   errm, okm = errors(simulate, bank, table, spec, vdm, mm, joint=jnp.asarray(mid["joint"]),

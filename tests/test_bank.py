@@ -59,6 +59,25 @@ def test_interpolation_exact_at_grid_points_and_bilinear_between():
   np.testing.assert_allclose(np.asarray(u), 0.5 * np.asarray(u0 + u1), rtol=1e-5, atol=1e-5)
 
 
+def test_midpoint_blend_of_many_rows_in_batches_equals_each_row_alone():
+  """evaluation.midpoint_set blends its cells' corners through blend_rows_clipped
+  (jitted, a few cells at a time: the eager vmap over the full bank's 320 cells
+  ran out of memory on an H100). Every cell equals blend_u_clipped of that cell
+  alone, for a batch that leaves a remainder, and lies inside the u clip."""
+  from diverjax import evaluation as EV
+  spec = _spec()
+  bank = _toy_bank(spec)
+  mid = EV.midpoint_rows(spec, BK.controller_table(spec, CF.base().controls), bank)
+  R = len(mid["idx"])
+  v = jnp.asarray(np.random.default_rng(2).uniform(-0.5, 1.5, (R, 9, 3)), jnp.float32)
+  u = BK.blend_rows_clipped(bank, jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), v, spec, batch=5)
+  assert R % 5 and u.shape == (R, 9, 3)
+  for r in range(R):
+    ref = BK.blend_u_clipped(bank, jnp.asarray(mid["idx"][r]), jnp.asarray(mid["w"][r]), v[r], spec)
+    np.testing.assert_allclose(np.asarray(u[r]), np.asarray(ref), rtol=1e-5, atol=1e-6, err_msg=str(r))
+  assert float(jnp.max(jnp.abs(u))) <= spec.u_clip
+
+
 def test_mode_selected_by_T_crit():
   spec = _spec()
   assert BK.select_mode(spec, 0.1) == 0 and BK.select_mode(spec, 0.4) == 1
