@@ -94,8 +94,9 @@ PY
     # (tee, not tail: a command cut by its time limit still returns its log)
     python3 -m experiments.check_warp --batches "${BATCHES:-4096,32768}" --out "$OUT/check_warp.json" 2>&1 \
       | grep -v '^Module ' | tee "$OUT/check_warp.log"
+    # (--substeps as the bench stage's: the 2026-12-22 run, without it, timed a 1-point torque law)
     python3 -m experiments.bench --plants single_dof --backend warp --batches "${WBATCHES:-32768,131072}" \
-      --repeats 3 --out "$OUT/bench_warp.json" 2>&1 | grep -v '^Module ' | tee "$OUT/bench_warp.log" ;;
+      --repeats 3 --substeps "${SUBSTEPS:-4}" --out "$OUT/bench_warp.json" 2>&1 | grep -v '^Module ' | tee "$OUT/bench_warp.log" ;;
   eval)
     # a shipped (or CKPT) bank evaluated on the GPU; SETS as experiments.evaluate --sets
     # (e.g. midpoint, with --config.eval.midpoints=True: the v_s-midpoint bound)
