@@ -390,7 +390,8 @@ def validate(c) -> None:
   _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")
   _req(isinstance(g.subset, int) and g.subset >= 0,
        f"config.grad.subset={g.subset} must be an integer >= 0 (0 = all controllers)")
-  _req(g.subset == 0 or c.method == "rls+grad",
+  # (method=rls refines nothing, so the full preset's subset is inert there)
+  _req(g.subset == 0 or c.method != "grad",
        f"config.grad.subset={g.subset} needs config.method=rls+grad (it ranks the RLS-stage controllers)")
   _req(c.method == "rls" or c.get("backend", "jax") == "jax",
        f"config.method={c.method!r} needs config.backend=jax (gradients through the jax MJX rollout)")

@@ -20,3 +20,17 @@ def test_shipped_fig7_bank_config_validates():
   c = CF.from_saved(meta["config"])
   CF.validate(c)
   assert c.joints == "r_shoulder_abd" and c.sigma == 0.06
+
+
+def test_full_preset_by_least_squares_alone_validates_and_grad_alone_with_a_subset_does_not():
+  """--config.method=rls on the full preset needs no --config.grad.subset=0 (it
+  refines nothing; on 2026-12-22 a GPU call was refused for it); grad alone has no
+  RLS stage to rank, so a subset is refused there, naming the field."""
+  import pytest
+  c = CF.get("full")
+  assert c.grad.subset > 0
+  c.method = "rls"
+  CF.validate(c)
+  c.method = "grad"
+  with pytest.raises(CF.ConfigError, match=r"config.grad.subset=\d+ needs config.method=rls\+grad"):
+    CF.validate(c)
