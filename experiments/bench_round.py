@@ -72,6 +72,7 @@ def run(a) -> dict:
     bank, stats = rnd(bank, jax.random.fold_in(key, r + 1), jnp.asarray(False))
     jax.block_until_ready(bank)
     times.append(time.perf_counter() - t)
+    log(f"round {r} ({'warm-up, compile included' if r == 0 else 'timed'}): {times[-1]:.2f} s")
   round_s = statistics.median(times[1:])
   round_compile_s = max(times[0] - round_s, 0.0)
   per_round = C * K * B
@@ -106,6 +107,8 @@ def run(a) -> dict:
 
   log("compiling the pieces: rollouts of one block, block RLS ...")
   sim_compile_s, rollout_s, steps_block = time_sim(c, K)
+  log(f"one block of {K} trials per controller: {rollout_s:.3f} s ({steps_block / rollout_s:.3g} "
+      f"steps/s), compile {sim_compile_s:.1f} s; {B} blocks = {B * rollout_s / round_s:.0%} of a round")
   z = jax.random.uniform(jax.random.fold_in(kc, 1), (C, K, 3))
   y = jax.random.normal(jax.random.fold_in(kc, 2), (C, K, 3))
   ok = jnp.ones((C, K), bool)
@@ -131,6 +134,8 @@ def run(a) -> dict:
   upd_c, _ = _compile(update_only, bank.rls, phi, y, ok)
   rls_s = _timed(lambda: jax.block_until_ready(upd_c(bank.rls, phi, y, ok)), a.repeats)
   flops = rls_flops(C, K, NF)
+  log(f"block RLS {rls_s * 1e3:.1f} ms ({flops / rls_s / 1e12:.1f} TFLOP/s), features "
+      f"{feat_s * 1e3:.1f} ms; {B} blocks = {B * (rls_s + feat_s) / round_s:.0%} of a round")
   other_s = round_s - B * (rollout_s + rls_s + feat_s)
   # ---- steps/s against batch (trials per controller)
   batches = []
@@ -139,6 +144,7 @@ def run(a) -> dict:
                                spec.beta, mode_np)
     log(f"rollouts at {kb} trials per controller ({C * kb} in all) ...")
     cs, sec, st = time_sim(cb, kb)
+    log(f"  {sec:.3f} s, {st / sec:.3g} steps/s, compile {cs:.1f} s")
     batches.append(dict(trials_per_controller=kb, batch=C * kb, steps=st, seconds=sec,
                         steps_per_s=st / sec, trials_per_s=C * kb / sec, compile_s=cs))
   return dict(
