@@ -247,6 +247,20 @@ def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9, tail: str = "none"):
   return jnp.clip(jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI), -u_clip, u_clip)
 
 
+@functools.partial(jax.jit, static_argnames=("spec", "batch"))
+def predict_rows_clipped(bank: Bank, v, spec: "BankSpec", batch: int = 50):
+  """predict_u for every controller (v (C, K, 3) -> u (C, K, 3)), jitted and
+  ``batch`` controllers at a time (lax.map), so the (K, N) features of only that
+  many rows are alive at once. The evaluation's eager predict_u of the `full`
+  bank held 4.7 GB per (C, K, N) array at 1,000 movements a row."""
+  def row(a):
+    centres, vlo, vhi, w, vv = a
+    phi = rbf.features(rbf.normalise(vv, vlo, vhi), centres, spec.sigma, spec.tail)
+    return jnp.clip(jnp.einsum("kn,no->ko", phi, w, precision=_HI), -spec.u_clip, spec.u_clip)
+  return jax.lax.map(row, (bank.centres, bank.vlo, bank.vhi, bank.rls.w, v),
+                     batch_size=max(1, min(int(batch), int(v.shape[0]))))
+
+
 def u_to_controls(bank: Bank, u, beta):
   return dec.scale(dec.squash(u, beta), bank.ulo[:, None], bank.uhi[:, None])
 

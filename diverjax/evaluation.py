@@ -70,7 +70,7 @@ def errors(simulate, bank, table, spec, vd, mask, joint=None, mode=None, vs=None
   vs = bank.vs if vs is None else vs
   c = controls
   if c is None:
-    c = BK.u_to_controls(bank, BK.predict_u(bank, jnp.asarray(vd), spec.sigma, spec.u_clip, spec.tail), spec.beta)
+    c = BK.u_to_controls(bank, BK.predict_rows_clipped(bank, jnp.asarray(vd), spec), spec.beta)
   o = simulate(c, joint, mode, vs)
   vp = np.asarray(BK.outcome_vector(o, False))
   ok = np.asarray(mask) & np.asarray(o.finite)

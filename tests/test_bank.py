@@ -78,6 +78,24 @@ def test_midpoint_blend_of_many_rows_in_batches_equals_each_row_alone():
   assert float(jnp.max(jnp.abs(u))) <= spec.u_clip
 
 
+def test_prediction_of_many_controllers_in_batches_equals_the_whole_bank_at_once():
+  """evaluation.errors asks the bank through predict_rows_clipped (jitted, a few
+  controllers at a time) in place of the eager predict_u of all rows at once:
+  the same u for a batch that leaves a remainder, clipped to u_clip, and
+  different rows really get their own weights and ranges."""
+  spec = _spec()
+  bank = _toy_bank(spec)
+  C = spec.n
+  v = jnp.asarray(np.random.default_rng(3).uniform(-1.0, 2.0, (C, 11, 3)), jnp.float32)
+  u = BK.predict_rows_clipped(bank, v, spec, batch=7)
+  ref = BK.predict_u(bank, v, spec.sigma, spec.u_clip, spec.tail)
+  assert C % 7 and u.shape == (C, 11, 3)
+  np.testing.assert_allclose(np.asarray(u), np.asarray(ref), rtol=1e-5, atol=1e-6)
+  assert float(jnp.max(jnp.abs(u))) <= spec.u_clip
+  swapped = BK.predict_rows_clipped(bank, v[::-1], spec, batch=7)[::-1]
+  assert float(jnp.max(jnp.abs(swapped - u))) > 1e-3
+
+
 def test_mode_selected_by_T_crit():
   spec = _spec()
   assert BK.select_mode(spec, 0.1) == 0 and BK.select_mode(spec, 0.4) == 1
