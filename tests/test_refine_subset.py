@@ -221,10 +221,13 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
     CF.validate(c)
 
 
-def test_subset_needs_rls_plus_grad():
+def test_subset_refused_with_grad_alone_and_when_negative_inert_with_rls():
+  """grad alone has no RLS stage to rank and a negative subset means nothing: both
+  refused naming the field. rls refines nothing, so a subset is accepted there (the
+  full preset's 64 need no --config.grad.subset=0 with rls)."""
   from diverjax import config as CF
-  for method, subset in (("rls", 3), ("grad", 1)):
-    with pytest.raises(CF.ConfigError, match="grad.subset"):
-      CF.validate(_cfg(method, **{"grad.subset": subset}))
+  with pytest.raises(CF.ConfigError, match="grad.subset"):
+    CF.validate(_cfg("grad", **{"grad.subset": 1}))
   with pytest.raises(CF.ConfigError, match="grad.subset"):
     CF.validate(_cfg(**{"grad.subset": -1}))
+  CF.validate(_cfg("rls", **{"grad.subset": 3}))
