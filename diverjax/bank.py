@@ -238,26 +238,28 @@ def features(bank_centres, z, sigma, tail: str = "none"):
   return jax.vmap(lambda zz, cc: rbf.features(zz, cc, sigma, tail))(z, bank_centres)
 
 
+def _predict_row(centres, vlo, vhi, w, v, sigma, u_clip, tail):
+  """One controller's clipped network outputs: v (K, 3) -> u (K, 3)."""
+  phi = rbf.features(rbf.normalise(v, vlo, vhi), centres, sigma, tail)
+  return jnp.clip(jnp.einsum("kn,no->ko", phi, w, precision=_HI), -u_clip, u_clip)
+
+
 def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9, tail: str = "none"):
   """Network outputs u (C, K, 3) for desired movements v (C, K, 3), clipped to
   |u| <= u_clip: the controls the plant then receives are exactly those of the
   clipped u, so every (v_p, u) pair stays consistent (no saturated targets)."""
-  z = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
-  phi = features(bank.centres, z, sigma, tail)
-  return jnp.clip(jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI), -u_clip, u_clip)
+  return jax.vmap(lambda c, lo, hi, w, x: _predict_row(c, lo, hi, w, x, sigma, u_clip, tail))(
+      bank.centres, bank.vlo, bank.vhi, bank.rls.w, v)
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "batch"))
 def predict_rows_clipped(bank: Bank, v, spec: "BankSpec", batch: int = 50):
-  """predict_u for every controller (v (C, K, 3) -> u (C, K, 3)), jitted and
-  ``batch`` controllers at a time (lax.map), so the (K, N) features of only that
-  many rows are alive at once. The evaluation's eager predict_u of the `full`
-  bank held 4.7 GB per (C, K, N) array at 1,000 movements a row."""
-  def row(a):
-    centres, vlo, vhi, w, vv = a
-    phi = rbf.features(rbf.normalise(vv, vlo, vhi), centres, spec.sigma, spec.tail)
-    return jnp.clip(jnp.einsum("kn,no->ko", phi, w, precision=_HI), -spec.u_clip, spec.u_clip)
-  return jax.lax.map(row, (bank.centres, bank.vlo, bank.vhi, bank.rls.w, v),
+  """predict_u for every controller at the spec's sigma, u clip and tail, jitted
+  and ``batch`` controllers at a time (lax.map), so the (K, N) features of only
+  that many rows are alive at once. The evaluation's eager predict_u of the
+  `full` bank held 4.7 GB per (C, K, N) array at 1,000 movements a row."""
+  return jax.lax.map(lambda a: _predict_row(*a, spec.sigma, spec.u_clip, spec.tail),
+                     (bank.centres, bank.vlo, bank.vhi, bank.rls.w, v),
                      batch_size=max(1, min(int(batch), int(v.shape[0]))))
 
 

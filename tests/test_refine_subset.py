@@ -221,7 +221,7 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
     CF.validate(c)
 
 
-def test_subset_refused_with_grad_alone_and_when_negative_inert_with_rls():
+def test_subset_refused_with_grad_alone_and_when_negative_accepted_with_rls():
   """grad alone has no RLS stage to rank and a negative subset means nothing: both
   refused naming the field. rls refines nothing, so a subset is accepted there (the
   full preset's 64 need no --config.grad.subset=0 with rls)."""
