@@ -7,6 +7,7 @@ import csv
 import json
 import os
 
+import numpy as np
 import pytest
 
 # small smoke sweep: 2 sigma x 2 beta, short training and evaluation
@@ -54,10 +55,20 @@ def test_smoke_sweep_one_row_and_directory_per_point(smoke_sweep):
   for png in ("heatmap_heldout.png", "heatmap_wall.png"):
     assert os.path.getsize(os.path.join(out, png)) > 1000
   assert "| 0.3 | 0.8 |" in open(os.path.join(out, "summary.md")).read()
-  # the betas share centres, not results: one sigma, two betas, different weights
+  # the betas share centres and each trains its own weights. beta only rescales
+  # the network's output (u = logit(h) / beta, and least squares and RLS are linear
+  # in their targets), so each beta's weights are the other's times 0.8 / 0.5
+  # (to float32 round-off) and the held-out errors agree
   a, b = (json.load(open(os.path.join(out, "points", f"sigma0.2_beta{x}_seed0", "metrics.json")))
           for x in ("0.5", "0.8"))
-  assert a["centres"] == b["centres"] and a["heldout"] != b["heldout"]
+  assert a["centres"] == b["centres"]
+  from diverjax import checkpoint as CK
+  wa, wb = (CK.restore_latest(os.path.join(out, "points", f"sigma0.2_beta{x}_seed0"))[0]["bank"]["rls"]["w"]
+            for x in ("0.5", "0.8"))
+  scale = float(np.max(np.abs(wb)))
+  assert float(np.max(np.abs(wa - wb))) > 0.3 * scale              # not one shared set of weights
+  assert float(np.max(np.abs(0.5 * wa - 0.8 * wb))) < 1e-3 * scale
+  assert a["heldout"]["dtheta_err_median"] == pytest.approx(b["heldout"]["dtheta_err_median"], rel=1e-3)
   # the point checkpoints load in the evaluation CLI
   from experiments import evaluate
   ev = evaluate.main(["--checkpoint", os.path.join(out, "points", "sigma0.3_beta0.8_seed0", "checkpoints"),
