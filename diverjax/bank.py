@@ -294,18 +294,8 @@ def sample_weight(u, beta, kind: str):
   return jnp.sqrt(jnp.mean(4.0 * h * (1.0 - h), axis=-1))
 
 
-def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, weight=None,
-            tail: str = "none", refine: int = 0, solve_batch: int = 50):
-  """Least-squares initial RLS states from the kept initial data, per controller.
-
-  Moments are accumulated over chunks of trials so Phi is never held whole, and
-  the N x N solves run ``solve_batch`` controllers at a time (``lax.map``): the
-  solve's working copies (scaled A, its Cholesky factor, the inverse factor)
-  are each as large as all the moments G, so solving the `full` bank's 500
-  controllers at once needed ~57 GB beside G and P and ran out of memory on an
-  80 GB H100 (2026-12-22)."""
+def _padded_chunks(z, u, keep, weight, chunk):
   C, K, _ = z.shape
-  N = centres.shape[1] + rbf.n_tail(tail)
   nch = -(-K // chunk)
   pad = nch * chunk - K
   zp = jnp.pad(z, ((0, 0), (0, pad), (0, 0)))
@@ -313,12 +303,26 @@ def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, wei
   kp = jnp.pad(keep, ((0, 0), (0, pad)))
   wp = jnp.pad(jnp.ones(keep.shape) if weight is None else weight, ((0, 0), (0, pad)))
 
-  def body(acc, i):
-    G, B = acc
+  def chunk_at(i, centres, sigma, tail):
+    """The i-th chunk's masked, weighted features (C, chunk, N) and targets (C, chunk, 3)."""
     sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk, axis=1)
     zc, uc, kc, wc = sl(zp), sl(up), sl(kp), sl(wp)
     phi = jnp.where(kc[..., None], features(centres, zc, sigma, tail) * wc[..., None], 0.0)
-    uc = jnp.where(kc[..., None], uc * wc[..., None], 0.0)
+    return phi, jnp.where(kc[..., None], uc * wc[..., None], 0.0)
+
+  return nch, chunk_at
+
+
+def ls_moments(centres, z, u, keep, sigma: float, chunk: int = 1024, weight=None, tail: str = "none"):
+  """G = Phi^T Phi (C, N, N), B = Phi^T U (C, N, 3) and the kept count (C,) of
+  the initial data, accumulated over chunks of trials so Phi is never held whole."""
+  C = z.shape[0]
+  N = centres.shape[1] + rbf.n_tail(tail)
+  nch, chunk_at = _padded_chunks(z, u, keep, weight, chunk)
+
+  def body(acc, i):
+    G, B = acc
+    phi, uc = chunk_at(i, centres, sigma, tail)
     G = G + jnp.einsum("ckn,ckm->cnm", phi, phi, precision=_HI)
     B = B + jnp.einsum("ckn,cko->cno", phi, uc, precision=_HI)
     return (G, B), None
@@ -326,9 +330,71 @@ def ls_init(centres, z, u, keep, sigma: float, p0: float, chunk: int = 1024, wei
   G0 = jnp.zeros((C, N, N), jnp.float32)
   B0 = jnp.zeros((C, N, 3), jnp.float32)
   (G, B), _ = jax.lax.scan(body, (G0, B0), jnp.arange(nch))
-  cnt = jnp.sum(keep, axis=1)
-  return jax.lax.map(lambda a: rls.least_squares_from_moments(*a, p0, refine), (G, B, cnt),
+  return G, B, jnp.sum(keep, axis=1)
+
+
+def ls_solve(G, B, cnt, p0, refine: int = 0, solve_batch: int = 50) -> rls.RLSState:
+  """The least-squares states from the moments, ``solve_batch`` controllers at a
+  time (``lax.map``): the solve's working copies (scaled A, its Cholesky factor,
+  the inverse factor) are each as large as all the moments G, so solving the
+  `full` bank's 500 controllers at once needed ~57 GB beside G and P and ran out
+  of memory on an 80 GB H100 (2026-12-22). ``p0`` is one prior for all rows or
+  one per row (C,)."""
+  C = G.shape[0]
+  p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
+  return jax.lax.map(lambda a: rls.least_squares_from_moments(*a, refine), (G, B, cnt, p0),
                      batch_size=max(1, min(int(solve_batch), C)))
+
+
+def loo_error(centres, z, u, keep, sigma: float, state: rls.RLSState, chunk: int = 1024, weight=None,
+              tail: str = "none"):
+  """Leave-one-out (PRESS) mean squared error of each row's least-squares fit, (C,).
+
+  For ridge regression the residual of trial i with i left out of the fit is
+  e_i / (1 - h_i), with e_i its residual in the full fit and h_i = phi_i^T P phi_i
+  (P = (I / p0 + Phi^T Phi)^-1, the state's covariance): exact, so no refit is
+  needed. Summed over the three outputs, in the rows' weighted units, over the
+  kept trials."""
+  nch, chunk_at = _padded_chunks(z, u, keep, weight, chunk)
+
+  def body(acc, i):
+    phi, uc = chunk_at(i, centres, sigma, tail)
+    e = uc - jnp.einsum("ckn,cno->cko", phi, state.w, precision=_HI)
+    h = jnp.einsum("ckn,cnm,ckm->ck", phi, state.P, phi, precision=_HI)
+    r = e / jnp.maximum(1.0 - h, 1e-6)[..., None]
+    return acc + jnp.sum(r * r, axis=(1, 2)), None
+
+  sse, _ = jax.lax.scan(body, jnp.zeros(z.shape[0], jnp.float32), jnp.arange(nch))
+  return sse / jnp.maximum(jnp.sum(keep, axis=1), 1)
+
+
+def ls_init(centres, z, u, keep, sigma: float, p0, chunk: int = 1024, weight=None,
+            tail: str = "none", refine: int = 0, solve_batch: int = 50):
+  """Least-squares initial RLS states from the kept initial data, per controller
+  (``ls_moments`` then ``ls_solve``); ``p0`` is a scalar or one per row (C,)."""
+  G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
+  return ls_solve(G, B, cnt, p0, refine, solve_batch)
+
+
+def ls_init_select(centres, z, u, keep, sigma: float, candidates, chunk: int = 1024, weight=None,
+                   tail: str = "none", refine: int = 0, solve_batch: int = 50):
+  """Least squares with each row's prior p0 picked from ``candidates`` by its
+  leave-one-out error on its own initial data (``loo_error``): no data is held
+  back and nothing is simulated again. One moment pass, one solve and one
+  PRESS pass per candidate (a ``lax.scan``, so one candidate's covariances are
+  alive at a time), then the final solve at each row's pick.
+  Returns (state, p0 per row (C,), LOO errors (C, n_candidates))."""
+  cand = jnp.asarray(candidates, jnp.float32)
+  G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
+
+  def score(_, p):
+    st = ls_solve(G, B, cnt, p, refine, solve_batch)
+    return None, loo_error(centres, z, u, keep, sigma, st, chunk, weight, tail)
+
+  _, err = jax.lax.scan(score, None, cand)                     # (n_candidates, C)
+  err = jnp.where(jnp.isfinite(err), err, jnp.inf).T
+  pick = cand[jnp.argmin(err, axis=1)]
+  return ls_solve(G, B, cnt, pick, refine, solve_batch), pick, err
 
 
 # --------------------------------------------------------------------------- online RLS

@@ -77,6 +77,14 @@ def base() -> ml_collections.ConfigDict:
 
   c.rls = ml_collections.ConfigDict()
   c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
+  c.rls.p0_select = ""             # e.g. "100,1000,3000,10000": each controller's least squares takes
+                                   #   the p0 of these that scores best (select_by); rls.p0 is then
+                                   #   unused (README, "Picking the ridge per controller")
+  c.rls.select_by = "plant"        # plant: error of rollouts on validation movements drawn apart from
+                                   #   the held-out set; loo: leave-one-out error of u on the initial data
+  c.rls.select_fresh = 4000        # plant: fresh random controls per controller for the validation set
+  c.rls.select_n = 1000            # plant: validation movements per controller (reachable, first n);
+                                   #   both as eval's, so the evaluation reuses the rollout programs
   c.rls.ls_refine = 1              # iterative-refinement steps of the least-squares solve (0: none;
                                    #   both solve through the Cholesky factor, not an explicit inverse: README)
   c.rls.lam = 1.0                  # forgetting factor
@@ -213,6 +221,8 @@ def full():
                                    #   README); a quarter of the 32768 the 2026-12-16 bank took
   c.init.piece_trials = 2048       # 4 saved pieces: a GPU call cut mid-collection loses at most one
   c.rls.block = 256
+  c.rls.p0 = 1000.0                # a weaker ridge than base's 100: every controller's held-out median
+                                   #   fell (1.45x pooled), H100 2026-12-22 (README, "The ridge was too strong")
   c.train.rounds = 0               # least squares on the random data only: the online rounds
                                    #   raised the held-out error of the fig7 controller (README)
   c.train.blocks_per_round = 8
@@ -277,6 +287,25 @@ def mode_list(c) -> list[int]:
   if sum(n in ("phm", "phml") for n in names) > 1:
     raise ConfigError(f"config.modes={c.modes!r}: phm and phml are forms of the fast mode; pick one")
   return [allowed.index(n) for n in names]
+
+
+P0_SELECT_MAX = 8
+
+
+def p0_candidates(c) -> tuple[float, ...]:
+  """config.rls.p0_select as a tuple of priors (empty: the fixed config.rls.p0)."""
+  text = str(c.rls.get("p0_select", "")).strip()
+  if not text:
+    return ()
+  try:
+    xs = tuple(float(t) for t in text.split(","))
+  except ValueError:
+    raise ConfigError(f"config.rls.p0_select={text!r} must be comma-separated numbers > 0, "
+                      f"e.g. 100,1000,10000") from None
+  _req(all(x > 0 and x == x and x != float("inf") for x in xs) and len(set(xs)) == len(xs)
+       and 2 <= len(xs) <= P0_SELECT_MAX,
+       f"config.rls.p0_select={text!r} must be 2 to {P0_SELECT_MAX} distinct finite values > 0")
+  return xs
 
 
 def _req(cond, msg):
@@ -344,6 +373,13 @@ def validate(c) -> None:
   _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")
   r = c.rls
   _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
+  p0_candidates(c)
+  _req(r.get("select_by", "plant") in ("plant", "loo"),
+       f"config.rls.select_by={r.get('select_by')!r} must be plant or loo")
+  for f, lo, hi in (("select_fresh", 16, 1 << 20), ("select_n", 8, 1 << 20)):
+    x = r.get(f, lo)
+    _req(isinstance(x, int) and not isinstance(x, bool) and lo <= x <= hi,
+         f"config.rls.{f}={x!r} must be an integer in [{lo}, {hi}]")
   _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")
   _req(isinstance(r.ls_refine, int) and 0 <= r.ls_refine <= 8,
        f"config.rls.ls_refine={r.ls_refine} must be an integer in [0, 8]")

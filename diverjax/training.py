@@ -248,17 +248,35 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   lattice = rbf.fcc_centres(spec.sigma)
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-  ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
-      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w, tail=spec.tail, refine=int(cfg.rls.ls_refine)))
+  ls = _ls_fitter(setup, centres.shape)
+  cands, by = CF.p0_candidates(cfg), str(cfg.rls.get("select_by", "plant"))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
+  picks, scores, parts, select_nonfinite = [], [], [], []
+  C = len(table["joint"])
 
   def bank_for(beta, u):
     wt = BK.sample_weight(u, beta, cfg.rls.weighting)
-    state = ls(jnp.asarray(centres), z, u, keep, wt)
-    return BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
-                   joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
-                   pool_n=jnp.sum(keep, 1).astype(jnp.int32))
+    args = (jnp.asarray(centres), z, u, keep, wt)
+    p0 = jnp.full(C, float(cfg.rls.p0), jnp.float32)
+    if cands and by == "loo":
+      state, p0, err = setup.jitted(("ls_loo", centres.shape, cands), lambda: lambda *a: BK.ls_init_select(
+          *a[:4], spec.sigma, cands, weight=a[4], tail=spec.tail, refine=int(cfg.rls.ls_refine)))(*args)
+    else:
+      state = ls(*args, p0)
+    b = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
+                joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
+                pool_n=jnp.sum(keep, 1).astype(jnp.int32))
+    if cands and by == "plant":
+      ws = [ls(*args, jnp.full(C, p, jnp.float32)).w for p in cands]
+      p0, err, comp, bad = _pick_p0_by_plant(setup, b, ws, cands, jax.random.fold_in(key, SELECT_STREAM), beta)
+      parts.append(comp.tolist())
+      select_nonfinite.append(bad)
+      b = b.replace(rls=ls(*args, p0))
+    if cands:
+      picks.append(np.asarray(p0).tolist())
+      scores.append(np.asarray(err).tolist())
+    return b
 
   if betas is None:
     bank = bank_for(spec.beta, u)
@@ -270,7 +288,72 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   bank = setup.place(bank)
   info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
               centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
+  if cands:      # each row's pick and its score per candidate (per beta when stacked)
+    info["ls_p0"], info["ls_p0_scores"] = (picks[0], scores[0]) if betas is None else (picks, scores)
+    if parts:     # plant: each candidate's mean |err| / span per component (θ, θ̇, T)
+      info["ls_p0_components"] = parts[0] if betas is None else parts
+      info["ls_p0_nonfinite"] = int(sum(select_nonfinite))
   return bank, info
+
+
+SELECT_STREAM = 0x5E1EC7     # folded into the initial dataset's key for the p0 validation draws
+
+
+def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
+  """Each row's p0 from ``cands`` by plant-output error on validation movements:
+  ``rls.select_n`` reachable outcomes of ``rls.select_fresh`` new random controls
+  (their own key, never the held-out set's), asked back of the bank with each
+  candidate's weights ``ws`` and rolled out. The score is the mean over movements
+  of |Δθ| / span_θ + |Δθ̇| / span_θ̇ (the two errors the targets name, each over
+  the row's range span), so it weighs the tail as well as the median; |T| is left
+  out, since a weaker ridge raises its tail while lowering the others (README).
+  With ``select_fresh`` and ``select_n`` equal to ``eval.n_fresh`` and
+  ``eval.n_heldout`` (the defaults) the final evaluation finds its rollout
+  programs compiled (fig7 on the CPU: 26 s against 32 s).
+  Returns (p0 (C,), scores (C, n_cand), per-component means (C, n_cand, 3), the
+  number of non-finite validation rollouts, left out of the scores)."""
+  import dataclasses
+  cfg, spec = setup.cfg, setup.spec
+  spec_b = dataclasses.replace(spec, beta=float(beta), u_clip=spec.u_clip * spec.beta / float(beta))
+  c2 = cfg.copy_and_resolve_references()
+  c2.eval.n_fresh = int(cfg.rls.select_fresh)
+  v, keep = EV.reachable_sets(setup.simulate, bank, setup.table, c2, spec_b, key)
+  vd, mask = EV.first_k(v, keep, int(cfg.rls.select_n))
+  span = np.asarray(bank.vhi - bank.vlo)[:, None, :]
+  comp, nonfinite = [], 0
+  for w in ws:
+    err, ok = EV.errors(setup.simulate, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec_b, vd, mask)
+    nonfinite += int(np.sum(mask & ~ok))        # dropped from the score, counted
+    a = np.where(ok[..., None], np.abs(err) / span, 0.0).sum(axis=1)        # (C, 3)
+    n = ok.sum(axis=1)[:, None]
+    comp.append(np.where(n > 0, a / np.maximum(n, 1), np.inf))
+  comp = np.stack(comp, axis=1)                                              # (C, n_cand, 3)
+  sc = comp[..., 0] + comp[..., 1]
+  return jnp.asarray(np.asarray(cands, np.float32)[np.argmin(sc, axis=1)]), sc, comp, nonfinite
+
+
+def p0_counts(picks) -> dict:
+  """{p0: number of rows that picked it} (rows of every stacked beta pooled), in p0 order."""
+  flat = np.ravel(np.asarray(picks, np.float64))
+  vals, n = np.unique(flat, return_counts=True)
+  return {f"{v:g}": int(c) for v, c in zip(vals, n)}
+
+
+def _ls_fitter(setup: Setup, centres_shape):
+  """The jitted least-squares fit (centres, z, u, keep, weight, p0 (C,)) -> RLSState,
+  one prior per row; the initial fit and the covariance recompute of a run
+  started from a checkpoint share it."""
+  spec, cfg = setup.spec, setup.cfg
+  return setup.jitted(("ls", tuple(centres_shape)), lambda: lambda cen, z, u, k, w, p0: BK.ls_init(
+      cen, z, u, k, spec.sigma, p0, weight=w, tail=spec.tail, refine=int(cfg.rls.ls_refine)))
+
+
+def row_p0(cfg, info, n: int) -> np.ndarray:
+  """Each row's least-squares prior: its pick (info ``ls_p0``, config.rls.p0_select)
+  or config.rls.p0 for all."""
+  if CF.p0_candidates(cfg) and "ls_p0" in info:
+    return np.asarray(info["ls_p0"], np.float32).reshape(n)
+  return np.full(n, float(cfg.rls.p0), np.float32)
 
 
 def _post(setup: Setup, o, mode_np):
@@ -425,6 +508,9 @@ def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock=
     data_dir = os.path.join(workdir, INIT_DATA)
     bank, info = initial_bank(setup, jax.random.fold_in(base, 0), data_dir=data_dir)
     info["init_wall_s"] = time.time() - t0
+    if "ls_p0" in info:
+      _log(f"least-squares p0 picked by {cfg.rls.select_by} error (controllers): "
+           + ", ".join(f"{k}: {n}" for k, n in p0_counts(info["ls_p0"]).items()))
     start = 0
     rows = []
     _write_jsonl(mpath, rows)
@@ -467,7 +553,7 @@ def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock=
     _evaluate_rls_stage(setup, bank, workdir)   # grad.subset picks its controllers from it
   if method != "rls":
     plan = _cov_plan(setup, workdir, R)
-    bank, cov = _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step)
+    bank, cov = _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step, info)
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
                        None if stop_after is None else stop_after - done_here, callback,
                        refine_subset(setup, workdir), plan, cov)
@@ -495,7 +581,7 @@ def _has_full_cov(bank) -> bool:
   return bank.rls.P.shape[-1] == bank.rls.w.shape[-2]
 
 
-def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
+def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step, info=None):
   """(bank, cov) holding the covariances the refinement under ``plan`` needs,
   and the data pool its targets come from.
 
@@ -545,7 +631,7 @@ def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step):
       bank = bank.replace(pool=fresh.pool, pool_n=fresh.pool_n)
     return setup.place(bank), None
   t0 = time.time()
-  rows = recompute_rows(setup, bank, idx, key)
+  rows = recompute_rows(setup, bank, idx, key, info)
   dev = rows.pop("range_dev")
   rec = _note_recompute(setup, workdir, t0, len(idx))
   _log(f"covariances not in the checkpoint: the initial dataset of the {len(idx)} refined controllers "
@@ -577,7 +663,7 @@ def _with_pool(setup, bank, idx, rows):
 RANGE_TOL = 1e-3      # recomputed ranges further than this share of their span from the checkpoint's: refused
 
 
-def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
+def recompute_rows(setup: Setup, bank, idx: np.ndarray, key, info: dict | None = None) -> dict:
   """The least-squares covariances P, data pool and pool size of controllers
   ``idx`` as ``initial_bank`` makes them, from the seed's random controls but
   simulating those rows alone; features and targets on the bank's own ranges
@@ -619,9 +705,8 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   kf = jnp.zeros((C,) + keep.shape[1:], bool).at[idx].set(keep)
   centres = np.asarray(bank.centres)
   wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
-  ls = setup.jitted(("ls", centres.shape), lambda: lambda cen, z, u, k, w: BK.ls_init(
-      cen, z, u, k, spec.sigma, cfg.rls.p0, weight=w, tail=spec.tail, refine=int(cfg.rls.ls_refine)))
-  st = ls(jnp.asarray(centres), zf, u, kf, wt)
+  ls = _ls_fitter(setup, centres.shape)
+  st = ls(jnp.asarray(centres), zf, u, kf, wt, jnp.asarray(row_p0(cfg, info or {}, C)))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
   return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=dev)
@@ -656,7 +741,8 @@ def _save_side_cov(d: str, rows: dict, idx: np.ndarray) -> None:
 
 # fields that decide a least-squares bank's data; a start from a checkpoint needs them unchanged
 DATA_FIELDS = ("seed", "init.n_trials", "init.vel_prune", "init.vel_max", "init.range_pct", "init.t_margin",
-               "controls", "rls.p0", "rls.ls_refine", "rls.weighting", "rbf.prune_centres",
+               "controls", "rls.p0", "rls.p0_select", "rls.select_by", "rls.select_fresh", "rls.select_n",
+               "rls.ls_refine", "rls.weighting", "rbf.prune_centres",
                "rbf.prune_radius", "backend")
 
 
@@ -681,6 +767,10 @@ def _start_from(cfg, setup: Setup, mngr, workdir: str) -> int:
     a, b = old, now
     for part in f.split("."):
       a, b = (a or {}).get(part), (b or {}).get(part)
+    if f == "rls.p0_select" and a is None:                 # banks from before the field: fixed p0
+      a = ""
+    if f.startswith("rls.select_") and not CF.p0_candidates(cfg):
+      continue                                             # only a pick reads them
     if isinstance(a, dict) and isinstance(b, dict):       # fields added since: not the bank's concern
       a, b = ({k: x[k] for k in a if k in b} for x in (a, b))
     if a is not None and a != b:
@@ -951,6 +1041,13 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
              nonfinite=int((0 if from_ck else info["init_nonfinite"]) + sum(r["nonfinite"] for r in rows)),
              wall_s=float(wall), device=device_name(), centres=info["centres_padded"],
              init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"], wall_s=init_wall))
+  if "ls_p0" in info:
+    res["init"]["ls_p0"] = info["ls_p0"]
+    res["init"]["ls_p0_counts"] = p0_counts(info["ls_p0"])
+    res["init"]["ls_p0_scores"] = info.get("ls_p0_scores")
+    res["init"]["ls_p0_components"] = info.get("ls_p0_components")
+    res["init"]["ls_p0_nonfinite"] = info.get("ls_p0_nonfinite")
+    res["init"]["ls_p0_candidates"] = list(CF.p0_candidates(setup.cfg))
   if from_ck:
     res["from_checkpoint"] = info["from_checkpoint"]
     res["checkpoint_init"] = dict(trials=int(info["init_trials"]), nonfinite=int(info["init_nonfinite"]),

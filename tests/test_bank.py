@@ -434,3 +434,39 @@ def test_export_ship_roundtrip_evaluates_the_same(smoke_run, tmp_path):
   r = evaluate.main(["--checkpoint", str(tmp_path / "shipped"), "--out", str(tmp_path / "ev2")])
   assert r["heldout"]["dtheta_err_median"] == pytest.approx(res["heldout"]["dtheta_err_median"], rel=1e-5)
   assert r["fig7"]["dtheta_err"] == pytest.approx(res["fig7"]["dtheta_err"], rel=1e-4, abs=1e-6)
+
+
+def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick(tmp_path):
+  """config.rls.p0_select (plant): each controller's least squares takes the
+  candidate prior whose weights, rolled out on validation movements drawn apart
+  from the held-out set, erred least; its bank is the fixed-p0 fit at that pick,
+  the picks and scores land in metrics.json, and the pick also does better on
+  the held-out set than the prior it passed over (the smoke bank's one controller)."""
+  from diverjax import checkpoint as CK, training
+  cands = (1.0, 10000.0)
+  sel = _smoke_cfg(**{"train.rounds": 0, "rls.p0_select": "1,10000", "rls.select_fresh": 400,
+                      "rls.select_n": 100})        # the smoke evaluation's shapes: its programs
+  training.train(sel, str(tmp_path / "sel"), progress=False)
+  w_sel = CK.restore(str(tmp_path / "sel" / "checkpoints"))[0]["bank"]["rls"]["w"]
+  m = json.load(open(tmp_path / "sel" / "metrics.json"))
+  pick, scores = np.asarray(m["init"]["ls_p0"]), np.asarray(m["init"]["ls_p0_scores"])
+  C = len(pick)
+  assert m["init"]["ls_p0_candidates"] == list(cands) and scores.shape == (C, 2)
+  comp = np.asarray(m["init"]["ls_p0_components"])
+  assert comp.shape == (C, 2, 3) and np.all(np.isfinite(scores)) and scores[0, 0] != scores[0, 1]
+  np.testing.assert_allclose(scores, comp[..., 0] + comp[..., 1], rtol=1e-12)
+  np.testing.assert_array_equal(pick, np.asarray(cands)[np.argmin(scores, axis=1)])
+  assert sum(m["init"]["ls_p0_counts"].values()) == C and m["init"]["ls_p0_nonfinite"] == 0
+  for p in cands:
+    training.train(_smoke_cfg(**{"train.rounds": 0, "rls.p0": p}), str(tmp_path / f"p{p:g}"), progress=False)
+    w = CK.restore(str(tmp_path / f"p{p:g}" / "checkpoints"))[0]["bank"]["rls"]["w"]
+    rows = pick == p
+    np.testing.assert_allclose(w_sel[rows], w[rows], rtol=1e-5, atol=1e-6)
+    fm = json.load(open(tmp_path / f"p{p:g}" / "metrics.json"))["heldout"]
+    sm = m["heldout"]
+    if rows.all():      # the same bank, so the same held-out figures
+      assert fm["dtheta_err_median"] == pytest.approx(sm["dtheta_err_median"], rel=1e-5)
+    elif not rows.any():
+      # the prior passed over errs more on the held-out set too, in the tail the score
+      # weighs (smoke, CPU: RMS |Δθ| 0.086 against 0.218 rad, |Δθ̇| 0.41 against 1.97 rad/s)
+      assert sm["dtheta_err_rms"] < fm["dtheta_err_rms"] and sm["dthetadot_err_rms"] < fm["dthetadot_err_rms"]

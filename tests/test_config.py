@@ -34,3 +34,18 @@ def test_full_preset_by_least_squares_alone_validates_and_grad_alone_with_a_subs
   c.method = "grad"
   with pytest.raises(CF.ConfigError, match=r"config.grad.subset=\d+ needs config.method=rls\+grad"):
     CF.validate(c)
+
+
+def test_p0_select_refused_unless_distinct_positive_priors():
+  """config.rls.p0_select: empty (the fixed p0) or 2 to 8 distinct finite priors > 0;
+  anything else stops in one line naming the field, before anything is compiled."""
+  import pytest
+  c = CF.get("smoke")
+  assert CF.p0_candidates(c) == ()
+  c.rls.p0_select = "100, 1000,1e4"
+  CF.validate(c)
+  assert CF.p0_candidates(c) == (100.0, 1000.0, 10000.0)
+  for bad in ("100", "100,100", "100,-1", "0,10", "100,abc", "1,2,3,4,5,6,7,8,9", "100,inf", "nan,1"):
+    c.rls.p0_select = bad
+    with pytest.raises(CF.ConfigError, match=r"config.rls.p0_select="):
+      CF.validate(c)

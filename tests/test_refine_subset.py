@@ -212,6 +212,11 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
   # another seed's data: refused before anything is simulated
   with pytest.raises(CF.ConfigError, match=r"config.seed=1 differs from the checkpoint's 0"):
     training.train(started(seed=1), str(tmp_path / "other_seed"), progress=False, evaluate=False)
+  # nor another choice of prior: the bank was fitted at one fixed p0
+  picked = started()
+  picked.rls.p0_select = "100,1000"
+  with pytest.raises(CF.ConfigError, match=r"config.rls.p0_select='100,1000' differs from the checkpoint's ''"):
+    training.train(picked, str(tmp_path / "other_prior"), progress=False, evaluate=False)
   # only the refinement can start from a bank, and only with a bank to start from
   with pytest.raises(CF.ConfigError, match="config.init.from_checkpoint needs config.method=rls"):
     CF.validate(started(method="rls"))
