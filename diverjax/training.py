@@ -259,16 +259,20 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
     wt = BK.sample_weight(u, beta, cfg.rls.weighting)
     args = (jnp.asarray(centres), z, u, keep, wt)
     p0 = jnp.full(C, float(cfg.rls.p0), jnp.float32)
+    ws = []
     if cands and by == "loo":
       state, p0, err = setup.jitted(("ls_loo", centres.shape, cands), lambda: lambda *a: BK.ls_init_select(
           *a[:4], spec.sigma, cands, weight=a[4], tail=spec.tail, refine=int(cfg.rls.ls_refine)))(*args)
+    elif cands:                  # plant: each candidate's fit, then each row's pick below
+      for p in cands:
+        state = ls(*args, jnp.full(C, p, jnp.float32))
+        ws.append(state.w)
     else:
       state = ls(*args, p0)
     b = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
                 pool_n=jnp.sum(keep, 1).astype(jnp.int32))
-    if cands and by == "plant":
-      ws = [ls(*args, jnp.full(C, p, jnp.float32)).w for p in cands]
+    if ws:
       p0, err, comp, bad = _pick_p0_by_plant(setup, b, ws, cands, jax.random.fold_in(key, SELECT_STREAM), beta)
       parts.append(comp.tolist())
       select_nonfinite.append(bad)
