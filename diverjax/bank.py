@@ -380,9 +380,9 @@ def ls_init_select(centres, z, u, keep, sigma: float, candidates, chunk: int = 1
                    tail: str = "none", refine: int = 0, solve_batch: int = 50):
   """Least squares with each row's prior p0 picked from ``candidates`` by its
   leave-one-out error on its own initial data (``loo_error``): no data is held
-  back and nothing is simulated again. One moment pass, one solve and one
+  back and nothing is simulated again. One moment pass; then a solve and a
   PRESS pass per candidate (a ``lax.scan``, so one candidate's covariances are
-  alive at a time), then the final solve at each row's pick.
+  alive at a time); then the final solve at each row's pick.
   Returns (state, p0 per row (C,), LOO errors (C, n_candidates))."""
   cand = jnp.asarray(candidates, jnp.float32)
   G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
