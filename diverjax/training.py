@@ -248,7 +248,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   lattice = rbf.fcc_centres(spec.sigma)
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-  ls = _ls_fitter(setup, centres.shape)
+  moments, solve = _ls_fitter(setup, centres.shape)
   cands, by = CF.p0_candidates(cfg), str(cfg.rls.get("select_by", "plant"))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
@@ -263,12 +263,14 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
     if cands and by == "loo":
       state, p0, err = setup.jitted(("ls_loo", centres.shape, cands), lambda: lambda *a: BK.ls_init_select(
           *a[:4], spec.sigma, cands, weight=a[4], tail=spec.tail, refine=int(cfg.rls.ls_refine)))(*args)
-    elif cands:                  # plant: each candidate's fit, then each row's pick below
-      for p in cands:
-        state = ls(*args, jnp.full(C, p, jnp.float32))
-        ws.append(state.w)
     else:
-      state = ls(*args, p0)
+      mom = moments(*args)       # one pass over the data; each prior is one more solve
+      if cands:                  # plant: each candidate's fit, then each row's pick below
+        for p in cands:
+          state = solve(*mom, jnp.full(C, p, jnp.float32))
+          ws.append(state.w)
+      else:
+        state = solve(*mom, p0)
     b = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
                 pool_n=jnp.sum(keep, 1).astype(jnp.int32))
@@ -276,7 +278,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
       p0, err, comp, bad = _pick_p0_by_plant(setup, b, ws, cands, jax.random.fold_in(key, SELECT_STREAM), beta)
       parts.append(comp.tolist())
       select_nonfinite.append(bad)
-      b = b.replace(rls=ls(*args, p0))
+      b = b.replace(rls=solve(*mom, p0))
     if cands:
       picks.append(np.asarray(p0).tolist())
       scores.append(np.asarray(err).tolist())
@@ -316,7 +318,6 @@ def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
   programs compiled (fig7 on the CPU: 26 s against 32 s).
   Returns (p0 (C,), scores (C, n_cand), per-component means (C, n_cand, 3), the
   number of non-finite validation rollouts, left out of the scores)."""
-  import dataclasses
   cfg, spec = setup.cfg, setup.spec
   spec_b = dataclasses.replace(spec, beta=float(beta), u_clip=spec.u_clip * spec.beta / float(beta))
   c2 = cfg.copy_and_resolve_references()
@@ -344,12 +345,17 @@ def p0_counts(picks) -> dict:
 
 
 def _ls_fitter(setup: Setup, centres_shape):
-  """The jitted least-squares fit (centres, z, u, keep, weight, p0 (C,)) -> RLSState,
-  one prior per row; the initial fit and the covariance recompute of a run
-  started from a checkpoint share it."""
+  """The jitted least-squares pieces (moments, solve): moments(centres, z, u, keep,
+  weight) -> (G, B, count) and solve(G, B, count, p0 (C,)) -> RLSState, one prior
+  per row, so several priors share one pass over the data. The initial fit and
+  the covariance recompute of a run started from a checkpoint share both programs."""
   spec, cfg = setup.spec, setup.cfg
-  return setup.jitted(("ls", tuple(centres_shape)), lambda: lambda cen, z, u, k, w, p0: BK.ls_init(
-      cen, z, u, k, spec.sigma, p0, weight=w, tail=spec.tail, refine=int(cfg.rls.ls_refine)))
+  shape = tuple(centres_shape)
+  moments = setup.jitted(("ls_moments", shape), lambda: lambda cen, z, u, k, w: BK.ls_moments(
+      cen, z, u, k, spec.sigma, weight=w, tail=spec.tail))
+  solve = setup.jitted(("ls_solve", shape), lambda: lambda G, B, cnt, p0: BK.ls_solve(
+      G, B, cnt, p0, int(cfg.rls.ls_refine)))
+  return moments, solve
 
 
 def row_p0(cfg, info, n: int) -> np.ndarray:
@@ -709,8 +715,8 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key, info: dict | None =
   kf = jnp.zeros((C,) + keep.shape[1:], bool).at[idx].set(keep)
   centres = np.asarray(bank.centres)
   wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
-  ls = _ls_fitter(setup, centres.shape)
-  st = ls(jnp.asarray(centres), zf, u, kf, wt, jnp.asarray(row_p0(cfg, info or {}, C)))
+  moments, solve = _ls_fitter(setup, centres.shape)
+  st = solve(*moments(jnp.asarray(centres), zf, u, kf, wt), jnp.asarray(row_p0(cfg, info or {}, C)))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
   return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=dev)
