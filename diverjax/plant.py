@@ -217,7 +217,8 @@ class SingleDofPlant:
 
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
-               unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data"):
+               unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data",
+               share_model: bool = True):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
@@ -244,6 +245,13 @@ class SingleDofPlant:
     # jax: models stacked over joints (a trial picks its own); warp: the one model as is
     self.mx = (_stack([mjx.put_model(m) for m in self.mj_models]) if impl == "jax"
                else mjx.put_model(self.mj_models[0], impl=impl))
+    # one joint: every trial runs the one model, taken whole into the compiled program
+    # instead of gathered per trial. A vmapped gather gives each trial its own copy
+    # of the model; on an H100 the shared model ran 1.08x faster (2.60e7 against
+    # 2.40e7 RK4 steps/s at 131,072 trials, the same outcomes; README "Plant")
+    # (share_model=False keeps the per-trial gather, to compare)
+    self._mx_one = (jax.tree.map(lambda x: x[0], self.mx)
+                    if impl == "jax" and len(joints) == 1 and share_model else None)
     law = TorqueLaw.from_table(idx)
     self.law = jax.tree.map(lambda x: x[:, None], law)          # (J, 1)
     if start_deg is None:
@@ -276,12 +284,21 @@ class SingleDofPlant:
     self.base_gain = jnp.asarray(np.stack(gains), jnp.float32)   # (J, 6)
     self.i_eff = jnp.asarray(ieff, jnp.float32)                  # (J,)
 
+  def model(self, jidx):
+    """The MJX model of joint jidx: the stacked models' entry, or the one model
+    itself where there is one joint (jidx is then 0 by the rollouts' checks)."""
+    if self.impl != "jax":
+      return self.mx
+    if self._mx_one is not None:
+      return self._mx_one
+    return jax.tree.map(lambda x: x[jidx], self.mx)
+
   def n_steps(self, t_max: float) -> int:
     return int(math.ceil((t_max + self.rise) / self.dt)) + 2
 
   def trial(self, jidx, c, mode, thetadot0, tau_ext, n_steps: int, record: bool = False):
     """One trial: scaled controls c (3,) in mode on joint jidx; pure, vmap it."""
-    m = jax.tree.map(lambda x: x[jidx], self.mx) if self.impl == "jax" else self.mx
+    m = self.model(jidx)
     law = jax.tree.map(lambda x: x[jidx], self.law)
     th0 = self.theta_start[jidx]
     dt, rise = self.dt, self.rise

@@ -265,10 +265,15 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
           *a[:4], spec.sigma, cands, weight=a[4], tail=spec.tail, refine=int(cfg.rls.ls_refine)))(*args)
     else:
       mom = moments(*args)       # one pass over the data; each prior is one more solve
-      if cands:                  # plant: each candidate's fit, then each row's pick below
+      if cands:                  # plant: each candidate's weights, then each row's pick below
         for p in cands:
-          state = solve(*mom, jnp.full(C, p, jnp.float32))
-          ws.append(state.w)
+          st = solve(*mom, jnp.full(C, p, jnp.float32))
+          # the pick needs only the weights: no (C, N, N) covariance stays alive beside
+          # the moments while it rolls out (the `full` bank's is 10 GB; with one, an H100
+          # ran out of memory in the pick, 2026-12-23)
+          state = st.replace(P=jnp.zeros((C, 1, 1), st.P.dtype))
+          ws.append(st.w)
+          del st
       else:
         state = solve(*mom, p0)
     b = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
@@ -322,12 +327,12 @@ def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
   spec_b = dataclasses.replace(spec, beta=float(beta), u_clip=spec.u_clip * spec.beta / float(beta))
   c2 = cfg.copy_and_resolve_references()
   c2.eval.n_fresh = int(cfg.rls.select_fresh)
-  v, keep = EV.reachable_sets(setup.simulate, bank, setup.table, c2, spec_b, key)
+  v, keep = EV.reachable_sets(setup.sim, bank, setup.table, c2, spec_b, key)
   vd, mask = EV.first_k(v, keep, int(cfg.rls.select_n))
   span = np.asarray(bank.vhi - bank.vlo)[:, None, :]
   comp, nonfinite = [], 0
   for w in ws:
-    err, ok = EV.errors(setup.simulate, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec_b, vd, mask)
+    err, ok = EV.errors(setup.sim, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec_b, vd, mask)
     nonfinite += int(np.sum(mask & ~ok))        # dropped from the score, counted
     a = np.where(ok[..., None], np.abs(err) / span, 0.0).sum(axis=1)        # (C, 3)
     n = ok.sum(axis=1)[:, None]

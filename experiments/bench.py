@@ -60,6 +60,7 @@ with contextlib.redirect_stdout(sys.stderr):
   from diverjax import sharding as SH  # noqa: E402
 
 PLANTS = ("single_dof", "dive")
+MODEL_LAYOUTS = ("shared", "per_trial")
 DEFAULT_OUT = os.path.join("runs", "bench", "bench.json")
 DEFAULT_ROUND_OUT = os.path.join("runs", "bench", "round.json")
 DEFAULT_RLS_OUT = os.path.join("runs", "bench", "rls.json")
@@ -93,6 +94,10 @@ NOTES = [
     "single_dof: the MJX rollout of make_single_dof_rollout (trial outcomes only, "
     "no trajectories), random PHM controls on one joint; native uses "
     "plant.mj_models[0] (one actuator) from the same start state.",
+    "single_dof model layout (--model): shared takes the one joint's MJX model whole "
+    "into the compiled program (the library's default for one-joint plants); "
+    "per_trial gathers a copy per trial from the joints' stacked models, as a plant "
+    "of several joints does. Same outcomes to float32 round-off.",
     "dive: the timed MJX call is takeoff vmapped over the batch (one forward pass "
     "and a momentum solve per world) followed by DivePlant.segment with "
     "record=False; native starts every world from that takeoff state on "
@@ -144,6 +149,11 @@ def build_parser() -> argparse.ArgumentParser:
                   help="single-DOF scan carry(s), comma-separated: data (the whole mjx.Data) or "
                        "state (qpos, qvel alone; same outcomes bit for bit); rows named "
                        "single_dof@carry=C when more than one")
+  ap.add_argument("--model", default="shared",
+                  help="single-DOF model layout(s), comma-separated: shared (the one joint's model "
+                       "taken whole into the program, the default) or per_trial (gathered per "
+                       "trial, as a plant of several joints does); rows named "
+                       "single_dof@model=M when more than one")
   ap.add_argument("--substeps", default="1",
                   help="throughput mode: points of each step the MJX torque law is averaged at, "
                        "1 to 16 (train_grid's config.substeps; 1 is the mid-step sample)")
@@ -211,6 +221,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.error(f"--carry: unknown carry {bad}; allowed: {', '.join(P.CARRIES)}")
   if a.carry != ["data"] and (a.plants != ["single_dof"] or a.backend != "jax"):
     parser.error("--carry other than data applies to --plants single_dof with --backend jax only")
+  a.model = list(dict.fromkeys(c.strip() for c in a.model.split(",")))
+  bad = [c for c in a.model if c not in MODEL_LAYOUTS]
+  if bad or not a.model:
+    parser.error(f"--model: unknown layout {bad}; allowed: {', '.join(MODEL_LAYOUTS)}")
+  if a.model != ["shared"] and (a.plants != ["single_dof"] or a.backend != "jax"):
+    parser.error("--model other than shared applies to --plants single_dof with --backend jax only")
   a.repeats = _int_flag(parser, "--repeats", a.repeats)
   try:
     a.substeps = P._check_substeps(int(a.substeps))
@@ -303,8 +319,9 @@ class Case:
 
 
 def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1,
-                    substeps: int = 1, carry: str = "data") -> Case:
-  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps, carry=carry)
+                    substeps: int = 1, carry: str = "data", model: str = "shared") -> Case:
+  plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps, carry=carry,
+                           share_model=model == "shared")
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -359,11 +376,12 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def make_case(name: str, a: argparse.Namespace, unroll: int = 1, carry: str = "data") -> Case:
+def make_case(name: str, a: argparse.Namespace, unroll: int = 1, carry: str = "data",
+              model: str = "shared") -> Case:
   impl = getattr(a, "backend", "jax")
   k = a.substeps
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry, model)
   return dive_case(a.dive_steps, a.seed, impl, unroll, k)
 
 
@@ -457,19 +475,22 @@ def run(a: argparse.Namespace) -> dict:
   results: dict[str, list] = {}
   unrolls = list(getattr(a, "unroll", [1]))
   carries = list(getattr(a, "carry", ["data"]))
-  variants = [(u, c) for u in unrolls for c in carries]
+  models = list(getattr(a, "model", ["shared"]))
+  variants = [(u, c, mo) for u in unrolls for c in carries for mo in models]
   bar = tqdm(total=len(a.plants) * len(a.batches) * len(variants), file=sys.stderr, desc="bench")
   for name in a.plants:
     cache: dict[int, dict] = {}          # native timings: the same for every variant
-    for u, cr in variants:
+    for u, cr, mo in variants:
       key = (name + (f"@unroll{u}" if len(unrolls) > 1 else "")
-             + (f"@carry={cr}" if len(carries) > 1 else ""))
+             + (f"@carry={cr}" if len(carries) > 1 else "")
+             + (f"@model={mo}" if len(models) > 1 else ""))
       bar.set_description(f"{key} setup")
-      case = make_case(name, a, u, cr)
+      case = make_case(name, a, u, cr, mo)
       rows = results.setdefault(key, [])
       for b in a.batches:
         bar.set_description(f"{key} B={b}")
-        rows.append(dict(measure(case, b, a, cache), unroll=u, carry=cr))
+        rows.append(dict(measure(case, b, a, cache), unroll=u, carry=cr,
+                         model=mo if name == "single_dof" else "shared"))
         bar.set_postfix(ratio=f"{rows[-1]['ratio']:.3g}")
         bar.update(1)
   bar.close()
@@ -482,7 +503,7 @@ def run(a: argparse.Namespace) -> dict:
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
-                  carry=carries, substeps=a.substeps,
+                  carry=carries, model=models, substeps=a.substeps,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch,
       ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)

@@ -15,29 +15,30 @@ ROW_KEYS = ("batch", "mjx_steps_per_s", "native_steps_per_s", "ratio", "compile_
 
 
 def test_single_dof_bench_writes_json_and_png(tmp_path):
-  """One batch, both scan carries side by side (rows named by carry; the native
-  timing is measured once and reused for the second)."""
+  """One batch, both model layouts side by side on the state carry (rows named by
+  layout; the native timing is measured once and reused for the second)."""
   out = tmp_path / "bench" / "bench.json"
   report = bench.main(["--plants", "single_dof", "--batches", "8", "--repeats", "1",
-                       "--native-max-batch", "8", "--substeps", "4", "--carry", "data,state",
-                       "--out", str(out)])
+                       "--native-max-batch", "8", "--substeps", "4", "--carry", "state",
+                       "--model", "shared,per_trial", "--out", str(out)])
   assert out.is_file()
   assert (out.parent / bench.PNG_NAME).is_file()
   on_disk = json.loads(out.read_text())
-  keys = ["single_dof@carry=data", "single_dof@carry=state"]
+  keys = ["single_dof@model=shared", "single_dof@model=per_trial"]
   for r in (report, on_disk):
     for k in TOP_KEYS:
       assert k in r, k
     assert set(r["device"]) >= {"kind", "platform"}
     assert r["config"]["substeps"] == 4       # the training plant's torque quadrature
-    assert r["config"]["carry"] == ["data", "state"]
+    assert r["config"]["carry"] == ["state"]
+    assert r["config"]["model"] == ["shared", "per_trial"]
     assert list(r["results"]) == keys
-    for key, carry in zip(keys, ("data", "state")):
+    for key, model in zip(keys, ("shared", "per_trial")):
       (row,) = r["results"][key]
       for k in ROW_KEYS:
         assert k in row, k
-      assert row["carry"] == carry
-      assert row["native_reused"] == (carry == "state")
+      assert row["carry"] == "state" and row["model"] == model
+      assert row["native_reused"] == (model == "per_trial")
       assert row["batch"] == 8 and row["native_batch"] == 8
       assert row["mjx_steps_per_s"] > 0 and row["native_steps_per_s"] > 0
       assert row["ratio"] == pytest.approx(row["mjx_steps_per_s"] / row["native_steps_per_s"])
@@ -76,14 +77,17 @@ def test_bad_unroll_exit_2(bad, capsys):
   assert "--unroll" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("bad", [["--carry", "qpos"], ["--carry", "state"],
-                                 ["--carry", "data,", "--plants", "single_dof"]])
-def test_bad_carry_exit_2(bad, capsys):
-  """An unknown carry, or the state carry on the dive plant (the default plants)."""
+@pytest.mark.parametrize("flag,value", [("--carry", "qpos"), ("--carry", "state"),
+                                        ("--carry", "data,"), ("--model", "stacked"),
+                                        ("--model", "per_trial"), ("--model", "shared,")])
+def test_bad_single_dof_variant_exit_2(flag, value, capsys):
+  """An unknown (or empty) carry or model layout, or a non-default one on the dive
+  plant (the default plants name it; the empty entries name single_dof alone)."""
+  plants = ["--plants", "single_dof"] if value.endswith(",") else []
   with pytest.raises(SystemExit) as e:
-    bench.main(bad + ["--out", "/nonexistent/never.json"])
+    bench.main([flag, value] + plants + ["--out", "/nonexistent/never.json"])
   assert e.value.code == 2
-  assert "error: --carry" in capsys.readouterr().err.splitlines()[-1]
+  assert f"error: {flag}" in capsys.readouterr().err.splitlines()[-1]
 
 
 @pytest.mark.parametrize("bad", ["0", "17", "x"])

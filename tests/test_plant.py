@@ -193,6 +193,28 @@ def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
       P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
 
 
+def test_one_joints_shared_model_gives_the_per_trial_models_rollout(one_dof, rng):
+  """A one-joint plant takes its one model whole into the program (share_model,
+  the default: a GPU speed knob) instead of gathering a copy per trial; the
+  rollouts agree to float32 round-off (the compiler folds the model's constants)."""
+  from diverjax import plant as P
+  pl, ro = one_dof
+  assert pl.model(0) is pl._mx_one
+  B = ONE_DOF_BATCH
+  c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
+  args = (np.zeros(B, int), c, np.zeros(B, int), rng.uniform(-2, 2, B), rng.uniform(-20, 20, B))
+  out, tr = ro(*args)
+  pg = P.SingleDofPlant(["r_shoulder_abd"], share_model=False)
+  assert pg._mx_one is None
+  out_g, tr_g = P.make_single_dof_rollout(pg, ONE_DOF_TMAX, record=True)(*args)
+  assert np.asarray(out.finite).all() and np.abs(np.asarray(out.dtheta)).max() > 0.05
+  np.testing.assert_array_equal(np.asarray(out.finite), np.asarray(out_g.finite))
+  for f, tol in (("dtheta", 1e-5), ("dthetadot", 1e-4), ("T", 1e-7), ("overshoot", 1e-5)):
+    np.testing.assert_allclose(np.asarray(getattr(out, f)), np.asarray(getattr(out_g, f)),
+                               rtol=1e-5, atol=tol, err_msg=f)
+  np.testing.assert_allclose(np.asarray(tr.theta), np.asarray(tr_g.theta), rtol=1e-5, atol=1e-5)
+
+
 def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
   """carry='state' (qpos and qvel alone through the scan, each step's mjx.Data
   rebuilt from the zero data) is a speed knob: outcomes and trajectories equal
