@@ -5,6 +5,9 @@ already in docs/results/ (the end-to-end `full` run's RLS stage and its refined 
 32,768-trial least squares; all H100, 2026-12-22). Same seed, so the same held-out draws at
 each trial count. Run from the repository root:
     python docs/results/ridge_full_bank_h100_2026-12-22/table.py
+The picked-p0 run (p0_select_8k_*) was made on 2026-12-23 on an H100 with
+`RUNS=/tmp/runsP LIMIT=355 bash experiments/gpu_suite.sh full --config.method=rls
+--config.rls.p0_select=300,1000,3000,10000 --config.eval.midpoints=False`.
 """
 import json
 import pathlib
@@ -19,6 +22,7 @@ RUNS = [
     ("8,192", "1,000", HERE / "p0_1000_8k_metrics.json"),
     ("8,192", "3,000", HERE / "p0_3000_8k_metrics.json"),
     ("8,192", "1,000 + refinement", HERE / "p0_1000_8k_rlsgrad_metrics.json"),
+    ("8,192", "picked per controller (300, 1,000, 3,000, 10,000; 2026-12-23)", HERE / "p0_select_8k_metrics.json"),
     ("32,768", "100", RES / "full_bank_rls32k_metrics_h100_2026-12-22.json"),
     ("32,768", "10,000", HERE / "p0_10000_32k_metrics.json"),
 ]
@@ -32,8 +36,9 @@ def per_controller_medians(m):
 
 def main():
     ref = {}
-    print("| trials | p0 | |Δθ| median | p90 | RMS | |Δθ̇| median | RMS | worst controller's |Δθ| median |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| trials | p0 | |Δθ| median | p90 | RMS | |Δθ̇| median | RMS | |T| RMS | worst controller's |Δθ| median |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    named = {}
     for trials, p0, path in RUNS:
         m = json.loads(path.read_text())
         h = m["heldout"]
@@ -41,8 +46,9 @@ def main():
         worst = worst[1] if isinstance(worst, (list, tuple)) else worst
         print(f"| {trials} | {p0} | {h['dtheta_err_median']:.6f} | {h['dtheta_err_p90']:.5f} | "
               f"{h['dtheta_err_rms']:.5f} | {h['dthetadot_err_median']:.5f} | {h['dthetadot_err_rms']:.5f} | "
-              f"{worst:.6f} |")
+              f"{h['T_err_rms']:.5f} | {worst:.6f} |")
         cur = per_controller_medians(m)
+        named[(trials, p0)] = cur
         if trials not in ref:                 # the first row of each trial count is the reference
             ref[trials] = cur
             continue
@@ -53,6 +59,13 @@ def main():
             print(f"|   | per-controller median |Δθ| gain over p0 = 100, {len(common)} controllers: "
                   f"min {r.min():.2f}x, median {np.median(r):.2f}x, max {r.max():.2f}x; "
                   f"worse on {(r < 1).sum()} |")
+    pick = named[("8,192", RUNS[5][1])]
+    for p0 in ("1,000", "3,000"):
+        base = named[("8,192", p0)]
+        r = np.array([base[k] / pick[k] for k in sorted(set(base) & set(pick))])
+        print(f"\npicked against fixed p0 = {p0}, per-controller median |Δθ| gain over {len(r)} "
+              f"controllers: min {r.min():.2f}x, median {np.median(r):.2f}x, max {r.max():.2f}x; "
+              f"worse on {(r < 1).sum()}")
 
 
 if __name__ == "__main__":
