@@ -436,17 +436,31 @@ def test_export_ship_roundtrip_evaluates_the_same(smoke_run, tmp_path):
   assert r["fig7"]["dtheta_err"] == pytest.approx(res["fig7"]["dtheta_err"], rel=1e-4, abs=1e-6)
 
 
-def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick(tmp_path):
+def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick(tmp_path, monkeypatch):
   """config.rls.p0_select (plant): each controller's least squares takes the
   candidate prior whose weights, rolled out on validation movements drawn apart
   from the held-out set, erred least; its bank is the fixed-p0 fit at that pick,
   the picks and scores land in metrics.json, and the pick also does better on
-  the held-out set than the prior it passed over (the smoke bank's one controller)."""
+  the held-out set than the prior it passed over (the smoke bank's one controller).
+  The pick rolls out through the evaluation's chunked block programs only: the
+  run is made with the unchunked simulator refused (an unchunked pick ran an H100
+  out of memory on the `full` bank, 2026-12-23)."""
   from diverjax import checkpoint as CK, training
   cands = (1.0, 10000.0)
   sel = _smoke_cfg(**{"train.rounds": 0, "rls.p0_select": "1,10000", "rls.select_fresh": 400,
                       "rls.select_n": 100})        # the smoke evaluation's shapes: its programs
+  plant_side = training._plant_side
+
+  def unchunked_refused(*args):
+    def refuse(*_a, **_k):
+      raise AssertionError("rolled out through the unchunked simulator")
+    return dict(plant_side(*args), simulate=refuse)     # the compiled blocks keep the real one
+
+  monkeypatch.setattr(training, "_plant_side", unchunked_refused)
+  monkeypatch.setattr(training, "_SETUPS", {})
   training.train(sel, str(tmp_path / "sel"), progress=False)
+  assert training.get_setup(sel).simulate.__name__ == "refuse"
+  monkeypatch.undo()
   w_sel = CK.restore(str(tmp_path / "sel" / "checkpoints"))[0]["bank"]["rls"]["w"]
   m = json.load(open(tmp_path / "sel" / "metrics.json"))
   pick, scores = np.asarray(m["init"]["ls_p0"]), np.asarray(m["init"]["ls_p0_scores"])
