@@ -247,7 +247,7 @@ class SingleDofPlant:
                else mjx.put_model(self.mj_models[0], impl=impl))
     # one joint: every trial runs the one model, taken whole into the compiled program
     # instead of gathered per trial. A vmapped gather gives each trial its own copy
-    # of the model; on an H100 the shared model ran 1.08x faster (2.60e7 against
+    # of the model; on an H100 the shared model ran 1.08-1.10x faster (2.60-2.63e7 against
     # 2.40e7 RK4 steps/s at 131,072 trials, the same outcomes; README "Plant")
     # (share_model=False keeps the per-trial gather, to compare)
     self._mx_one = (jax.tree.map(lambda x: x[0], self.mx)
@@ -286,7 +286,8 @@ class SingleDofPlant:
 
   def model(self, jidx):
     """The MJX model of joint jidx: the stacked models' entry, or the one model
-    itself where there is one joint (jidx is then 0 by the rollouts' checks)."""
+    itself where there is one joint (jidx can then only be 0: make_single_dof_rollout
+    refuses others, and a jitted gather would clamp them to 0 as well)."""
     if self.impl != "jax":
       return self.mx
     if self._mx_one is not None:
