@@ -202,6 +202,31 @@ def _check_substeps(k) -> int:
 # step moves differ, so the choice is a speed knob (experiments.bench --carry). On
 # an H100 (2026-12-22) the two ran within 0.4 % of each other: "data" stays the default.
 CARRIES = ("data", "state")
+JACOBIANS = ("auto",) + tuple(M.JACOBIANS)
+
+
+def resolve_jacobian(jacobian: str, impl: str, plant: str = "single_dof",
+                     platform: str | None = None) -> str:
+  """The mass-matrix layout a plant's model gets. 'auto' under impl='jax' is what ran
+  better (README "Plant", 2026-12-23): 'sparse' for the one-joint plant (MJX's own
+  factorisation, no batched linear-algebra calls: 1.15x on an H100 at 131,072 trials,
+  1.4x on the CPU). For the whole diver, 'dense' on a GPU (its 16-dof sparse
+  factorisation is a chain of small indexed updates: 0.64x there) and 'sparse'
+  elsewhere (as fast on the CPU, where the dense program deadlocked at 1,024 worlds).
+  Under 'warp' it is 'dense', the layout warp was timed with. platform defaults to
+  jax's default backend."""
+  if jacobian not in JACOBIANS:
+    raise ValueError(f"jacobian={jacobian!r} must be one of {', '.join(JACOBIANS)}")
+  if plant not in ("single_dof", "dive"):
+    raise ValueError(f"plant={plant!r} must be single_dof or dive")
+  if jacobian != "auto":
+    return jacobian
+  if impl != "jax":
+    return "dense"
+  if plant == "single_dof":
+    return "sparse"
+  platform = jax.default_backend() if platform is None else platform
+  return "dense" if platform == "gpu" else "sparse"
 
 
 def _stack(trees):
@@ -218,10 +243,11 @@ class SingleDofPlant:
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
                unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data",
-               share_model: bool = True):
+               share_model: bool = True, jacobian: str = "auto"):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
+    self.jacobian = resolve_jacobian(jacobian, impl, "single_dof")
     self.unroll = _check_unroll(unroll)
     if carry not in CARRIES:
       raise ValueError(f"carry={carry!r} must be one of {', '.join(CARRIES)}")
@@ -241,7 +267,7 @@ class SingleDofPlant:
     self.joints = tuple(joints)
     self.idx = tuple(idx)
     self.dt, self.rise, self.pose = float(dt), float(rise), pose
-    self.mj_models = [M.single_dof_model(n, pose, dt) for n in joints]
+    self.mj_models = [M.single_dof_model(n, pose, dt, self.jacobian) for n in joints]
     # jax: models stacked over joints (a trial picks its own); warp: the one model as is
     self.mx = (_stack([mjx.put_model(m) for m in self.mj_models]) if impl == "jax"
                else mjx.put_model(self.mj_models[0], impl=impl))
@@ -441,14 +467,15 @@ class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
   def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1,
-               substeps: int = 1):
+               substeps: int = 1, jacobian: str = "auto"):
     dec.validate_rise(rise, dt)
     _check_impl(impl)
+    self.jacobian = resolve_jacobian(jacobian, impl, "dive")
     self.unroll = _check_unroll(unroll)
     self.substeps = _check_substeps(substeps)
     self.impl = impl
     self.dt, self.rise = float(dt), float(rise)
-    self.mj_model = M.diver_model(dt)
+    self.mj_model = M.diver_model(dt, self.jacobian)
     self.mx = mjx.put_model(self.mj_model, impl=impl)
     self.law = TorqueLaw.from_table()
     self.sites = jnp.asarray(M.site_ids(self.mj_model))

@@ -400,7 +400,8 @@ def _simulate_in_pieces(setup: Setup, c, key, piece: int, data_dir: str):
   fp = hashlib.sha256()
   fp.update(np.asarray(jax.random.key_data(key)).tobytes())
   fp.update(json.dumps(dict(spec=repr(spec), controls=json.loads(setup.cfg.controls.to_json_best_effort()),
-                            backend=str(setup.cfg.get("backend", "jax")), K=K, piece=piece),
+                            backend=str(setup.cfg.get("backend", "jax")), K=K, piece=piece,
+                            jacobian=setup.plant.jacobian),
                        sort_keys=True).encode())
   fp = fp.hexdigest()[:16]
   os.makedirs(data_dir, exist_ok=True)

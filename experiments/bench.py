@@ -98,6 +98,11 @@ NOTES = [
     "into the compiled program (the library's default for one-joint plants); "
     "per_trial gathers a copy per trial from the joints' stacked models, as a plant "
     "of several joints does. Same outcomes to float32 round-off.",
+    "mass-matrix layout (--jacobian, both plants): the MjModel's option.jacobian, used "
+    "by MJX and by native alike; auto is the plants' default (under --backend jax "
+    "sparse for single_dof; for dive dense on a GPU, sparse on the CPU; dense under warp). dense makes MJX factorise with batched Cholesky and "
+    "triangular-solve library calls; sparse with MJX's own JAX ops. Native is timed "
+    "again for each layout.",
     "dive: the timed MJX call is takeoff vmapped over the batch (one forward pass "
     "and a momentum solve per world) followed by DivePlant.segment with "
     "record=False; native starts every world from that takeoff state on "
@@ -154,6 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
                        "taken whole into the program, the default) or per_trial (gathered per "
                        "trial, as a plant of several joints does); rows named "
                        "single_dof@model=M when more than one")
+  ap.add_argument("--jacobian", default="auto",
+                  help="mass-matrix layout(s) of both plants' models, comma-separated: auto (the "
+                       "plants' default: under jax sparse for single_dof; for dive dense on a GPU, "
+                       "sparse on the CPU; dense under warp), dense or sparse; "
+                       "native is timed on the same model; rows named PLANT@jacobian=J when more "
+                       "than one")
   ap.add_argument("--substeps", default="1",
                   help="throughput mode: points of each step the MJX torque law is averaged at, "
                        "1 to 16 (train_grid's config.substeps; 1 is the mid-step sample)")
@@ -227,6 +238,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.error(f"--model: unknown layout {bad}; allowed: {', '.join(MODEL_LAYOUTS)}")
   if a.model != ["shared"] and (a.plants != ["single_dof"] or a.backend != "jax"):
     parser.error("--model other than shared applies to --plants single_dof with --backend jax only")
+  a.jacobian = list(dict.fromkeys(c.strip() for c in a.jacobian.split(",")))
+  bad = [c for c in a.jacobian if c not in P.JACOBIANS]
+  if bad or not a.jacobian:
+    parser.error(f"--jacobian: unknown layout {bad}; allowed: {', '.join(P.JACOBIANS)}")
   a.repeats = _int_flag(parser, "--repeats", a.repeats)
   try:
     a.substeps = P._check_substeps(int(a.substeps))
@@ -319,9 +334,10 @@ class Case:
 
 
 def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1,
-                    substeps: int = 1, carry: str = "data", model: str = "shared") -> Case:
+                    substeps: int = 1, carry: str = "data", model: str = "shared",
+                    jacobian: str = "auto") -> Case:
   plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps, carry=carry,
-                           share_model=model == "shared")
+                           share_model=model == "shared", jacobian=jacobian)
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -344,8 +360,8 @@ def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unro
 
 
 def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
-              substeps: int = 1) -> Case:
-  plant = P.DivePlant(impl=impl, unroll=unroll, substeps=substeps)
+              substeps: int = 1, jacobian: str = "auto") -> Case:
+  plant = P.DivePlant(impl=impl, unroll=unroll, substeps=substeps, jacobian=jacobian)
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)
@@ -377,12 +393,12 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
 
 
 def make_case(name: str, a: argparse.Namespace, unroll: int = 1, carry: str = "data",
-              model: str = "shared") -> Case:
+              model: str = "shared", jacobian: str = "auto") -> Case:
   impl = getattr(a, "backend", "jax")
   k = a.substeps
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry, model)
-  return dive_case(a.dive_steps, a.seed, impl, unroll, k)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry, model, jacobian)
+  return dive_case(a.dive_steps, a.seed, impl, unroll, k, jacobian)
 
 
 # --------------------------------------------------------------------------- timing
@@ -476,21 +492,25 @@ def run(a: argparse.Namespace) -> dict:
   unrolls = list(getattr(a, "unroll", [1]))
   carries = list(getattr(a, "carry", ["data"]))
   models = list(getattr(a, "model", ["shared"]))
-  variants = [(u, c, mo) for u in unrolls for c in carries for mo in models]
+  jacobians = list(getattr(a, "jacobian", ["auto"]))
+  variants = [(u, c, mo, jc) for jc in jacobians for u in unrolls for c in carries for mo in models]
   bar = tqdm(total=len(a.plants) * len(a.batches) * len(variants), file=sys.stderr, desc="bench")
   for name in a.plants:
-    cache: dict[int, dict] = {}          # native timings: the same for every variant
-    for u, cr, mo in variants:
+    # native timings: the same for every variant of one model (mass-matrix layout)
+    caches: dict[str, dict[int, dict]] = {}
+    for u, cr, mo, jc in variants:
       key = (name + (f"@unroll{u}" if len(unrolls) > 1 else "")
              + (f"@carry={cr}" if len(carries) > 1 else "")
-             + (f"@model={mo}" if len(models) > 1 else ""))
+             + (f"@model={mo}" if len(models) > 1 else "")
+             + (f"@jacobian={jc}" if len(jacobians) > 1 else ""))
       bar.set_description(f"{key} setup")
-      case = make_case(name, a, u, cr, mo)
+      case = make_case(name, a, u, cr, mo, jc)
+      layout = P.resolve_jacobian(jc, getattr(a, "backend", "jax"), name)
       rows = results.setdefault(key, [])
       for b in a.batches:
         bar.set_description(f"{key} B={b}")
-        rows.append(dict(measure(case, b, a, cache), unroll=u, carry=cr,
-                         model=mo if name == "single_dof" else "shared"))
+        rows.append(dict(measure(case, b, a, caches.setdefault(layout, {})), unroll=u, carry=cr,
+                         model=mo if name == "single_dof" else "shared", jacobian=layout))
         bar.set_postfix(ratio=f"{rows[-1]['ratio']:.3g}")
         bar.update(1)
   bar.close()
@@ -503,7 +523,7 @@ def run(a: argparse.Namespace) -> dict:
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
-                  carry=carries, model=models, substeps=a.substeps,
+                  carry=carries, model=models, jacobian=jacobians, substeps=a.substeps,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch,
       ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)

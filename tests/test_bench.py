@@ -15,16 +15,19 @@ ROW_KEYS = ("batch", "mjx_steps_per_s", "native_steps_per_s", "ratio", "compile_
 
 
 def test_single_dof_bench_writes_json_and_png(tmp_path):
-  """One batch, both model layouts side by side on the state carry (rows named by
-  layout; the native timing is measured once and reused for the second)."""
+  """One batch, both model layouts and both mass-matrix layouts side by side on the
+  state carry (rows named by variant; native is timed once per mass-matrix layout,
+  since its model changes with it, and reused for the second model layout)."""
   out = tmp_path / "bench" / "bench.json"
   report = bench.main(["--plants", "single_dof", "--batches", "8", "--repeats", "1",
                        "--native-max-batch", "8", "--substeps", "4", "--carry", "state",
-                       "--model", "shared,per_trial", "--out", str(out)])
+                       "--model", "shared,per_trial", "--jacobian", "dense,sparse",
+                       "--out", str(out)])
   assert out.is_file()
   assert (out.parent / bench.PNG_NAME).is_file()
   on_disk = json.loads(out.read_text())
-  keys = ["single_dof@model=shared", "single_dof@model=per_trial"]
+  variants = [(jc, mo) for jc in ("dense", "sparse") for mo in ("shared", "per_trial")]
+  keys = [f"single_dof@model={mo}@jacobian={jc}" for jc, mo in variants]
   for r in (report, on_disk):
     for k in TOP_KEYS:
       assert k in r, k
@@ -32,12 +35,13 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
     assert r["config"]["substeps"] == 4       # the training plant's torque quadrature
     assert r["config"]["carry"] == ["state"]
     assert r["config"]["model"] == ["shared", "per_trial"]
+    assert r["config"]["jacobian"] == ["dense", "sparse"]
     assert list(r["results"]) == keys
-    for key, model in zip(keys, ("shared", "per_trial")):
+    for key, (jc, model) in zip(keys, variants):
       (row,) = r["results"][key]
       for k in ROW_KEYS:
         assert k in row, k
-      assert row["carry"] == "state" and row["model"] == model
+      assert row["carry"] == "state" and row["model"] == model and row["jacobian"] == jc
       assert row["native_reused"] == (model == "per_trial")
       assert row["batch"] == 8 and row["native_batch"] == 8
       assert row["mjx_steps_per_s"] > 0 and row["native_steps_per_s"] > 0
@@ -46,6 +50,11 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
       assert row["mjx_finite_frac"] == 1.0
       assert r["best_ratio"][key] == pytest.approx(row["ratio"])
       assert r["ratio_vs_native_best"][key]["ratio"] == pytest.approx(row["ratio"])
+    # one native timing per mass-matrix layout: the two model layouts share it
+    for jc in ("dense", "sparse"):
+      shared, gathered = (r["results"][f"single_dof@model={mo}@jacobian={jc}"][0]
+                          for mo in ("shared", "per_trial"))
+      assert shared["native_seconds"] == gathered["native_seconds"]
   assert os.path.samefile(on_disk["png"], out.parent / bench.PNG_NAME)
 
 
@@ -79,10 +88,12 @@ def test_bad_unroll_exit_2(bad, capsys):
 
 @pytest.mark.parametrize("flag,value", [("--carry", "qpos"), ("--carry", "state"),
                                         ("--carry", "data,"), ("--model", "stacked"),
-                                        ("--model", "per_trial"), ("--model", "shared,")])
+                                        ("--model", "per_trial"), ("--model", "shared,"),
+                                        ("--jacobian", "banded"), ("--jacobian", "sparse,")])
 def test_bad_single_dof_variant_exit_2(flag, value, capsys):
-  """An unknown (or empty) carry or model layout, or a non-default one on the dive
-  plant (the default plants name it; the empty entries name single_dof alone)."""
+  """An unknown (or empty) carry, model or mass-matrix layout, or a non-default carry
+  or model layout on the dive plant (the default plants name it; the empty entries
+  name single_dof alone)."""
   plants = ["--plants", "single_dof"] if value.endswith(",") else []
   with pytest.raises(SystemExit) as e:
     bench.main([flag, value] + plants + ["--out", "/nonexistent/never.json"])

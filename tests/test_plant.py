@@ -193,26 +193,88 @@ def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
       P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
 
 
-def test_one_joints_shared_model_gives_the_per_trial_models_rollout(one_dof, rng):
-  """A one-joint plant takes its one model whole into the program (share_model,
-  the default: a GPU speed knob) instead of gathering a copy per trial; the
-  rollouts agree to float32 round-off (the compiler folds the model's constants)."""
+@pytest.mark.parametrize("other", [dict(share_model=False), dict(jacobian="dense")],
+                         ids=["per_trial_model", "dense_mass_matrix"])
+def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof, rng, other):
+  """Two speed knobs of the one-joint plant, each against the default: the one model
+  taken whole into the program (share_model) instead of a copy gathered per trial, and
+  MJX's sparse mass matrix (no batched Cholesky / triangular-solve library calls)
+  instead of the dense one. The rollouts agree to float32 round-off."""
   from diverjax import plant as P
   pl, ro = one_dof
   assert pl.model(0) is pl._mx_one
+  assert pl.jacobian == "sparse"
+  assert pl.mj_models[0].opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
   args = (np.zeros(B, int), c, np.zeros(B, int), rng.uniform(-2, 2, B), rng.uniform(-20, 20, B))
   out, tr = ro(*args)
-  pg = P.SingleDofPlant(["r_shoulder_abd"], share_model=False)
-  assert pg._mx_one is None
-  out_g, tr_g = P.make_single_dof_rollout(pg, ONE_DOF_TMAX, record=True)(*args)
+  po = P.SingleDofPlant(["r_shoulder_abd"], **other)
+  if "share_model" in other:
+    assert po._mx_one is None and po.jacobian == "sparse"
+  else:
+    assert po._mx_one is not None
+    assert po.mj_models[0].opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE
+  out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args)
   assert np.asarray(out.finite).all() and np.abs(np.asarray(out.dtheta)).max() > 0.05
-  np.testing.assert_array_equal(np.asarray(out.finite), np.asarray(out_g.finite))
+  np.testing.assert_array_equal(np.asarray(out.finite), np.asarray(out_o.finite))
   for f, tol in (("dtheta", 1e-5), ("dthetadot", 1e-4), ("T", 1e-7), ("overshoot", 1e-5)):
-    np.testing.assert_allclose(np.asarray(getattr(out, f)), np.asarray(getattr(out_g, f)),
+    np.testing.assert_allclose(np.asarray(getattr(out, f)), np.asarray(getattr(out_o, f)),
                                rtol=1e-5, atol=tol, err_msg=f)
-  np.testing.assert_allclose(np.asarray(tr.theta), np.asarray(tr_g.theta), rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(np.asarray(tr.theta), np.asarray(tr_o.theta), rtol=1e-5, atol=1e-5)
+
+
+def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(rng):
+  """The whole diver's forward dynamics in both layouts, batched as the plants run
+  them: the same accelerations, and the sparse program calls no batched Cholesky or
+  triangular solve (the dense one makes a factorisation and two solves)."""
+  import re
+
+  import jax
+  import jax.numpy as jnp
+  from mujoco import mjx
+  B = 16
+  q = np.zeros((B, 17), np.float32)
+  q[:, 2] = M.PLATFORM_Z
+  q[:, 3] = 1.0
+  q[:, 7:] = rng.uniform(-0.5, 0.5, (B, 10))
+  qd = rng.uniform(-3, 3, (B, 16)).astype(np.float32)
+  ctrl = rng.uniform(-1, 1, (B, 10)).astype(np.float32)
+  acc, calls = {}, {}
+  for jac in M.JACOBIANS:
+    m = M.diver_model(jacobian=jac)
+    assert m.opt.jacobian == M.JACOBIANS[jac]
+    mx, d0 = mjx.put_model(m), mjx.make_data(m)
+    f = jax.jit(jax.vmap(lambda q, v, u: mjx.forward(mx, d0.replace(qpos=q, qvel=v, ctrl=u)).qacc))
+    hlo = f.lower(q, qd, ctrl).compile().as_text()
+    calls[jac] = re.findall(r'custom_call_target="([^"]*(?:potrf|trsm|cholesky|triangular)[^"]*)"',
+                            hlo, flags=re.I)
+    acc[jac] = np.asarray(f(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(ctrl)))
+  assert len(calls["dense"]) >= 2 and calls["sparse"] == [], calls
+  assert np.isfinite(acc["dense"]).all() and np.abs(acc["dense"]).max() > 1.0
+  np.testing.assert_allclose(acc["sparse"], acc["dense"], rtol=1e-4,
+                             atol=1e-4 * np.abs(acc["dense"]).max())
+
+
+def test_jacobian_auto_is_the_better_layout_per_plant_and_bad_ones_are_refused():
+  """auto: sparse for the one-joint plant under jax; for the whole diver dense on a GPU
+  and sparse elsewhere (README "Plant"); dense under warp; explicit layouts as given."""
+  from diverjax import plant as P
+  assert P.resolve_jacobian("auto", "jax", "single_dof") == "sparse"
+  assert P.resolve_jacobian("auto", "jax", "dive", platform="gpu") == "dense"
+  assert P.resolve_jacobian("auto", "jax", "dive", platform="cpu") == "sparse"
+  assert P.resolve_jacobian("auto", "warp", "single_dof") == "dense"
+  assert P.resolve_jacobian("auto", "warp", "dive", platform="gpu") == "dense"
+  assert P.resolve_jacobian("dense", "jax", "single_dof") == "dense"
+  import jax
+  want = "dense" if jax.default_backend() == "gpu" else "sparse"
+  dp = P.DivePlant()
+  assert dp.jacobian == want and dp.mj_model.opt.jacobian == M.JACOBIANS[want]
+  assert P.DivePlant(jacobian="dense").mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE
+  for make in (lambda: P.SingleDofPlant(["r_elbow"], jacobian="banded"),
+               lambda: P.DivePlant(jacobian="banded"), lambda: M.diver_model(jacobian="auto")):
+    with pytest.raises(ValueError, match="jacobian='banded'|jacobian='auto'"):
+      make()
 
 
 def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
