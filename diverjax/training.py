@@ -840,7 +840,8 @@ def _fresh_key(setup: Setup, bank) -> dict:
   cfg = dict(n_fresh=int(c.eval.n_fresh), seed=int(c.eval.seed), spec=dataclasses.asdict(setup.spec),
              controls=json.loads(c.controls.to_json_best_effort()),
              init=json.loads(c.init.to_json_best_effort()),
-             backend=str(c.get("backend", "jax")), devices=len(setup.mesh.devices.flat))
+             backend=str(c.get("backend", "jax")), devices=len(setup.mesh.devices.flat),
+             jacobian=setup.plant.jacobian)
   key = {k: np.asarray(getattr(bank, k)) for k in ("joint", "mode", "vs", "ulo", "uhi", "vlo", "vhi")}
   key["cfg"] = np.asarray(json.dumps(cfg, sort_keys=True, default=str))
   return key
@@ -1055,7 +1056,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
                         + online_trials),
              dropped=int(sum(r["dropped"] for r in rows)),
              nonfinite=int((0 if from_ck else info["init_nonfinite"]) + sum(r["nonfinite"] for r in rows)),
-             wall_s=float(wall), device=device_name(), centres=info["centres_padded"],
+             wall_s=float(wall), device=device_name(), mass_matrix=setup.plant.jacobian,
+             centres=info["centres_padded"],
              init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"], wall_s=init_wall))
   if "ls_p0" in info:
     res["init"]["ls_p0"] = info["ls_p0"]

@@ -215,6 +215,7 @@ def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
   for k in ("per_controller", "trials", "dropped", "nonfinite", "wall_s", "device"):
     assert k in m
   assert m["trials"] == 512 + 3 * 2 * 64 and m["nonfinite"] == 0
+  assert m["mass_matrix"] == "sparse"      # the one-joint plant's layout (plant.resolve_jacobian)
   # the trained controller reaches its targets far better than chance
   assert m["heldout"]["dtheta_err_median"] < 0.2
 
