@@ -8,6 +8,7 @@ mid-step sample, or (``substeps`` > 1) its mean over that many points of the ste
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
@@ -22,6 +23,7 @@ from mujoco import mjx
 
 from diverjax import decoders as dec
 from diverjax import joints as J
+from diverjax import massmatrix as MM
 from diverjax import model as M
 
 
@@ -206,27 +208,58 @@ JACOBIANS = ("auto",) + tuple(M.JACOBIANS)
 
 
 def resolve_jacobian(jacobian: str, impl: str, plant: str = "single_dof",
-                     platform: str | None = None) -> str:
-  """The mass-matrix layout a plant's model gets. 'auto' under impl='jax' is what ran
-  better (README "Plant", 2026-12-23): 'sparse' for the one-joint plant (MJX's own
-  factorisation, no batched linear-algebra calls: 1.15x on an H100 at 131,072 trials,
-  1.4x on the CPU). For the whole diver, 'dense' on a GPU (its 16-dof sparse
-  factorisation is a chain of small indexed updates: 0.64x there) and 'sparse'
-  elsewhere (as fast on the CPU, where the dense program deadlocked at 1,024 worlds).
-  Under 'warp' it is 'dense', the layout warp was timed with. platform defaults to
-  jax's default backend."""
+                     platform: str | None = None, factor: str = "auto") -> str:
+  """The mass-matrix layout a plant's model gets. 'auto' under impl='jax' is 'sparse'
+  for both plants, factorised by diverjax.massmatrix's unrolled code (README "Plant",
+  2026-12-23: on an H200 1.54x MJX's own sparse code and 1.90x dense for the one-joint
+  plant at 131,072 trials, 1.79x and 1.21x for the whole diver). With factor='mjx'
+  (MJX's own level-by-level sparse code) the whole diver gets 'dense' on a GPU, where
+  that code ran 0.64x dense, and 'sparse' elsewhere (as fast on the CPU, where the
+  dense program deadlocked at 1,024 worlds). Under 'warp' it is 'dense', the layout
+  warp was timed with. platform defaults to jax's default backend."""
   if jacobian not in JACOBIANS:
     raise ValueError(f"jacobian={jacobian!r} must be one of {', '.join(JACOBIANS)}")
   if plant not in ("single_dof", "dive"):
     raise ValueError(f"plant={plant!r} must be single_dof or dive")
+  _check_factor(factor)
   if jacobian != "auto":
     return jacobian
   if impl != "jax":
     return "dense"
-  if plant == "single_dof":
+  if plant == "single_dof" or factor != "mjx":
     return "sparse"
   platform = jax.default_backend() if platform is None else platform
   return "dense" if platform == "gpu" else "sparse"
+
+
+# How each RK4 stage factorises and solves a sparse mass matrix: "unrolled", the
+# scalar code of diverjax.massmatrix (the same arithmetic as MJX's, with no gather or
+# scatter left for XLA to launch one kernel each), or "mjx", MJX's own level-by-level
+# code. "auto" is unrolled wherever it applies (impl='jax' and a sparse layout), mjx
+# elsewhere (a dense layout is factorised by the linear-algebra library either way).
+FACTORS = ("auto", "unrolled", "mjx")
+
+
+def _check_factor(factor: str) -> None:
+  if factor not in FACTORS:
+    raise ValueError(f"factor={factor!r} must be one of {', '.join(FACTORS)}")
+
+
+def resolve_factor(factor: str, impl: str, jacobian: str) -> str:
+  """The mass-matrix factorisation a plant uses, given its resolved layout."""
+  _check_factor(factor)
+  applies = impl == "jax" and jacobian == "sparse"
+  if factor == "auto":
+    return "unrolled" if applies else "mjx"
+  if factor == "unrolled" and not applies:
+    raise ValueError(f"factor='unrolled' needs impl='jax' and jacobian='sparse' "
+                     f"(got impl={impl!r}, jacobian={jacobian!r})")
+  return factor
+
+
+def _stepping(factor: str):
+  """The context an MJX step is traced in: MM.unrolled() swaps the factorisation in."""
+  return MM.unrolled() if factor == "unrolled" else contextlib.nullcontext()
 
 
 def _stack(trees):
@@ -243,11 +276,12 @@ class SingleDofPlant:
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
                unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data",
-               share_model: bool = True, jacobian: str = "auto"):
+               share_model: bool = True, jacobian: str = "auto", factor: str = "auto"):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
-    self.jacobian = resolve_jacobian(jacobian, impl, "single_dof")
+    self.jacobian = resolve_jacobian(jacobian, impl, "single_dof", factor=factor)
+    self.factor = resolve_factor(factor, impl, self.jacobian)
     self.unroll = _check_unroll(unroll)
     if carry not in CARRIES:
       raise ValueError(f"carry={carry!r} must be one of {', '.join(CARRIES)}")
@@ -356,7 +390,8 @@ class SingleDofPlant:
       target = dec_follow(t + 0.5 * h, q, target)
       tau, tlim = law_mean(t, h, q, qd, target)
       ms = m.replace(opt=m.opt.replace(timestep=h)) if self.exact_end else m
-      d = mjx.step(ms, d.replace(ctrl=tau))
+      with _stepping(self.factor):
+        d = mjx.step(ms, d.replace(ctrl=tau))
       q1, qd1 = d.qpos[7], d.qvel[6]
       a = 1.0 if self.exact_end else jnp.clip((T - t) / dt, 0.0, 1.0)
       q_T = jnp.where(cross, q[0] + a * (q1 - q[0]), q_T)
@@ -467,10 +502,11 @@ class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
   def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1,
-               substeps: int = 1, jacobian: str = "auto"):
+               substeps: int = 1, jacobian: str = "auto", factor: str = "auto"):
     dec.validate_rise(rise, dt)
     _check_impl(impl)
-    self.jacobian = resolve_jacobian(jacobian, impl, "dive")
+    self.jacobian = resolve_jacobian(jacobian, impl, "dive", factor=factor)
+    self.factor = resolve_factor(factor, impl, self.jacobian)
     self.unroll = _check_unroll(unroll)
     self.substeps = _check_substeps(substeps)
     self.impl = impl
@@ -536,7 +572,8 @@ class DivePlant:
       tau, _ = step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
                            tau_ext, law, rise)      # 1 point: joint_torque at tl, bit for bit
       z0 = self.lowest_z(d)
-      d = mjx.step(m, d.replace(ctrl=tau))
+      with _stepping(self.factor):
+        d = mjx.step(m, d.replace(ctrl=tau))
       t1 = st.t + dt
       R = enc.quat_to_mat(d.qpos[3:7])
       track = enc.track_update(st.track, jnp.stack(enc.body_angles(R, st.E, st.s)))

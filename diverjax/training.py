@@ -401,7 +401,7 @@ def _simulate_in_pieces(setup: Setup, c, key, piece: int, data_dir: str):
   fp.update(np.asarray(jax.random.key_data(key)).tobytes())
   fp.update(json.dumps(dict(spec=repr(spec), controls=json.loads(setup.cfg.controls.to_json_best_effort()),
                             backend=str(setup.cfg.get("backend", "jax")), K=K, piece=piece,
-                            jacobian=setup.plant.jacobian),
+                            jacobian=setup.plant.jacobian, factor=setup.plant.factor),
                        sort_keys=True).encode())
   fp = fp.hexdigest()[:16]
   os.makedirs(data_dir, exist_ok=True)
@@ -841,7 +841,7 @@ def _fresh_key(setup: Setup, bank) -> dict:
              controls=json.loads(c.controls.to_json_best_effort()),
              init=json.loads(c.init.to_json_best_effort()),
              backend=str(c.get("backend", "jax")), devices=len(setup.mesh.devices.flat),
-             jacobian=setup.plant.jacobian)
+             jacobian=setup.plant.jacobian, factor=setup.plant.factor)
   key = {k: np.asarray(getattr(bank, k)) for k in ("joint", "mode", "vs", "ulo", "uhi", "vlo", "vhi")}
   key["cfg"] = np.asarray(json.dumps(cfg, sort_keys=True, default=str))
   return key
@@ -1057,6 +1057,7 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
              dropped=int(sum(r["dropped"] for r in rows)),
              nonfinite=int((0 if from_ck else info["init_nonfinite"]) + sum(r["nonfinite"] for r in rows)),
              wall_s=float(wall), device=device_name(), mass_matrix=setup.plant.jacobian,
+             mass_factor=setup.plant.factor,
              centres=info["centres_padded"],
              init=dict(kept=info["init_kept"], centres_kept=info["centres_kept"], wall_s=init_wall))
   if "ls_p0" in info:

@@ -100,9 +100,12 @@ NOTES = [
     "of several joints does. Same outcomes to float32 round-off.",
     "mass-matrix layout (--jacobian, both plants): the MjModel's option.jacobian, used "
     "by MJX and by native alike; auto is the plants' default (under --backend jax "
-    "sparse for single_dof; for dive dense on a GPU, sparse on the CPU; dense under warp). dense makes MJX factorise with batched Cholesky and "
-    "triangular-solve library calls; sparse with MJX's own JAX ops. Native is timed "
+    "sparse for both plants; dense under warp). dense makes MJX factorise with batched "
+    "Cholesky and triangular-solve library calls; sparse with JAX ops. Native is timed "
     "again for each layout.",
+    "sparse factorisation (--factor, both plants): unrolled is diverjax.massmatrix's "
+    "scalar code (no gather or scatter), mjx MJX's own level-by-level code; auto is "
+    "unrolled wherever the layout is sparse under jax. Native is the same for both.",
     "dive: the timed MJX call is takeoff vmapped over the batch (one forward pass "
     "and a momentum solve per world) followed by DivePlant.segment with "
     "record=False; native starts every world from that takeoff state on "
@@ -165,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "sparse on the CPU; dense under warp), dense or sparse; "
                        "native is timed on the same model; rows named PLANT@jacobian=J when more "
                        "than one")
+  ap.add_argument("--factor", default="auto",
+                  help="sparse mass-matrix factorisation(s), comma-separated: auto (the plants' "
+                       "default: unrolled where the layout is sparse under jax), unrolled "
+                       "(diverjax.massmatrix) or mjx (MJX's own level-by-level code); rows named "
+                       "PLANT@factor=F when more than one")
   ap.add_argument("--substeps", default="1",
                   help="throughput mode: points of each step the MJX torque law is averaged at, "
                        "1 to 16 (train_grid's config.substeps; 1 is the mid-step sample)")
@@ -242,6 +250,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
   bad = [c for c in a.jacobian if c not in P.JACOBIANS]
   if bad or not a.jacobian:
     parser.error(f"--jacobian: unknown layout {bad}; allowed: {', '.join(P.JACOBIANS)}")
+  a.factor = list(dict.fromkeys(c.strip() for c in a.factor.split(",")))
+  bad = [c for c in a.factor if c not in P.FACTORS]
+  if bad or not a.factor:
+    parser.error(f"--factor: unknown factorisation {bad}; allowed: {', '.join(P.FACTORS)}")
+  for plant in a.plants:
+    for jc in a.jacobian:
+      for fc in a.factor:
+        try:
+          P.resolve_factor(fc, a.backend, P.resolve_jacobian(jc, a.backend, plant, factor=fc))
+        except ValueError as e:
+          parser.error(f"--factor {fc} with --jacobian {jc} ({plant}): {e}")
   a.repeats = _int_flag(parser, "--repeats", a.repeats)
   try:
     a.substeps = P._check_substeps(int(a.substeps))
@@ -335,9 +354,9 @@ class Case:
 
 def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unroll: int = 1,
                     substeps: int = 1, carry: str = "data", model: str = "shared",
-                    jacobian: str = "auto") -> Case:
+                    jacobian: str = "auto", factor: str = "auto") -> Case:
   plant = P.SingleDofPlant([joint], impl=impl, unroll=unroll, substeps=substeps, carry=carry,
-                           share_model=model == "shared", jacobian=jacobian)
+                           share_model=model == "shared", jacobian=jacobian, factor=factor)
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -360,8 +379,9 @@ def single_dof_case(joint: str, t_max: float, seed: int, impl: str = "jax", unro
 
 
 def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
-              substeps: int = 1, jacobian: str = "auto") -> Case:
-  plant = P.DivePlant(impl=impl, unroll=unroll, substeps=substeps, jacobian=jacobian)
+              substeps: int = 1, jacobian: str = "auto", factor: str = "auto") -> Case:
+  plant = P.DivePlant(impl=impl, unroll=unroll, substeps=substeps, jacobian=jacobian,
+                      factor=factor)
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)
@@ -393,12 +413,13 @@ def dive_case(n_steps: int, seed: int, impl: str = "jax", unroll: int = 1,
 
 
 def make_case(name: str, a: argparse.Namespace, unroll: int = 1, carry: str = "data",
-              model: str = "shared", jacobian: str = "auto") -> Case:
+              model: str = "shared", jacobian: str = "auto", factor: str = "auto") -> Case:
   impl = getattr(a, "backend", "jax")
   k = a.substeps
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry, model, jacobian)
-  return dive_case(a.dive_steps, a.seed, impl, unroll, k, jacobian)
+    return single_dof_case(a.joint, a.t_max, a.seed, impl, unroll, k, carry, model, jacobian,
+                           factor)
+  return dive_case(a.dive_steps, a.seed, impl, unroll, k, jacobian, factor)
 
 
 # --------------------------------------------------------------------------- timing
@@ -493,24 +514,30 @@ def run(a: argparse.Namespace) -> dict:
   carries = list(getattr(a, "carry", ["data"]))
   models = list(getattr(a, "model", ["shared"]))
   jacobians = list(getattr(a, "jacobian", ["auto"]))
-  variants = [(u, c, mo, jc) for jc in jacobians for u in unrolls for c in carries for mo in models]
+  factors = list(getattr(a, "factor", ["auto"]))
+  variants = [(u, c, mo, jc, fc) for jc in jacobians for fc in factors for u in unrolls
+              for c in carries for mo in models]
   bar = tqdm(total=len(a.plants) * len(a.batches) * len(variants), file=sys.stderr, desc="bench")
   for name in a.plants:
     # native timings: the same for every variant of one model (mass-matrix layout)
     caches: dict[str, dict[int, dict]] = {}
-    for u, cr, mo, jc in variants:
+    for u, cr, mo, jc, fc in variants:
       key = (name + (f"@unroll{u}" if len(unrolls) > 1 else "")
              + (f"@carry={cr}" if len(carries) > 1 else "")
              + (f"@model={mo}" if len(models) > 1 else "")
-             + (f"@jacobian={jc}" if len(jacobians) > 1 else ""))
+             + (f"@jacobian={jc}" if len(jacobians) > 1 else "")
+             + (f"@factor={fc}" if len(factors) > 1 else ""))
       bar.set_description(f"{key} setup")
-      case = make_case(name, a, u, cr, mo, jc)
-      layout = P.resolve_jacobian(jc, getattr(a, "backend", "jax"), name)
+      case = make_case(name, a, u, cr, mo, jc, fc)
+      impl = getattr(a, "backend", "jax")
+      layout = P.resolve_jacobian(jc, impl, name, factor=fc)
+      factor = P.resolve_factor(fc, impl, layout)
       rows = results.setdefault(key, [])
       for b in a.batches:
         bar.set_description(f"{key} B={b}")
         rows.append(dict(measure(case, b, a, caches.setdefault(layout, {})), unroll=u, carry=cr,
-                         model=mo if name == "single_dof" else "shared", jacobian=layout))
+                         model=mo if name == "single_dof" else "shared", jacobian=layout,
+                         factor=factor))
         bar.set_postfix(ratio=f"{rows[-1]['ratio']:.3g}")
         bar.update(1)
   bar.close()
@@ -523,7 +550,8 @@ def run(a: argparse.Namespace) -> dict:
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, unroll=unrolls,
-                  carry=carries, model=models, jacobian=jacobians, substeps=a.substeps,
+                  carry=carries, model=models, jacobian=jacobians, factor=factors,
+                  substeps=a.substeps,
                   xla_flags=os.environ.get("XLA_FLAGS", "")),
       results=results, best_ratio=ratio, best_batch=batch,
       ratio_vs_native_best=ratio_vs_native_best(results), notes=NOTES)

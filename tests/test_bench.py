@@ -15,34 +15,39 @@ ROW_KEYS = ("batch", "mjx_steps_per_s", "native_steps_per_s", "ratio", "compile_
 
 
 def test_single_dof_bench_writes_json_and_png(tmp_path):
-  """One batch, both model layouts and both mass-matrix layouts side by side on the
-  state carry (rows named by variant; native is timed once per mass-matrix layout,
-  since its model changes with it, and reused for the second model layout)."""
+  """One batch, both mass-matrix layouts and both factorisation choices side by side on
+  the state carry (rows named by variant; native is timed once per mass-matrix layout,
+  since its model changes with it, and reused for the second factorisation, which
+  native does not have)."""
   out = tmp_path / "bench" / "bench.json"
   report = bench.main(["--plants", "single_dof", "--batches", "8", "--repeats", "1",
                        "--native-max-batch", "8", "--substeps", "4", "--carry", "state",
-                       "--model", "shared,per_trial", "--jacobian", "dense,sparse",
+                       "--jacobian", "dense,sparse", "--factor", "auto,mjx",
                        "--out", str(out)])
   assert out.is_file()
   assert (out.parent / bench.PNG_NAME).is_file()
   on_disk = json.loads(out.read_text())
-  variants = [(jc, mo) for jc in ("dense", "sparse") for mo in ("shared", "per_trial")]
-  keys = [f"single_dof@model={mo}@jacobian={jc}" for jc, mo in variants]
+  variants = [(jc, fc) for jc in ("dense", "sparse") for fc in ("auto", "mjx")]
+  keys = [f"single_dof@jacobian={jc}@factor={fc}" for jc, fc in variants]
+  resolved = {("dense", "auto"): "mjx", ("dense", "mjx"): "mjx", ("sparse", "auto"): "unrolled",
+              ("sparse", "mjx"): "mjx"}
   for r in (report, on_disk):
     for k in TOP_KEYS:
       assert k in r, k
     assert set(r["device"]) >= {"kind", "platform"}
     assert r["config"]["substeps"] == 4       # the training plant's torque quadrature
     assert r["config"]["carry"] == ["state"]
-    assert r["config"]["model"] == ["shared", "per_trial"]
+    assert r["config"]["model"] == ["shared"]
     assert r["config"]["jacobian"] == ["dense", "sparse"]
+    assert r["config"]["factor"] == ["auto", "mjx"]
     assert list(r["results"]) == keys
-    for key, (jc, model) in zip(keys, variants):
+    for key, (jc, fc) in zip(keys, variants):
       (row,) = r["results"][key]
       for k in ROW_KEYS:
         assert k in row, k
-      assert row["carry"] == "state" and row["model"] == model and row["jacobian"] == jc
-      assert row["native_reused"] == (model == "per_trial")
+      assert row["carry"] == "state" and row["model"] == "shared" and row["jacobian"] == jc
+      assert row["factor"] == resolved[jc, fc]
+      assert row["native_reused"] == (fc == "mjx")
       assert row["batch"] == 8 and row["native_batch"] == 8
       assert row["mjx_steps_per_s"] > 0 and row["native_steps_per_s"] > 0
       assert row["ratio"] == pytest.approx(row["mjx_steps_per_s"] / row["native_steps_per_s"])
@@ -50,11 +55,13 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
       assert row["mjx_finite_frac"] == 1.0
       assert r["best_ratio"][key] == pytest.approx(row["ratio"])
       assert r["ratio_vs_native_best"][key]["ratio"] == pytest.approx(row["ratio"])
-    # one native timing per mass-matrix layout: the two model layouts share it
+    # one native timing per mass-matrix layout: the two factorisations share it
     for jc in ("dense", "sparse"):
-      shared, gathered = (r["results"][f"single_dof@model={mo}@jacobian={jc}"][0]
-                          for mo in ("shared", "per_trial"))
-      assert shared["native_seconds"] == gathered["native_seconds"]
+      first, second = (r["results"][f"single_dof@jacobian={jc}@factor={fc}"][0]
+                       for fc in ("auto", "mjx"))
+      assert first["native_seconds"] == second["native_seconds"]
+    assert (r["results"]["single_dof@jacobian=dense@factor=auto"][0]["native_seconds"]
+            != r["results"]["single_dof@jacobian=sparse@factor=auto"][0]["native_seconds"])
   assert os.path.samefile(on_disk["png"], out.parent / bench.PNG_NAME)
 
 
@@ -78,6 +85,13 @@ def test_bad_batches_exit_2(bad, capsys):
   assert "--batches" in capsys.readouterr().err
 
 
+def test_unrolled_factorisation_of_a_dense_layout_exit_2(capsys):
+  with pytest.raises(SystemExit) as e:
+    bench.main(["--jacobian", "dense", "--factor", "unrolled", "--out", "/nonexistent/never.json"])
+  assert e.value.code == 2
+  assert "error: --factor unrolled with --jacobian dense" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("bad", ["0", "2,x"])
 def test_bad_unroll_exit_2(bad, capsys):
   with pytest.raises(SystemExit) as e:
@@ -89,11 +103,12 @@ def test_bad_unroll_exit_2(bad, capsys):
 @pytest.mark.parametrize("flag,value", [("--carry", "qpos"), ("--carry", "state"),
                                         ("--carry", "data,"), ("--model", "stacked"),
                                         ("--model", "per_trial"), ("--model", "shared,"),
-                                        ("--jacobian", "banded"), ("--jacobian", "sparse,")])
+                                        ("--jacobian", "banded"), ("--jacobian", "sparse,"),
+                                        ("--factor", "cholesky"), ("--factor", "auto,")])
 def test_bad_single_dof_variant_exit_2(flag, value, capsys):
-  """An unknown (or empty) carry, model or mass-matrix layout, or a non-default carry
-  or model layout on the dive plant (the default plants name it; the empty entries
-  name single_dof alone)."""
+  """An unknown (or empty) carry, model, mass-matrix layout or factorisation, or a
+  non-default carry or model layout on the dive plant (the default plants name it; the
+  empty entries name single_dof alone)."""
   plants = ["--plants", "single_dof"] if value.endswith(",") else []
   with pytest.raises(SystemExit) as e:
     bench.main([flag, value] + plants + ["--out", "/nonexistent/never.json"])
