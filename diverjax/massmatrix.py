@@ -119,7 +119,11 @@ def solve_m(m, d, x):
 
 @contextlib.contextmanager
 def unrolled():
-  """While open, MJX's factor_m and solve_m are this module's (trace mjx.step in it)."""
+  """While open, MJX's factor_m and solve_m are this module's (trace mjx.step in it).
+
+  The swap is process-wide while any such context is open (it nests), so a step that
+  must keep MJX's own code should not be traced in another thread at the same time.
+  Programs traced before or after are unaffected: the choice is fixed at trace time."""
   global _depth_in_use
   with _lock:
     if _depth_in_use == 0:

@@ -1,7 +1,7 @@
 """MJX RK4 throughput with the mass matrix factorised by MJX's level-by-level sparse code,
 by the unrolled scalar code of diverjax.massmatrix, and densely (cuSOLVER/LAPACK), for
 the bench's single-DOF and whole-dive rollouts. Run from the repository root:
-  python3 docs/results/profile_single_dof_2026-12-23/probe_unrolled.py SINGLE_BATCHES DIVE_BATCHES
+  python3 docs/results/massmatrix_2026-12-23/probe_unrolled.py SINGLE_BATCHES DIVE_BATCHES
 (comma lists; 0 skips a plant). One JSON line per variant: steps/s (best of 3), compile
 time, and the largest difference of the outcome from the MJX-sparse variant's."""
 import json, sys, time

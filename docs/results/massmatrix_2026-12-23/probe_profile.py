@@ -1,5 +1,5 @@
 """Where the single-DOF RK4 step's GPU time goes. Run from the repository root:
-  OUT=DIR python3 docs/results/profile_single_dof_2026-12-23/probe_profile.py BATCH [rollout|pieces|trace|all]
+  OUT=DIR python3 docs/results/massmatrix_2026-12-23/probe_profile.py BATCH [rollout|pieces|trace|all]
 Writes to $OUT:
   * timing.jsonl: the bench's single-DOF rollout (the library's defaults, 4-point torque
     law) at BATCH trials, best of 3, and scans of MJX's pieces of one forward pass on the
