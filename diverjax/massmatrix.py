@@ -16,6 +16,10 @@ same order per level, so results agree to float32 round-off (summation order wit
 a level may differ). ``unrolled()`` swaps them in for MJX's own while a step is traced,
 so ``mjx.step`` and everything it calls use them; the compiled program keeps them.
 A dense-layout model, or one of another implementation, falls through to MJX.
+
+It pays on a GPU (the one-joint rollout 1.54-1.61x, the dive 1.79x MJX's own sparse
+code). On the CPU, where a gather is a cheap indexed load, it ran 0.63x at 1,024
+one-joint trials, so the plants use it on a GPU by default (``plant.resolve_factor``).
 """
 from __future__ import annotations
 

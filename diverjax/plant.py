@@ -210,12 +210,13 @@ JACOBIANS = ("auto",) + tuple(M.JACOBIANS)
 def resolve_jacobian(jacobian: str, impl: str, plant: str = "single_dof",
                      platform: str | None = None, factor: str = "auto") -> str:
   """The mass-matrix layout a plant's model gets. 'auto' under impl='jax' is 'sparse'
-  for both plants, factorised by diverjax.massmatrix's unrolled code (README "Plant",
-  2026-12-23: on an H200 1.54x MJX's own sparse code and 1.90x dense for the one-joint
-  plant at 131,072 trials, 1.79x and 1.21x for the whole diver). With factor='mjx'
-  (MJX's own level-by-level sparse code) the whole diver gets 'dense' on a GPU, where
-  that code ran 0.64x dense, and 'sparse' elsewhere (as fast on the CPU, where the
-  dense program deadlocked at 1,024 worlds). Under 'warp' it is 'dense', the layout
+  for both plants: on a GPU factorised by diverjax.massmatrix's unrolled code (README
+  "Plant", 2026-12-23: on an H200 1.54x MJX's own sparse code and 1.90x dense for the
+  one-joint plant at 131,072 trials, 1.79x and 1.21x for the whole diver); on the CPU
+  by MJX's own code, as fast as dense there for the dive and 1.4x dense for the
+  one-joint plant (and the dense dive program deadlocked at 1,024 CPU worlds). With
+  factor='mjx' named, the whole diver gets 'dense' on a GPU, where MJX's own sparse
+  code ran 0.64x dense. Under 'warp' it is 'dense', the layout
   warp was timed with. platform defaults to jax's default backend."""
   if jacobian not in JACOBIANS:
     raise ValueError(f"jacobian={jacobian!r} must be one of {', '.join(JACOBIANS)}")
@@ -235,8 +236,11 @@ def resolve_jacobian(jacobian: str, impl: str, plant: str = "single_dof",
 # How each RK4 stage factorises and solves a sparse mass matrix: "unrolled", the
 # scalar code of diverjax.massmatrix (the same arithmetic as MJX's, with no gather or
 # scatter left for XLA to launch one kernel each), or "mjx", MJX's own level-by-level
-# code. "auto" is unrolled wherever it applies (impl='jax' and a sparse layout), mjx
-# elsewhere (a dense layout is factorised by the linear-algebra library either way).
+# code. "auto" is unrolled on a GPU wherever it applies (impl='jax' and a sparse
+# layout): 1.54-1.61x for the one-joint plant, 1.79x for the dive there. On the CPU,
+# where a gather is a cheap indexed load, it is mjx: unrolled ran 0.63x at 1,024
+# one-joint trials and 0.75-0.98x for the dive on the 2-core machine (README "Plant").
+# A dense layout is factorised by the linear-algebra library either way.
 FACTORS = ("auto", "unrolled", "mjx")
 
 
@@ -245,12 +249,14 @@ def _check_factor(factor: str) -> None:
     raise ValueError(f"factor={factor!r} must be one of {', '.join(FACTORS)}")
 
 
-def resolve_factor(factor: str, impl: str, jacobian: str) -> str:
-  """The mass-matrix factorisation a plant uses, given its resolved layout."""
+def resolve_factor(factor: str, impl: str, jacobian: str, platform: str | None = None) -> str:
+  """The mass-matrix factorisation a plant uses, given its resolved layout. platform
+  defaults to jax's default backend."""
   _check_factor(factor)
   applies = impl == "jax" and jacobian == "sparse"
   if factor == "auto":
-    return "unrolled" if applies else "mjx"
+    platform = jax.default_backend() if platform is None else platform
+    return "unrolled" if applies and platform == "gpu" else "mjx"
   if factor == "unrolled" and not applies:
     raise ValueError(f"factor='unrolled' needs impl='jax' and jacobian='sparse' "
                      f"(got impl={impl!r}, jacobian={jacobian!r})")

@@ -105,7 +105,8 @@ NOTES = [
     "again for each layout.",
     "sparse factorisation (--factor, both plants): unrolled is diverjax.massmatrix's "
     "scalar code (no gather or scatter), mjx MJX's own level-by-level code; auto is "
-    "unrolled wherever the layout is sparse under jax. Native is the same for both.",
+    "unrolled on a GPU wherever the layout is sparse under jax, mjx on the CPU. Native "
+    "is the same for both.",
     "dive: the timed MJX call is takeoff vmapped over the batch (one forward pass "
     "and a momentum solve per world) followed by DivePlant.segment with "
     "record=False; native starts every world from that takeoff state on "
@@ -170,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "than one")
   ap.add_argument("--factor", default="auto",
                   help="sparse mass-matrix factorisation(s), comma-separated: auto (the plants' "
-                       "default: unrolled where the layout is sparse under jax), unrolled "
+                       "default: unrolled on a GPU where the layout is sparse under jax, mjx on "
+                       "the CPU), unrolled "
                        "(diverjax.massmatrix) or mjx (MJX's own level-by-level code); rows named "
                        "PLANT@factor=F when more than one")
   ap.add_argument("--substeps", default="1",

@@ -11,6 +11,7 @@ import pytest
 
 from diverjax import bank as BK
 from diverjax import config as CF
+from diverjax import plant as P
 from diverjax import rls
 
 
@@ -216,6 +217,7 @@ def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
     assert k in m
   assert m["trials"] == 512 + 3 * 2 * 64 and m["nonfinite"] == 0
   assert m["mass_matrix"] == "sparse"      # the one-joint plant's layout (plant.resolve_jacobian)
+  assert m["mass_factor"] == P.resolve_factor("auto", "jax", "sparse")   # mjx on the CPU
   # the trained controller reaches its targets far better than chance
   assert m["heldout"]["dtheta_err_median"] < 0.2
 

@@ -29,8 +29,9 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
   on_disk = json.loads(out.read_text())
   variants = [(jc, fc) for jc in ("dense", "sparse") for fc in ("auto", "mjx")]
   keys = [f"single_dof@jacobian={jc}@factor={fc}" for jc, fc in variants]
-  resolved = {("dense", "auto"): "mjx", ("dense", "mjx"): "mjx", ("sparse", "auto"): "unrolled",
-              ("sparse", "mjx"): "mjx"}
+  from diverjax import plant as P
+  resolved = {("dense", "auto"): "mjx", ("dense", "mjx"): "mjx",
+              ("sparse", "auto"): P.resolve_factor("auto", "jax", "sparse"), ("sparse", "mjx"): "mjx"}
   for r in (report, on_disk):
     for k in TOP_KEYS:
       assert k in r, k

@@ -193,20 +193,22 @@ def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
       P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
 
 
-@pytest.mark.parametrize("other", [dict(share_model=False), dict(jacobian="dense"),
-                                   dict(factor="mjx")],
-                         ids=["per_trial_model", "dense_mass_matrix", "mjx_factorisation"])
-def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof, rng, other):
+@pytest.mark.parametrize("knob", ["per_trial_model", "dense_mass_matrix", "other_factorisation"])
+def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof, rng, knob):
   """Three speed knobs of the one-joint plant, each against the default: the one model
   taken whole into the program (share_model) instead of a copy gathered per trial; the
   sparse mass matrix (no batched Cholesky / triangular-solve library calls) instead of
-  the dense one; and its factorisation unrolled into scalar updates
-  (diverjax.massmatrix) instead of MJX's level-by-level gathers and scatters. The
-  rollouts agree to float32 round-off."""
+  the dense one; and the sparse factorisation unrolled into scalar updates
+  (diverjax.massmatrix) against MJX's level-by-level gathers and scatters (the default
+  is one on a GPU and the other on the CPU; the per-trial model takes the other one as
+  well). The rollouts agree to float32 round-off."""
   from diverjax import plant as P
   pl, ro = one_dof
   assert pl.model(0) is pl._mx_one
-  assert pl.jacobian == "sparse" and pl.factor == "unrolled"
+  assert pl.jacobian == "sparse" and pl.factor == P.resolve_factor("auto", "jax", "sparse")
+  flip = "mjx" if pl.factor == "unrolled" else "unrolled"
+  other = dict(per_trial_model=dict(share_model=False, factor=flip),
+               dense_mass_matrix=dict(jacobian="dense"), other_factorisation=dict(factor=flip))[knob]
   assert pl.mj_models[0].opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
@@ -214,12 +216,12 @@ def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof,
   out, tr = ro(*args)
   po = P.SingleDofPlant(["r_shoulder_abd"], **other)
   if "share_model" in other:
-    assert po._mx_one is None and po.jacobian == "sparse" and po.factor == "unrolled"
+    assert po._mx_one is None and po.jacobian == "sparse" and po.factor == flip
   elif "jacobian" in other:
     assert po._mx_one is not None and po.factor == "mjx"
     assert po.mj_models[0].opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE
   else:
-    assert po.jacobian == "sparse" and po.factor == "mjx"
+    assert po.jacobian == "sparse" and po.factor == flip
   out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args)
   assert np.asarray(out.finite).all() and np.abs(np.asarray(out.dtheta)).max() > 0.05
   np.testing.assert_array_equal(np.asarray(out.finite), np.asarray(out_o.finite))
@@ -262,8 +264,8 @@ def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(r
 
 
 def test_jacobian_auto_is_the_better_layout_per_plant_and_bad_ones_are_refused():
-  """auto: sparse under jax, factorised by the unrolled code, for both plants; with
-  MJX's own factorisation the whole diver is dense on a GPU and sparse elsewhere
+  """auto: sparse under jax for both plants, factorised by the unrolled code on a GPU
+  and by MJX's own on the CPU; with MJX's own named, the whole diver is dense on a GPU
   (README "Plant"); dense under warp; explicit layouts as given. Bad layouts and
   factorisations, and the unrolled one where it cannot apply, are refused."""
   from diverjax import plant as P
@@ -275,12 +277,17 @@ def test_jacobian_auto_is_the_better_layout_per_plant_and_bad_ones_are_refused()
   assert P.resolve_jacobian("auto", "warp", "single_dof") == "dense"
   assert P.resolve_jacobian("auto", "warp", "dive", platform="gpu") == "dense"
   assert P.resolve_jacobian("dense", "jax", "single_dof") == "dense"
-  assert P.resolve_factor("auto", "jax", "sparse") == "unrolled"
-  assert P.resolve_factor("auto", "jax", "dense") == "mjx"
-  assert P.resolve_factor("auto", "warp", "dense") == "mjx"
-  assert P.resolve_factor("mjx", "jax", "sparse") == "mjx"
+  assert P.resolve_factor("auto", "jax", "sparse", platform="gpu") == "unrolled"
+  assert P.resolve_factor("auto", "jax", "sparse", platform="cpu") == "mjx"
+  assert P.resolve_factor("auto", "jax", "dense", platform="gpu") == "mjx"
+  assert P.resolve_factor("auto", "warp", "dense", platform="gpu") == "mjx"
+  assert P.resolve_factor("mjx", "jax", "sparse", platform="gpu") == "mjx"
+  assert P.resolve_factor("unrolled", "jax", "sparse", platform="cpu") == "unrolled"
+  import jax
   dp = P.DivePlant()
-  assert dp.jacobian == "sparse" and dp.factor == "unrolled"
+  assert dp.jacobian == "sparse"
+  assert dp.factor == ("unrolled" if jax.default_backend() == "gpu" else "mjx")
+  assert P.DivePlant(factor="unrolled").factor == "unrolled"
   assert dp.mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
   assert P.DivePlant(jacobian="dense").mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE
   for make in (lambda: P.SingleDofPlant(["r_elbow"], jacobian="banded"),
