@@ -20,51 +20,60 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # before JAX starts and would change this session's float32 arrays). The
 # plant's float32 constants are made float64 there by a module shim.
 _FD_SCRIPT = textwrap.dedent("""
-    import json, jax, jax.numpy as jnp, numpy as np
+    import json, sys, jax, jax.numpy as jnp, numpy as np
     assert jax.config.jax_enable_x64
     from diverjax import plant as P, bank as BK, grad as G
     class _F64:
       def __getattr__(self, k):
         return jnp.float64 if k == "float32" else getattr(jnp, k)
     P.jnp = _F64()
-    pl = P.SingleDofPlant(["r_shoulder_abd"])
-    n = pl.n_steps(0.075)
-    def f(c, mode, v0):
-      o = pl.trial(jnp.int32(0), c, mode, v0, jnp.asarray(0.4), n)
-      return BK.outcome_vector(o, False)
-    # PHM (ph1, ph2, pw) and PWM (pw1, pw2, ph): widths off the 2 ms step grid
-    c = jnp.asarray([[20.0, -15.0, 0.0313], [0.0213, -0.0191, 3.0]])
-    mode = jnp.asarray([0, 1])
-    v0 = jnp.asarray([0.3, -0.5])
-    fj = G.forward_jacobian(lambda c, m, v: f(c, m, v))
-    fwd = jax.jit(jax.vmap(jax.jacrev(fj)))(c, mode, v0)             # the refinement's path
-    fv = jax.jit(jax.vmap(f))
-    h = 1e-6
-    fd = np.stack([(np.asarray(fv(c.at[:, i].add(h), mode, v0)) - np.asarray(fv(c.at[:, i].add(-h), mode, v0)))
-                   / (2 * h) for i in range(3)], -1)
-    fin = bool(np.all(np.asarray(jax.vmap(lambda c, m, v: pl.trial(jnp.int32(0), c, m, v, jnp.asarray(0.4), n).finite)(c, mode, v0))))
-    print("RESULT " + json.dumps(dict(fd=fd.tolist(), fwd=np.asarray(fwd).tolist(),
-                                      dtype=str(fwd.dtype), finite=fin)))
+    for factor in sys.argv[1:]:          # the sparse factorisation: MJX's own, unrolled
+      pl = P.SingleDofPlant(["r_shoulder_abd"], factor=factor)
+      n = pl.n_steps(0.075)
+      def f(c, mode, v0):
+        o = pl.trial(jnp.int32(0), c, mode, v0, jnp.asarray(0.4), n)
+        return BK.outcome_vector(o, False)
+      # PHM (ph1, ph2, pw) and PWM (pw1, pw2, ph): widths off the 2 ms step grid
+      c = jnp.asarray([[20.0, -15.0, 0.0313], [0.0213, -0.0191, 3.0]])
+      mode = jnp.asarray([0, 1])
+      v0 = jnp.asarray([0.3, -0.5])
+      fj = G.forward_jacobian(lambda c, m, v: f(c, m, v))
+      fwd = jax.jit(jax.vmap(jax.jacrev(fj)))(c, mode, v0)             # the refinement's path
+      fv = jax.jit(jax.vmap(f))
+      h = 1e-6
+      fd = np.stack([(np.asarray(fv(c.at[:, i].add(h), mode, v0)) - np.asarray(fv(c.at[:, i].add(-h), mode, v0)))
+                     / (2 * h) for i in range(3)], -1)
+      fin = bool(np.all(np.asarray(jax.vmap(lambda c, m, v: pl.trial(jnp.int32(0), c, m, v, jnp.asarray(0.4), n).finite)(c, mode, v0))))
+      print("RESULT " + json.dumps(dict(fd=fd.tolist(), fwd=np.asarray(fwd).tolist(),
+                                        dtype=str(fwd.dtype), finite=fin, factor=pl.factor)),
+            flush=True)
 """)
 
 
+
 def test_rollout_gradient_matches_central_differences_float64():
+  """With either sparse factorisation (MJX's own, the CPU default, and the unrolled one,
+  the GPU default), one subprocess for both."""
   env = dict(os.environ, JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
-  p = subprocess.run([sys.executable, "-c", _FD_SCRIPT], cwd=ROOT, env=env, capture_output=True,
-                     text=True, timeout=600)
-  line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
-  assert p.returncode == 0 and line, p.stderr[-3000:]
-  r = json.loads(line[0][len("RESULT "):])
-  assert r["dtype"] == "float64" and r["finite"]
-  fd, fwd = (np.asarray(r[k]) for k in ("fd", "fwd"))
-  # entries that are exactly zero (T does not depend on heights) are compared
-  # against the scale of their output row
-  scale = np.maximum(np.abs(fd), 1e-3 * np.abs(fd).max(-1, keepdims=True))
-  assert np.abs(fd[:, :2, :]).max() > 1e-3
-  # reverse mode (jax.jacrev) of the rollout wrapped by grad.forward_jacobian:
-  # the path value_and_grad takes in the refinement
-  rel = np.abs(fwd - fd) / scale
-  assert rel.max() < 1e-4, (rel.max(), fwd, fd)
+  p = subprocess.run([sys.executable, "-c", _FD_SCRIPT, "mjx", "unrolled"], cwd=ROOT, env=env,
+                     capture_output=True, text=True, timeout=900)
+  lines = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+  assert p.returncode == 0 and len(lines) == 2, p.stderr[-3000:]
+  results = [json.loads(l[len("RESULT "):]) for l in lines]
+  assert [r["factor"] for r in results] == ["mjx", "unrolled"]
+  for r in results:
+    assert r["dtype"] == "float64" and r["finite"]
+    fd, fwd = (np.asarray(r[k]) for k in ("fd", "fwd"))
+    # entries that are exactly zero (T does not depend on heights) are compared
+    # against the scale of their output row
+    scale = np.maximum(np.abs(fd), 1e-3 * np.abs(fd).max(-1, keepdims=True))
+    assert np.abs(fd[:, :2, :]).max() > 1e-3
+    # reverse mode (jax.jacrev) of the rollout wrapped by grad.forward_jacobian:
+    # the path value_and_grad takes in the refinement
+    rel = np.abs(fwd - fd) / scale
+    assert rel.max() < 1e-4, (r["factor"], rel.max(), fwd, fd)
+  # the two factorisations give the same float64 gradient to round-off
+  np.testing.assert_allclose(results[1]["fwd"], results[0]["fwd"], rtol=1e-9, atol=1e-12)
 
 
 def _cfg(method="rls+grad", **over):
