@@ -165,8 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "single_dof@model=M when more than one")
   ap.add_argument("--jacobian", default="auto",
                   help="mass-matrix layout(s) of both plants' models, comma-separated: auto (the "
-                       "plants' default: under jax sparse for single_dof; for dive dense on a GPU, "
-                       "sparse on the CPU; dense under warp), dense or sparse; "
+                       "plants' default: under jax sparse for both plants, dense for dive on a "
+                       "GPU with --factor mjx; dense under warp), dense or sparse; "
                        "native is timed on the same model; rows named PLANT@jacobian=J when more "
                        "than one")
   ap.add_argument("--factor", default="auto",
