@@ -55,34 +55,34 @@ def _depths(m) -> list[int]:
   return depth
 
 
-def _layout(m):
-  return (np.asarray(m.M_rowadr), np.asarray(m.M_rownnz), np.asarray(m.M_colind))
+def _offdiagonal(m):
+  """Each off-diagonal entry of L in MuJoCo's sparse rows: (row i, its address, column
+  j, row i's start), with the rows' diagonal addresses and the dofs' tree depths."""
+  rowadr, rownnz, colind = (np.asarray(x) for x in (m.M_rowadr, m.M_rownnz, m.M_colind))
+  entries = [(i, int(rowadr[i]) + k, int(colind[int(rowadr[i]) + k]), int(rowadr[i]))
+             for i in range(m.nv) for k in range(int(rownnz[i]) - 1)]
+  diag = [int(rowadr[i]) + int(rownnz[i]) - 1 for i in range(m.nv)]
+  return entries, diag, _depths(m)
 
 
 def factor_m(m, d):
   """LDL' of d._impl.M in MuJoCo's sparse layout: d with _impl.qLD and _impl.qLDiagInv."""
   if not applies(m):
     return _MJX_FACTOR_M(m, d)
-  rowadr, rownnz, colind = _layout(m)
-  depth = _depths(m)
+  entries, diag, depth = _offdiagonal(m)
+  rowadr = np.asarray(m.M_rowadr)
   M = d._impl.M
   v = [M[k] for k in range(M.shape[0])]
   levels: dict[int, list] = {}
-  for i in range(m.nv):
-    start_i = int(rowadr[i])
-    diag_i = start_i + int(rownnz[i]) - 1
-    for k in range(int(rownnz[i]) - 1):
-      adr = start_i + k
-      j = int(colind[adr])
-      levels.setdefault(depth[j], []).append(
-          (int(rowadr[j]), int(rownnz[j]), diag_i, adr, start_i))
+  for i, adr, j, start_i in entries:   # row j (up to its diagonal) -= L_ij / D_i * row i
+    levels.setdefault(depth[j], []).append((int(rowadr[j]), diag[j] - int(rowadr[j]) + 1,
+                                            diag[i], adr, start_i))
   for _, ups in sorted(levels.items(), reverse=True):
     old = list(v)                                  # a level reads the values before it
     for b, width, piv, adr, start_i in ups:
       s = old[adr] / old[piv]
       for w in range(width):
         v[b + w] = v[b + w] - s * old[start_i + w]
-  diag = [int(rowadr[i]) + int(rownnz[i]) - 1 for i in range(m.nv)]
   out = list(v)
   for i in range(m.nv):
     for k in range(int(rowadr[i]), diag[i]):
@@ -96,18 +96,13 @@ def solve_m(m, d, x):
   """x <- inv(L' D L) x with the factor of factor_m (MJX's sparse back-substitution)."""
   if not applies(m) or x.ndim != 1:
     return _MJX_SOLVE_M(m, d, x)
-  rowadr, rownnz, colind = _layout(m)
-  depth = _depths(m)
+  entries, _, depth = _offdiagonal(m)
   qld, dinv = d._impl.qLD, d._impl.qLDiagInv
   by_i: dict[int, list] = {}
   by_j: dict[int, list] = {}
-  for i in range(m.nv):
-    start_i = int(rowadr[i])
-    for k in range(int(rownnz[i]) - 1):
-      adr = start_i + k
-      j = int(colind[adr])
-      by_i.setdefault(depth[i], []).append((i, adr, j))
-      by_j.setdefault(depth[j], []).append((j, adr, i))
+  for i, adr, j, _ in entries:
+    by_i.setdefault(depth[i], []).append((i, adr, j))
+    by_j.setdefault(depth[j], []).append((j, adr, i))
   xs = [x[k] for k in range(m.nv)]
   for _, ups in sorted(by_j.items(), reverse=True):      # x <- inv(L') x
     old = list(xs)

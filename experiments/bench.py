@@ -519,6 +519,7 @@ def run(a: argparse.Namespace) -> dict:
   factors = list(getattr(a, "factor", ["auto"]))
   variants = [(u, c, mo, jc, fc) for jc in jacobians for fc in factors for u in unrolls
               for c in carries for mo in models]
+  impl = getattr(a, "backend", "jax")
   bar = tqdm(total=len(a.plants) * len(a.batches) * len(variants), file=sys.stderr, desc="bench")
   for name in a.plants:
     # native timings: the same for every variant of one model (mass-matrix layout)
@@ -531,7 +532,6 @@ def run(a: argparse.Namespace) -> dict:
              + (f"@factor={fc}" if len(factors) > 1 else ""))
       bar.set_description(f"{key} setup")
       case = make_case(name, a, u, cr, mo, jc, fc)
-      impl = getattr(a, "backend", "jax")
       layout = P.resolve_jacobian(jc, impl, name, factor=fc)
       factor = P.resolve_factor(fc, impl, layout)
       rows = results.setdefault(key, [])
