@@ -115,7 +115,11 @@ def base() -> ml_collections.ConfigDict:
   c.grad = ml_collections.ConfigDict()
   c.grad.steps = 200               # optimiser steps over the whole bank
   c.grad.optimizer = "adam"        # adam (on the loss gradient) | gn (Gauss-Newton: SGD on the
-                                   #   RLS-covariance-preconditioned gradient of a GN surrogate)
+                                   #   RLS-covariance-preconditioned gradient of a GN surrogate) |
+                                   #   sobolev (one least-squares solve of the initial data with each
+                                   #   trial's rollout Jacobian as derivative rows: diverjax.jacls)
+  c.grad.sobolev_h = 0.01          # sobolev: weight of the derivative rows against the value rows
+  c.grad.jac_chunk = 256           # sobolev: trials per controller per Jacobian / moment block
   c.grad.lr = 2e-3                 # peak learning rate (adam: on the weights; gn: 1 = full GN step)
   c.grad.damping = 0.01            # gn: Levenberg-Marquardt damping (share of the mean eigenvalue)
   c.grad.ridge = 1.0               # gn: ridge on the feature metric (x its mean eigenvalue)
@@ -199,17 +203,20 @@ def full():
   c.preset = "full"
   c.joints = ALL_JOINTS
   c.modes = "phml,pwml"            # linear-plant coordinates: the inverse map is near-linear (README)
-  c.method = "rls+grad"            # RLS rounds, then gradient refinement (issue 4)
+  c.method = "rls+grad"            # least squares, then the refinement by rollout gradients (issue 4)
   c.sigma = 0.06
   c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
-  c.grad.optimizer = "gn"          # few, large-batch steps: each step is a 537-step scan on the GPU
-  c.grad.lr = 0.5                  # x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
+  c.grad.optimizer = "sobolev"     # least squares again with each trial's rollout Jacobian as rows:
+                                   #   fig7 controller 2.9x lower median |Δθ|, 1.3x |Δθ̇| (CPU, README);
+                                   #   Gauss-Newton (gn, the settings below) moved the bank 1.00x
+  c.grad.sobolev_h = 0.01          # the derivative rows' weight (best |Δθ̇| of 0.003-0.1 on fig7, CPU)
+  c.grad.lr = 0.5                  # gn: x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
   c.grad.schedule = "cosine"
   c.grad.warmup = 0
   c.grad.final_frac = 0.2
   c.grad.steps = 20                # 20 steps halved the slow-mode shoulder errors (README, H200)
-  c.grad.subset = 64               # only the 64 worst controllers after least squares: a step over
-                                   #   all 500 would cost ~6x one over 50 slow-mode ones (5.8 s, H200)
+  c.grad.subset = 0                # sobolev refits all; with gn use 64 (the 64 worst after least
+                                   #   squares): a gn step over all 500 costs ~6x one over 50 (H200)
   c.grad.batch = 256
   c.grad.chunk = 256
   c.grad.steps_per_call = 10
@@ -414,7 +421,19 @@ def validate(c) -> None:
        f"config.grad.steps_per_call={g.steps_per_call} must be >= 1 and divide grad.steps={g.steps}")
   _req(g.ckpt_every >= 1 and g.ckpt_every % g.steps_per_call == 0,
        f"config.grad.ckpt_every={g.ckpt_every} must be a positive multiple of grad.steps_per_call={g.steps_per_call}")
-  _req(g.optimizer in ("adam", "gn"), f"config.grad.optimizer={g.optimizer!r} must be adam or gn")
+  _req(g.optimizer in ("adam", "gn", "sobolev"),
+       f"config.grad.optimizer={g.optimizer!r} must be adam, gn or sobolev")
+  if g.optimizer == "sobolev" and c.method != "rls":
+    _req(c.method == "rls+grad", "config.grad.optimizer=sobolev needs config.method=rls+grad "
+         "(it refits the least-squares stage's data)")
+    _req(c.train.rounds == 0, f"config.train.rounds={c.train.rounds}: config.grad.optimizer=sobolev "
+         "refits the initial data only and needs config.train.rounds=0")
+    _req(g.subset == 0, f"config.grad.subset={g.subset}: config.grad.optimizer=sobolev refits every "
+         "controller; set config.grad.subset=0")
+  _req(g.sobolev_h >= 0 and math.isfinite(g.sobolev_h),
+       f"config.grad.sobolev_h={g.sobolev_h} must be >= 0 and finite")
+  _req(isinstance(g.jac_chunk, int) and g.jac_chunk >= 1,
+       f"config.grad.jac_chunk={g.jac_chunk} must be an integer >= 1")
   _req(g.damping >= 0 and g.du_max > 0, "config.grad.damping must be >= 0 and grad.du_max > 0")
   _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
   _req(g.huber >= 0 and math.isfinite(g.huber), f"config.grad.huber={g.huber} must be >= 0 (0 = off)")

@@ -567,7 +567,11 @@ def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock=
   bar.close()
   if method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
     _evaluate_rls_stage(setup, bank, workdir)   # grad.subset picks its controllers from it
-  if method != "rls":
+  if method != "rls" and str(cfg.grad.optimizer) == "sobolev":
+    if grad_step == 0:
+      bank = _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback)
+    _log("refinement done (least squares with the rollout Jacobians)")
+  elif method != "rls":
     plan = _cov_plan(setup, workdir, R)
     bank, cov = _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step, info)
     bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
@@ -679,13 +683,12 @@ def _with_pool(setup, bank, idx, rows):
 RANGE_TOL = 1e-3      # recomputed ranges further than this share of their span from the checkpoint's: refused
 
 
-def recompute_rows(setup: Setup, bank, idx: np.ndarray, key, info: dict | None = None) -> dict:
-  """The least-squares covariances P, data pool and pool size of controllers
-  ``idx`` as ``initial_bank`` makes them, from the seed's random controls but
-  simulating those rows alone; features and targets on the bank's own ranges
-  and centres, so P belongs to its weights. The ranges the recomputed outcomes
-  give are compared with the bank's (``range_dev``, the largest gap as a share
-  of the span): over RANGE_TOL means the bank came from other data (seed, trial
+def initial_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
+  """The initial dataset of controllers ``idx`` as ``initial_bank`` simulated it,
+  from the seed's random controls, those rows alone: u (R, K, 3), outcomes v,
+  the kept mask and z on the bank's own ranges. The ranges the outcomes give
+  are compared with the bank's (``range_dev``, the largest gap as a share of
+  the span): over RANGE_TOL means the bank came from other data (seed, trial
   count, controls), and the run stops with an error."""
   cfg, spec, table = setup.cfg, setup.spec, setup.table
   idx = np.asarray(idx)
@@ -714,18 +717,30 @@ def recompute_rows(setup: Setup, bank, idx: np.ndarray, key, info: dict | None =
         f"config.seed={cfg.seed}, config.init.n_trials={K}: it was trained on other data; use its own config")
   keep = keep & BK.in_range(v, lo, hi)         # as _post did, on the bank's own ranges
   z = rbf.normalise(v, lo[:, None], hi[:, None])
+  return dict(u=u[idx], v=v, keep=keep, z=z, range_dev=dev)
+
+
+def recompute_rows(setup: Setup, bank, idx: np.ndarray, key, info: dict | None = None) -> dict:
+  """The least-squares covariances P, data pool and pool size of controllers
+  ``idx`` as ``initial_bank`` makes them (``initial_rows``); features and
+  targets on the bank's own ranges and centres, so P belongs to its weights."""
+  cfg, spec, table = setup.cfg, setup.spec, setup.table
+  idx = np.asarray(idx)
+  d = initial_rows(setup, bank, idx, key)
+  v, keep, z = d["v"], d["keep"], d["z"]
   # initial_bank's compiled fit over all C rows, the others empty (nothing kept):
   # a row's result does not depend on the rest, so these rows' P are the ones it made
   C = len(table["joint"])
   zf = jnp.zeros((C,) + z.shape[1:], z.dtype).at[idx].set(z)
   kf = jnp.zeros((C,) + keep.shape[1:], bool).at[idx].set(keep)
+  uf = jnp.zeros((C,) + d["u"].shape[1:], d["u"].dtype).at[idx].set(d["u"])
   centres = np.asarray(bank.centres)
-  wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+  wt = BK.sample_weight(uf, spec.beta, cfg.rls.weighting)
   moments, solve = _ls_fitter(setup, centres.shape)
-  st = solve(*moments(jnp.asarray(centres), zf, u, kf, wt), jnp.asarray(row_p0(cfg, info or {}, C)))
+  st = solve(*moments(jnp.asarray(centres), zf, uf, kf, wt), jnp.asarray(row_p0(cfg, info or {}, C)))
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
-  return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=dev)
+  return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=d["range_dev"])
 
 
 RECOMPUTE = "recompute.json"
@@ -978,6 +993,86 @@ def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, pr
   return merged(bank)
 
 
+def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
+  """grad.optimizer=sobolev: the least-squares fit again, on the same initial
+  dataset, with each trial's rollout Jacobian as three derivative rows
+  (``diverjax.jacls``). The data are simulated again from the seed (exactly
+  initial_bank's trials), their Jacobians taken by forward mode, and every
+  controller solved at its own prior. One step: Orbax step R + 1 holds the
+  result (a kill before it redoes the stage, a pure function of the seed and
+  the config). A controller whose solve is not finite keeps its RLS weights
+  (counted as skipped)."""
+  from diverjax import jacls, refine as RF
+  cfg, spec, table = setup.cfg, setup.spec, setup.table
+  g = cfg.grad
+  C = spec.n
+  t0 = time.time()
+  d = initial_rows(setup, bank, np.arange(C), jax.random.fold_in(base, 0))
+  t_data = time.time() - t0
+  centres_shape = tuple(bank.centres.shape)
+  h, jchunk = float(g.sobolev_h), int(g.jac_chunk)
+
+  def stage(bank, u, z, keep):
+    ojac = RF.make_outcome_jacobian(setup.plant, spec, table, cfg.controls)
+    J = jacls.jacobians(ojac, u, bank, jchunk)
+    jz = jacls.output_jacobian_z(J, bank.vlo, bank.vhi)
+    wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+    G, B, cnt, dropped = jacls.moments(bank.centres, z, u, jz, keep, spec.sigma, h, jchunk, wt, spec.tail)
+    r0 = jacls.residuals(bank.centres, z, jz, keep, bank.rls.w, spec.sigma, spec.tail, jchunk)
+    return G, B, cnt, dropped, jz, r0
+
+  # only kept trials have rows: each controller's kept trials first (in trial
+  # order), cut to the most any controller kept (a quarter to a half of the
+  # trials in the `full` bank), so the rollouts differentiated are those
+  order = jnp.argsort(~d["keep"], axis=1, stable=True)
+  kmax = max(1, int(np.asarray(d["keep"]).sum(1).max()))
+  kmax = min(-(-kmax // jchunk) * jchunk, int(cfg.init.n_trials))
+  take = lambda x: jnp.take_along_axis(x, order[:, :kmax].reshape(order.shape[:1] + (kmax,) + (1,) * (x.ndim - 2)),
+                                       axis=1)
+  u_k, z_k, keep_k = take(d["u"]), take(d["z"]), take(d["keep"])
+  t1 = time.time()
+  G, B, cnt, dropped, jz, r0 = setup.jitted(("sobolev", centres_shape, h, jchunk, kmax), lambda: stage)(
+      bank, u_k, z_k, keep_k)
+  # the weights alone (no covariance: nothing after this stage reads one, and
+  # beside the moments the full bank's P is 9 GB more; on an H100 that ran out
+  # of memory); a row whose weights are not finite keeps its old ones
+  name = ("sobolev_solve", centres_shape)
+  if name not in setup._jit:
+    def solve_w(G, B, cnt, p0, w_old):
+      w = BK.ls_solve(G, B, cnt, p0, int(cfg.rls.ls_refine)).w
+      ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
+      return jnp.where(ok[:, None, None], w, w_old), ok
+    setup._jit[name] = jax.jit(solve_w)
+  w, ok = setup._jit[name](G, B, cnt, jnp.asarray(row_p0(cfg, info, C)), bank.rls.w)
+  del G, B
+  res = setup.jitted(("sobolev_res", centres_shape, jchunk), lambda: lambda cen, z, jz, k, w: jacls.residuals(
+      cen, z, jz, k, w, spec.sigma, spec.tail, jchunk))
+  r1 = res(bank.centres, z_k, jz, keep_k, w)
+  P = bank.rls.P if _has_full_cov(bank) else jnp.zeros((C, 1, 1), w.dtype)
+  bank = setup.place(bank.replace(rls=bank.rls.replace(w=w, P=P)))
+  jax.block_until_ready(bank)
+  wall = time.time() - t1
+  K = int(cfg.init.n_trials)
+  kept = np.asarray(d["keep"]).sum()
+  row = dict(phase="grad", optimizer="sobolev", grad_step=1, steps=1, round=R + 1,
+             trials=int(C * kmax), target_trials=0, data_trials=int(C * K), kept=int(kept), dropped=0,
+             nonfinite=int(np.asarray(dropped).sum()), skipped=int((~np.asarray(ok)).sum()),
+             loss_first=float(np.mean(np.asarray(r0))), loss=float(np.mean(np.asarray(r1))),
+             h=h, wall_s=float(wall + t_data), data_wall_s=float(t_data))
+  rows.append(row)
+  with open(mpath, "a") as f:
+    f.write(json.dumps(row) + "\n")
+  if callback is not None:
+    callback(row["round"], row)
+  CK.save(mngr, R + 1, _ckpt_state(bank, "all" if _has_full_cov(bank) else None),
+          _meta(cfg, spec, info, R, grad_step=1))
+  _log(f"least squares with the rollout Jacobians (h={h:g}): {C * K} trials simulated again in "
+       f"{t_data:.1f} s, {C * kmax} differentiated ({kept} kept) and solved in {wall:.1f} s; slope residual |Df J - I|^2 "
+       f"{row['loss_first']:.3g} -> {row['loss']:.3g}; {row['skipped']} controllers kept their RLS weights, "
+       f"{row['nonfinite']} kept trials' Jacobians not finite (dropped)")
+  return bank
+
+
 def init_opt(setup: Setup, gcfg, w):
   """The refinement's first optimiser state for weights w, laid out as its jitted
   call returns it (moments like the weights, scalars replicated over the mesh):
@@ -1040,7 +1135,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
   _log(f"final evaluation {res['eval_wall_s']:.1f} s (fresh draws "
        f"{'reused from the RLS stage' if reused else 'simulated'}): held-out median |dtheta| "
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
-  online_trials = sum(r["trials"] for r in rows)
+  # (a sobolev row's data_trials: the initial dataset simulated again for its rows)
+  online_trials = sum(r["trials"] + r.get("data_trials", 0) for r in rows)
   # a run started from a finished bank (config.init.from_checkpoint) did not
   # simulate that bank's initial dataset: its trials, non-finite count and wall
   # time are the checkpoint's (``checkpoint_init``), not counted as this run's;
@@ -1088,7 +1184,14 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
                         if k in before}
     res["rls_stage"]["per_controller_dtheta_median"] = {
         n: p["dtheta_err_median"] for n, p in before.get("per_controller", {}).items()}
-  if grad_rows:
+  sob = [r for r in grad_rows if r.get("optimizer") == "sobolev"]
+  if sob:
+    r = sob[-1]
+    res["grad"] = dict(optimizer="sobolev", h=r["h"], steps=1, trials=r["trials"], target_trials=0,
+                       data_trials=r["data_trials"],
+                       skipped=r["skipped"], nonfinite=r["nonfinite"], slope_residual_first=r["loss_first"],
+                       slope_residual_last=r["loss"], wall_s=r["wall_s"], data_wall_s=r["data_wall_s"])
+  elif grad_rows:
     from diverjax import refine as RF
     res["grad"] = RF.summary(grad_rows)
     idx = refine_subset(setup, workdir)
@@ -1101,7 +1204,7 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
   traj = res.get("fig7", {}).pop("traj", None) if "fig7" in res else None
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots.fig6(rls_rows, os.path.join(workdir, "plots", "fig6.png"))
-  if grad_rows:
+  if grad_rows and not sob:
     opt = {"adam": "Adam", "gn": "Gauss-Newton"}[setup.cfg.grad.optimizer]
     n = len(res["grad"].get("subset", ())) or "all"
     RF.plot(grad_rows, os.path.join(workdir, "plots", "refine.png"), f"{opt}, {n} controllers")

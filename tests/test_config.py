@@ -28,11 +28,17 @@ def test_full_preset_by_least_squares_alone_validates_and_grad_alone_with_a_subs
   RLS stage to rank, so a subset is refused there, naming the field."""
   import pytest
   c = CF.get("full")
-  assert c.grad.subset > 0
+  c.grad.optimizer, c.grad.subset = "gn", 64       # the preset's refinement before sobolev
   c.method = "rls"
   CF.validate(c)
   c.method = "grad"
   with pytest.raises(CF.ConfigError, match=r"config.grad.subset=\d+ needs config.method=rls\+grad"):
+    CF.validate(c)
+  # the preset itself (sobolev) validates, and refuses a subset in one line
+  c = CF.get("full")
+  CF.validate(c)
+  c.grad.subset = 64
+  with pytest.raises(CF.ConfigError, match=r"config.grad.subset=64: config.grad.optimizer=sobolev"):
     CF.validate(c)
 
 

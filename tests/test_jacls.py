@@ -1,0 +1,170 @@
+"""Least squares with the rollout Jacobians (diverjax.jacls): the derivative
+rows are the features' true derivatives, the moments are those of the stacked
+rows, h = 0 is plain least squares, the derivative rows recover a known inverse
+map from fewer samples, and the training stage (grad.optimizer=sobolev) on the
+smoke bank lowers the held-out error and resumes to the same bank."""
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from diverjax import bank as BK
+from diverjax import jacls, rbf
+
+
+def _problem(K=40, seed=0, sigma=0.3, tail="quadratic"):
+  rng = np.random.default_rng(seed)
+  cen = jnp.asarray(rbf.fcc_centres(sigma))[None]
+  z = jnp.asarray(rng.uniform(0.05, 0.95, (1, K, 3)), jnp.float32)
+  jz = jnp.asarray(rng.normal(size=(1, K, 3, 3)), jnp.float32)
+  u = jnp.asarray(rng.normal(size=(1, K, 3)), jnp.float32)
+  keep = jnp.asarray(rng.uniform(size=(1, K)) > 0.2)
+  wt = jnp.asarray(rng.uniform(0.5, 1.0, (1, K)), jnp.float32)
+  return cen, z, jz, u, keep, wt, sigma, tail
+
+
+def test_derivative_rows_are_the_features_directional_derivatives():
+  cen, z, jz, *_ , sigma, tail = _problem(K=6)
+  d = np.asarray(jacls.derivative_features(cen, z, jz, sigma, tail), np.float64)     # (1, K, 3, N)
+  eps = 1e-3
+  for b in range(3):
+    step = eps * jz[..., :, b]
+    fd = (np.asarray(BK.features(cen, z + step, sigma, tail), np.float64)
+          - np.asarray(BK.features(cen, z - step, sigma, tail), np.float64)) / (2 * eps)
+    np.testing.assert_allclose(d[:, :, b], fd, atol=2e-3 * np.abs(fd).max())
+
+
+def test_moments_are_those_of_the_stacked_rows_and_h0_is_plain_least_squares():
+  cen, z, jz, u, keep, wt, sigma, tail = _problem()
+  h = 0.3
+  jz = jz.at[0, 3].set(jnp.nan)               # a non-finite Jacobian drops only its derivative rows
+  G, B, cnt, dropped = jacls.moments(cen, z, u, jz, keep, sigma, h, chunk=16, weight=wt, tail=tail)
+  phi = np.asarray(BK.features(cen, z, sigma, tail), np.float64)[0]
+  dphi = np.asarray(jacls.derivative_features(cen, z, jnp.nan_to_num(jz), sigma, tail), np.float64)[0]
+  k = np.asarray(keep[0]); w = np.asarray(wt[0], np.float64); ok = k.copy(); ok[3] = False
+  rows = [phi[k] * w[k, None]] + [h * dphi[ok, b] * w[ok, None] for b in range(3)]
+  tgt = [np.asarray(u[0], np.float64)[k] * w[k, None]] + [h * np.tile(np.eye(3)[b], (ok.sum(), 1)) * w[ok, None]
+                                                        for b in range(3)]
+  A, Y = np.concatenate(rows), np.concatenate(tgt)
+  np.testing.assert_allclose(np.asarray(G[0]), A.T @ A, rtol=1e-4, atol=1e-4)
+  np.testing.assert_allclose(np.asarray(B[0]), A.T @ Y, rtol=1e-4, atol=1e-4)
+  assert int(cnt[0]) == k.sum() and int(dropped[0]) == int(k[3])
+  G0, B0, cnt0 = BK.ls_moments(cen, z, u, keep, sigma, chunk=16, weight=wt, tail=tail)
+  G1, B1, _, _ = jacls.moments(cen, z, u, jz, keep, sigma, 0.0, chunk=16, weight=wt, tail=tail)
+  np.testing.assert_allclose(np.asarray(G1), np.asarray(G0), rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(np.asarray(B1), np.asarray(B0), rtol=1e-5, atol=1e-5)
+
+
+def test_derivative_rows_recover_a_known_inverse_map_from_few_samples():
+  """A smooth invertible 'plant' z = g(u); the network learns u = g^-1(z) from
+  60 samples. With the exact Jacobians as rows the held-out u error falls over
+  2x below the value rows' alone, at the same samples and prior."""
+  A = jnp.asarray([[0.3, 0.05, 0.0], [0.02, 0.25, 0.04], [0.0, 0.03, 0.2]], jnp.float32)
+  g = lambda u: 0.5 + A @ u + 0.03 * jnp.sin(2.0 * u)
+  rng = np.random.default_rng(1)
+  sigma, tail = 0.2, "linear"
+  cen = jnp.asarray(rbf.fcc_centres(sigma))[None]
+
+  def data(n, seed):
+    u = jnp.asarray(np.random.default_rng(seed).uniform(-1, 1, (n, 3)), jnp.float32)
+    return u, jax.vmap(g)(u), jax.vmap(jax.jacfwd(g))(u)
+
+  u, z, jz = data(60, 2)
+  keep = jnp.ones((1, 60), bool)
+  uh, zh, _ = data(500, 3)
+  errs = {}
+  for h in (0.0, 0.3):
+    G, B, cnt, _ = jacls.moments(cen, z[None], u[None], jz[None], keep, sigma, h, chunk=32, tail=tail)
+    st = BK.ls_solve(G, B, cnt, 1e4)
+    pred = rbf.apply(st.w[0], zh, cen[0], sigma, tail)
+    errs[h] = float(np.median(np.linalg.norm(np.asarray(pred - uh), axis=1)))
+  assert errs[0.3] * 2 < errs[0.0], errs
+  del rng
+
+
+def test_jacobians_in_chunks_equal_one_block():
+  """jacls.jacobians splits the trials into padded chunks; the result does not
+  depend on the split (a toy outcome_jac: no rollout)."""
+  M = jnp.asarray(np.random.default_rng(0).normal(size=(2, 3, 3)), jnp.float32)
+
+  def ojac(u, bank):                          # v = M_c u^2 / 2: J = M_c diag(u)
+    J = M[:, None] * u[:, :, None, :]
+    return jnp.einsum("ckij,ckj->cki", J, u) / 2, J, jnp.ones(u.shape[:2], bool)
+
+  u = jnp.asarray(np.random.default_rng(1).normal(size=(2, 37, 3)), jnp.float32)
+  a = jacls.jacobians(ojac, u, None, chunk=37)
+  b = jacls.jacobians(ojac, u, None, chunk=8)
+  np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  np.testing.assert_allclose(np.asarray(a), np.asarray(M[:, None] * u[:, :, None, :]), rtol=1e-6)
+
+
+def _smoke(**over):
+  from diverjax import config as CF
+  c = CF.get("smoke")
+  c.method = "rls+grad"
+  c.train.rounds = 0
+  c.grad.optimizer = "sobolev"
+  c.modes = "phml"                 # the full preset's coordinates
+  # the smoke bank's wide bumps (sigma 0.2) take a heavier weight than the full
+  # preset's 0.01 at sigma 0.06: on this controller h = 0.1 lowered the held-out
+  # medians 2.8x and 1.9x in a probe (docs/results/hermite_2026-12-23)
+  c.grad.sobolev_h = 0.1
+  c.update_from_flattened_dict(over)
+  return c
+
+
+@pytest.fixture(scope="module")
+def sobolev_run(tmp_path_factory):
+  from diverjax import training
+  d = str(tmp_path_factory.mktemp("sobolev") / "run")
+  res = training.train(_smoke(), d, progress=False)
+  return d, res
+
+
+def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
+  d, res = sobolev_run
+  rows = [json.loads(l) for l in open(os.path.join(d, "metrics.jsonl"))]
+  g = [r for r in rows if r.get("phase") == "grad"]
+  assert len(g) == 1 and g[0]["optimizer"] == "sobolev" and g[0]["round"] == 1
+  assert res["grad"]["optimizer"] == "sobolev" and res["grad"]["skipped"] == 0
+  # the network's slopes moved toward the plant's inverse
+  assert res["grad"]["slope_residual_last"] < 0.5 * res["grad"]["slope_residual_first"]
+  st, h = res["rls_stage"]["heldout"], res["heldout"]
+  assert st["n"] == h["n"] > 50
+  assert h["dtheta_err_median"] * 1.5 < st["dtheta_err_median"]
+  assert h["dthetadot_err_median"] * 1.2 < st["dthetadot_err_median"]
+  # counted: the initial trials, then those simulated again and the kept ones differentiated
+  assert res["trials"] == 2 * 512 * len(res["per_controller"]) + res["grad"]["trials"]
+  assert 0 < res["grad"]["trials"] <= 512 * len(res["per_controller"])
+
+
+def test_sobolev_stage_resumed_from_checkpoint_0_equals_uninterrupted(sobolev_run, tmp_path):
+  """A run killed after least squares (checkpoint 0 and the RLS-stage
+  evaluation written, the Jacobian stage not) resumes to the same bank."""
+  from diverjax import checkpoint as CK, training
+  d, res = sobolev_run
+  e = str(tmp_path / "cut")
+  shutil.copytree(d, e)
+  shutil.rmtree(os.path.join(e, "checkpoints", "1"))
+  os.remove(os.path.join(e, "metrics.json"))
+  rows = [l for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l)["round"] <= 0]
+  open(os.path.join(e, "metrics.jsonl"), "w").writelines(rows)
+  res2 = training.train(_smoke(), e, progress=False)
+  a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
+  b, _, _ = CK.restore(os.path.join(e, "checkpoints"), 1)
+  np.testing.assert_array_equal(np.asarray(a["bank"]["rls"]["w"]), np.asarray(b["bank"]["rls"]["w"]))
+  assert res2["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
+
+
+def test_sobolev_config_errors_name_the_field():
+  from diverjax import config as CF
+  for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"grad.subset": 3}, "config.grad.subset"),
+                      ({"method": "grad"}, "config.grad.optimizer=sobolev"),
+                      ({"grad.sobolev_h": -1.0}, "config.grad.sobolev_h"),
+                      ({"grad.jac_chunk": 0}, "config.grad.jac_chunk")]:
+    with pytest.raises(CF.ConfigError, match=field.replace(".", r"\.")):
+      CF.validate(_smoke(**over))
