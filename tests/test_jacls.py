@@ -168,3 +168,26 @@ def test_sobolev_config_errors_name_the_field():
                       ({"grad.jac_chunk": 0}, "config.grad.jac_chunk")]:
     with pytest.raises(CF.ConfigError, match=field.replace(".", r"\.")):
       CF.validate(_smoke(**over))
+
+
+def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp_path):
+  """config.init.from_checkpoint: the run's least-squares checkpoint shipped as
+  the repository ships banks (no covariances, no pool) with its rls_stage.json;
+  a run from it simulates the initial data again for the stage alone and ends
+  with the uninterrupted run's weights bit for bit."""
+  from diverjax import checkpoint as CK, training
+  d, res = sobolev_run
+  ls_run = str(tmp_path / "ls_run")
+  shutil.copytree(os.path.join(d, "checkpoints", "0"), os.path.join(ls_run, "checkpoints", "0"))
+  shipped = str(tmp_path / "shipped")
+  training.ship(training.export(ls_run, str(tmp_path / "ls.npz")), shipped)
+  c = _smoke()
+  c.init.from_checkpoint, c.init.rls_stage = shipped, os.path.join(d, training.RLS_STAGE)
+  e = str(tmp_path / "from_shipped")
+  res2 = training.train(c, e, progress=False)
+  a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
+  b, _, step = CK.restore(os.path.join(e, "checkpoints"))
+  assert step == 1
+  np.testing.assert_array_equal(np.asarray(a["bank"]["rls"]["w"]), np.asarray(b["bank"]["rls"]["w"]))
+  assert res2["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
+  assert res2["rls_stage"]["heldout"] == res["rls_stage"]["heldout"]
