@@ -30,7 +30,7 @@ case "$stage" in
     cp "$R/dives_full_eval/metrics.json" "$OUT/dives_full_eval.json" 2>/dev/null ;;
   grad)
     MUJOCO_GL=disable timeout "${LIMIT:-420}" python3 -m experiments.gradient_dive --checkpoint checkpoints/dives --out "$R/dives_grad" \
-      --steps "${STEPS:-100}" "$@" 2>&1 | tr '\r' '\n' | grep -v 'it/s\]$' | tee "$OUT/dives_grad.log" | tail -8
+      --steps "${STEPS:-100}" "$@" 2>&1 | tr '\r' '\n' | grep --line-buffered -v 'it/s\]$' | tee "$OUT/dives_grad.log" | tail -8
     cp "$R/dives_grad/metrics.json" "$OUT/dives_grad.json" ;;
   *) echo "unknown stage $stage (full | grad)"; exit 2 ;;
 esac
