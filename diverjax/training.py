@@ -1006,6 +1006,10 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   cfg, spec, table = setup.cfg, setup.spec, setup.table
   g = cfg.grad
   C = spec.n
+  # nothing after this stage reads a covariance (train.rounds = 0; evaluation
+  # needs none): the least-squares P a bank still holds in memory (9 GB for the
+  # `full` bank) is dropped before the moments are formed beside it
+  bank = bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 1, 1), bank.rls.w.dtype)))
   t0 = time.time()
   d = initial_rows(setup, bank, np.arange(C), jax.random.fold_in(base, 0))
   t_data = time.time() - t0
@@ -1048,8 +1052,7 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   res = setup.jitted(("sobolev_res", centres_shape, jchunk), lambda: lambda cen, z, jz, k, w: jacls.residuals(
       cen, z, jz, k, w, spec.sigma, spec.tail, jchunk))
   r1 = res(bank.centres, z_k, jz, keep_k, w)
-  P = bank.rls.P if _has_full_cov(bank) else jnp.zeros((C, 1, 1), w.dtype)
-  bank = setup.place(bank.replace(rls=bank.rls.replace(w=w, P=P)))
+  bank = setup.place(bank.replace(rls=bank.rls.replace(w=w)))
   jax.block_until_ready(bank)
   wall = time.time() - t1
   K = int(cfg.init.n_trials)
@@ -1064,7 +1067,7 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
     f.write(json.dumps(row) + "\n")
   if callback is not None:
     callback(row["round"], row)
-  CK.save(mngr, R + 1, _ckpt_state(bank, "all" if _has_full_cov(bank) else None),
+  CK.save(mngr, R + 1, _ckpt_state(bank, None),
           _meta(cfg, spec, info, R, grad_step=1))
   _log(f"least squares with the rollout Jacobians (h={h:g}): {C * K} trials simulated again in "
        f"{t_data:.1f} s, {C * kmax} differentiated ({kept} kept) and solved in {wall:.1f} s; slope residual |Df J - I|^2 "
