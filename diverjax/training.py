@@ -1040,14 +1040,12 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   # the weights alone (no covariance: nothing after this stage reads one, and
   # beside the moments the full bank's P is 9 GB more; on an H100 that ran out
   # of memory); a row whose weights are not finite keeps its old ones
-  name = ("sobolev_solve", centres_shape)
-  if name not in setup._jit:
-    def solve_w(G, B, cnt, p0, w_old):
-      w = BK.ls_solve(G, B, cnt, p0, int(cfg.rls.ls_refine)).w
-      ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
-      return jnp.where(ok[:, None, None], w, w_old), ok
-    setup._jit[name] = jax.jit(solve_w)
-  w, ok = setup._jit[name](G, B, cnt, jnp.asarray(row_p0(cfg, info, C)), bank.rls.w)
+  def solve_w(G, B, cnt, p0, w_old):
+    w = BK.ls_solve(G, B, cnt, p0, int(cfg.rls.ls_refine)).w
+    ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
+    return jnp.where(ok[:, None, None], w, w_old), ok
+  w, ok = setup.jitted(("sobolev_solve", centres_shape), lambda: solve_w)(
+      G, B, cnt, jnp.asarray(row_p0(cfg, info, C)), bank.rls.w)
   del G, B
   res = setup.jitted(("sobolev_res", centres_shape, jchunk), lambda: lambda cen, z, jz, k, w: jacls.residuals(
       cen, z, jz, k, w, spec.sigma, spec.tail, jchunk))
