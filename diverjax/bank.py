@@ -346,6 +346,24 @@ def ls_solve(G, B, cnt, p0, refine: int = 0, solve_batch: int = 50) -> rls.RLSSt
                      batch_size=max(1, min(int(solve_batch), C)))
 
 
+def ls_solve_weights(G, B, p0, refine: int = 0, solve_batch: int = 50):
+  """The weights of ls_solve alone, (C, N, n_out): ``solve_batch`` controllers
+  at a time (at most; a divisor of C), each chunk sliced from G in place, so the
+  working memory beside G is two chunk-sized copies and no covariance is formed.
+  The sobolev refinement's solve of the `full` bank through ls_solve ran out of
+  memory on an 80 GB H100 (2026-12-23, a 17 GiB buffer beside the moments)."""
+  C = G.shape[0]
+  b = max(d for d in range(1, max(1, min(int(solve_batch), C)) + 1) if C % d == 0)
+  p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
+
+  def chunk(i):
+    sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * b, b, 0)
+    return jax.vmap(lambda g, y, p: rls.weights_from_moments(g, y, p, refine))(sl(G), sl(B), sl(p0))
+
+  w = jax.lax.map(chunk, jnp.arange(C // b))
+  return w.reshape((C,) + w.shape[2:])
+
+
 def loo_error(centres, z, u, keep, sigma: float, state: rls.RLSState, chunk: int = 1024, weight=None,
               tail: str = "none"):
   """Leave-one-out (PRESS) mean squared error of each row's least-squares fit, (C,).

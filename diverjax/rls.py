@@ -142,17 +142,8 @@ def update_block(state: RLSState, Phi, Y, mask=None, lam=1.0) -> RLSState:
                        count=state.count + m.astype(jnp.int32))
 
 
-def _spd_solve(A, B, refine: int = 0):
-  """(A^-1 B, A^-1) for a symmetric positive definite A (N, N) and B (N, m).
-
-  A is first scaled to unit diagonal (Jacobi: D^-1/2 A D^-1/2), which leaves the
-  solution unchanged in exact arithmetic and lowers the condition number when
-  the features' scales differ. ``refine`` steps of iterative refinement
-  (x += A^-1 (B - A x), through the same Cholesky factor) then cut the solve's
-  rounding error: in float32, with N in the thousands and condition numbers of
-  1e6, the plain Cholesky solution's error sets the controllers' accuracy
-  floor (README, "least squares in float32")."""
-  eye = jnp.eye(A.shape[-1], dtype=A.dtype)
+def _spd_core(A, B, refine: int = 0):
+  """The scaled Cholesky solve of _spd_solve: (x, L, d) with A^-1 B = x / d."""
   d = jnp.sqrt(jnp.diagonal(A))
   As = _sym(A / d[:, None] / d[None, :])
   Bs = B / d[:, None]
@@ -164,9 +155,33 @@ def _spd_solve(A, B, refine: int = 0):
   x = solve(Bs)
   for _ in range(int(refine)):
     x = x + solve(Bs - _mm(As, x))
+  return x, L, d
+
+
+def _spd_solve(A, B, refine: int = 0):
+  """(A^-1 B, A^-1) for a symmetric positive definite A (N, N) and B (N, m).
+
+  A is first scaled to unit diagonal (Jacobi: D^-1/2 A D^-1/2), which leaves the
+  solution unchanged in exact arithmetic and lowers the condition number when
+  the features' scales differ. ``refine`` steps of iterative refinement
+  (x += A^-1 (B - A x), through the same Cholesky factor) then cut the solve's
+  rounding error: in float32, with N in the thousands and condition numbers of
+  1e6, the plain Cholesky solution's error sets the controllers' accuracy
+  floor (README, "least squares in float32")."""
+  x, L, d = _spd_core(A, B, refine)
+  eye = jnp.eye(A.shape[-1], dtype=A.dtype)
   Linv = solve_triangular(L, eye, lower=True)
   P = _sym(_mm(Linv.T, Linv) / d[:, None] / d[None, :])
   return x / d[:, None], P
+
+
+def weights_from_moments(G, B, p0=1.0, refine: int = 0):
+  """The weights of least_squares_from_moments alone (no covariance, so no
+  inverse factor: half the working memory)."""
+  G = jnp.asarray(G)
+  A = jnp.eye(G.shape[-1], dtype=G.dtype) / jnp.asarray(p0, G.dtype) + G
+  x, _, d = _spd_core(A, jnp.asarray(B, G.dtype), refine)
+  return x / d[:, None]
 
 
 def least_squares_init(Phi, Y, mask=None, p0=1.0, refine: int = 0) -> RLSState:

@@ -1041,7 +1041,7 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   # beside the moments the full bank's P is 9 GB more; on an H100 that ran out
   # of memory); a row whose weights are not finite keeps its old ones
   def solve_w(G, B, cnt, p0, w_old):
-    w = BK.ls_solve(G, B, cnt, p0, int(cfg.rls.ls_refine)).w
+    w = BK.ls_solve_weights(G, B, p0, int(cfg.rls.ls_refine))
     ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
     return jnp.where(ok[:, None, None], w, w_old), ok
   w, ok = setup.jitted(("sobolev_solve", centres_shape), lambda: solve_w)(

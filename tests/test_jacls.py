@@ -191,3 +191,21 @@ def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp
   np.testing.assert_array_equal(np.asarray(a["bank"]["rls"]["w"]), np.asarray(b["bank"]["rls"]["w"]))
   assert res2["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
   assert res2["rls_stage"]["heldout"] == res["rls_stage"]["heldout"]
+
+
+def test_weights_only_solve_equals_the_full_solve():
+  """BK.ls_solve_weights (the sobolev stage's solve: chunks sliced from G, no
+  covariance) gives ls_solve's weights, per-row priors and a chunk size that
+  does not divide the controllers included."""
+  rng = np.random.default_rng(4)
+  C, N = 6, 20
+  X = rng.normal(size=(C, 50, N)).astype(np.float32)
+  G = jnp.asarray(np.einsum("ckn,ckm->cnm", X, X))
+  B = jnp.asarray(rng.normal(size=(C, N, 3)).astype(np.float32))
+  cnt = jnp.full((C,), 50)
+  p0 = jnp.asarray([1.0, 10.0, 100.0, 1.0, 10.0, 100.0], jnp.float32)
+  ref = BK.ls_solve(G, B, cnt, p0, refine=1).w
+  for batch in (1, 4, 6):           # 4 does not divide 6: chunks of 3
+    w = jax.jit(lambda G, B, p: BK.ls_solve_weights(G, B, p, 1, batch))(G, B, p0)
+    assert w.shape == ref.shape
+    np.testing.assert_allclose(np.asarray(w), np.asarray(ref), rtol=1e-5, atol=1e-6)
