@@ -62,6 +62,7 @@ class BankSpec:
   rise: float = 0.004
   substeps: int = 1           # torque-law points per step (plant.SingleDofPlant); 1 before 2026-12-16
   exact_end: bool = False     # last step cut to end at T (plant.SingleDofPlant)
+  hold_while_moving: bool = True  # hold PD blended over the pulse edges (plant.joint_torque)
   u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
   tail: str = "none"          # polynomial tail of the RBF features (rbf.TAILS)
 
@@ -98,6 +99,7 @@ def spec_from_config(c) -> BankSpec:
                   sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
                   pose=c.pose, dt=float(c.dt), rise=float(c.rise),
                   substeps=int(c.get("substeps", 1)), exact_end=bool(c.get("exact_end", False)),
+                  hold_while_moving=bool(c.get("hold_while_moving", True)),
                   u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta),
                   tail=str(c.rbf.tail))
 

@@ -33,6 +33,7 @@ def base() -> ml_collections.ConfigDict:
   c.rise = 0.004                   # decoder edge rise time (s)
   c.substeps = 4                   # points the torque law is averaged at over each step (1: mid-step)
   c.exact_end = True               # the step crossing the movement's end T is cut to end at T
+  c.hold_while_moving = True       # the hold PD blended over the pulse edges (False: off from t0 to T)
   c.t_crit = 0.25                  # PHM below, PWM above (s)
   c.sigma = 0.06                   # RBF spread on the normalised input cube
   c.beta = 0.8                     # squashing slope
@@ -177,6 +178,8 @@ def fig7():
   c.train.rounds = 12
   c.train.blocks_per_round = 4
   c.train.ckpt_every = 4
+  c.hold_while_moving = False      # only the pulses act from t0 to T: half the velocity saw-tooth,
+                                   #   and the sobolev rows then halve |Δθ̇| too (README, CPU)
   return c
 
 
@@ -206,6 +209,7 @@ def full():
   c.method = "rls+grad"            # least squares, then the refinement by rollout gradients (issue 4)
   c.sigma = 0.06
   c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
+  c.hold_while_moving = False      # as fig7: only the pulses act while a movement runs (README)
   c.grad.optimizer = "sobolev"     # least squares again with each trial's rollout Jacobian as rows:
                                    #   fig7 controller 2.9x lower median |Δθ|, 1.3x |Δθ̇| (CPU, README);
                                    #   Gauss-Newton (gn, the settings below) moved the bank 1.00x
@@ -259,6 +263,7 @@ def from_saved(d: dict) -> ml_collections.ConfigDict:
   d = dict(d)
   d.setdefault("substeps", 1)
   d.setdefault("exact_end", False)
+  d.setdefault("hold_while_moving", True)
   return overlay(base(), d)
 
 
@@ -331,6 +336,8 @@ def validate(c) -> None:
   _req(isinstance(c.substeps, int) and not isinstance(c.substeps, bool) and 1 <= c.substeps <= 16,
        f"config.substeps={c.substeps!r} must be an integer in [1, 16]")
   _req(isinstance(c.exact_end, bool), f"config.exact_end={c.exact_end!r} must be True or False")
+  _req(isinstance(c.hold_while_moving, bool),
+       f"config.hold_while_moving={c.hold_while_moving!r} must be True or False")
   _req(not c.exact_end or c.get("backend", "jax") == "jax",
        "config.backend=warp needs config.exact_end=False (MuJoCo Warp's model is not batched "
        "per trial, so the last step cannot be cut short) and a CUDA GPU")

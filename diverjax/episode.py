@@ -182,7 +182,8 @@ class Runner:
     self.bs = bs
     # the dive runs the controllers on the step quadrature their bank was trained on
     self.plant = plant or P.default_dive_plant(spec.dt, spec.rise,
-                                               substeps=bs.spec.substeps)
+                                               substeps=bs.spec.substeps,
+                                               hold_while_moving=bs.spec.hold_while_moving)
     self.syns = [None] + [SY.get(n) for n in spec.synergies[1:]]
     SY.check_bankset(bs, self.syns[1:])
     self.policy = policy

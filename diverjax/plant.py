@@ -62,17 +62,33 @@ def hold_torque(q, qd, target, law: TorqueLaw):
   return jnp.clip(tau, -law.torque_max, law.torque_max)
 
 
-def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: TorqueLaw, rise):
-  """Total joint torque and its joint-limit part, at time t (all (..., nj))."""
+def running(t, pulses: dec.Pulses, active, rise):
+  """True while a movement runs, from its start t0 to its end T."""
+  return (active > 0) & (t >= pulses.t0) & (t < dec.end_time(pulses, rise))
+
+
+def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: TorqueLaw, rise,
+                 hold_while_moving: bool = True):
+  """Total joint torque and its joint-limit part, at time t (all (..., nj)).
+
+  The hold PD is blended out over a movement's first pulse edge and back in over
+  its last (weight 1 - w). ``hold_while_moving=False`` switches it off from t0 to
+  T instead, so that only the pulses (and the limits and external torque) act
+  while a movement runs. Blended in, the hold's damping -kd qd acts during the
+  edges at the state held from the step's start: about half of the saw-tooth
+  left in the outcome with the 4-point quadrature (README, "Where it comes from")."""
   w = dec.moving(t, pulses, rise) * active
   tau_p = dec.torque(t, pulses, rise)
   tau_lim = limit_torque(q, qd, law)
-  tau = w * tau_p + (1.0 - w) * hold_torque(q, qd, target, law) + tau_lim + tau_ext
+  hold = hold_torque(q, qd, target, law)
+  if not hold_while_moving:      # static: a Python bool
+    hold = jnp.where(running(t, pulses, active, rise), 0.0, hold)
+  tau = w * tau_p + (1.0 - w) * hold + tau_lim + tau_ext
   return tau, tau_lim
 
 
 def step_torque(t, h, substeps: int, q, qd, pulses: dec.Pulses, active, target, tau_ext,
-                law: TorqueLaw, rise):
+                law: TorqueLaw, rise, hold_while_moving: bool = True):
   """The torque law averaged over the step [t, t + h] at ``substeps`` evenly spaced
   points, the state held at the step's start (1 point: the mid-step sample).
 
@@ -82,15 +98,14 @@ def step_torque(t, h, substeps: int, q, qd, pulses: dec.Pulses, active, target, 
   tau = tlim = 0.0
   for i in range(substeps):       # static: substeps is a Python int
     a, b = joint_torque(t + (i + 0.5) * h / substeps, q, qd, pulses, active, target, tau_ext,
-                        law, rise)
+                        law, rise, hold_while_moving)
     tau, tlim = tau + a / substeps, tlim + b / substeps
   return tau, tlim
 
 
 def follow_target(t, q, pulses: dec.Pulses, active, target, rise):
   """While a movement runs the hold target follows the joint; it freezes at the end."""
-  running = (active > 0) & (t >= pulses.t0) & (t < dec.end_time(pulses, rise))
-  return jnp.where(running, q, target)
+  return jnp.where(running(t, pulses, active, rise), q, target)
 
 
 # --------------------------------------------------------------------------- momentum
@@ -190,6 +205,12 @@ def _check_unroll(unroll) -> int:
   return int(unroll)
 
 
+def _check_bool(x, name: str) -> bool:
+  if not isinstance(x, (bool, np.bool_)):
+    raise ValueError(f"{name}={x!r} must be True or False")
+  return bool(x)
+
+
 def _check_substeps(k) -> int:
   """Points at which the torque law is averaged over each step (1: the mid-step only)."""
   if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= 16:
@@ -282,7 +303,8 @@ class SingleDofPlant:
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
                unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data",
-               share_model: bool = True, jacobian: str = "auto", factor: str = "auto"):
+               share_model: bool = True, jacobian: str = "auto", factor: str = "auto",
+               hold_while_moving: bool = True):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
     _check_impl(impl)
@@ -298,6 +320,7 @@ class SingleDofPlant:
     if exact_end and impl != "jax":
       raise ValueError("exact_end=True needs impl='jax' (it shortens one step per trial)")
     self.exact_end = bool(exact_end)
+    self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")
     if impl == "warp" and len(joints) > 1:
       raise ValueError("impl='warp' runs one joint per SingleDofPlant (per-trial model "
                        f"selection needs the stacked jax models); got {len(joints)} joints")
@@ -378,7 +401,8 @@ class SingleDofPlant:
     tau_e = jnp.reshape(tau_ext, (1,))
 
     def law_mean(t, h, q, qd, target):
-      return step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise)
+      return step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise,
+                         self.hold_while_moving)
 
     slim = self.carry == "state"
 
@@ -508,13 +532,15 @@ class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
   def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1,
-               substeps: int = 1, jacobian: str = "auto", factor: str = "auto"):
+               substeps: int = 1, jacobian: str = "auto", factor: str = "auto",
+               hold_while_moving: bool = True):
     dec.validate_rise(rise, dt)
     _check_impl(impl)
     self.jacobian = resolve_jacobian(jacobian, impl, "dive", factor=factor)
     self.factor = resolve_factor(factor, impl, self.jacobian)
     self.unroll = _check_unroll(unroll)
     self.substeps = _check_substeps(substeps)
+    self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")
     self.impl = impl
     self.dt, self.rise = float(dt), float(rise)
     self.mj_model = M.diver_model(dt, self.jacobian)
@@ -576,7 +602,7 @@ class DivePlant:
       q, qd = d.qpos[7:], d.qvel[6:]
       target = follow_target(tl, q, pulses, active, st.target, rise)
       tau, _ = step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
-                           tau_ext, law, rise)      # 1 point: joint_torque at tl, bit for bit
+                           tau_ext, law, rise, self.hold_while_moving)  # 1 point: joint_torque at tl
       z0 = self.lowest_z(d)
       with _stepping(self.factor):
         d = mjx.step(m, d.replace(ctrl=tau))
@@ -620,8 +646,8 @@ class DivePlant:
 
 @functools.lru_cache(maxsize=4)
 def default_dive_plant(dt: float = 0.002, rise: float = 0.004, impl: str = "jax",
-                       substeps: int = 1) -> DivePlant:
-  return DivePlant(dt, rise, impl, substeps=substeps)
+                       substeps: int = 1, hold_while_moving: bool = True) -> DivePlant:
+  return DivePlant(dt, rise, impl, substeps=substeps, hold_while_moving=hold_while_moving)
 
 
 @functools.lru_cache(maxsize=16)

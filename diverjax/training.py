@@ -116,6 +116,7 @@ def _plant_side(cfg, spec, table) -> dict:
   that determine them (not sigma, beta, rls, train or eval)."""
   key = json.dumps(dict(joints=spec.joints, modes=spec.modes, pose=spec.pose, dt=spec.dt,
                         rise=spec.rise, substeps=spec.substeps, exact_end=spec.exact_end,
+                        hold_while_moving=spec.hold_while_moving,
                         grid=[spec.thetadot0, spec.tau_accel],
                         controls=json.loads(cfg.controls.to_json_best_effort()),
                         backend=str(cfg.get("backend", "jax")), devices=int(cfg.get("devices", 0))),
@@ -128,7 +129,8 @@ def _plant_side(cfg, spec, table) -> dict:
   mesh = SH.bank_mesh(spec.n, [int(np.sum(mode == m)) for m in spec.modes],
                       SH.local_devices(int(cfg.get("devices", 0))))
   plant = P.SingleDofPlant(spec.joints, spec.pose, spec.dt, spec.rise, impl=backend,
-                           substeps=spec.substeps, exact_end=spec.exact_end)
+                           substeps=spec.substeps, exact_end=spec.exact_end,
+                           hold_while_moving=spec.hold_while_moving)
   simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
 
   # one compiled program per row layout (joints, modes, v_s of the rows) and
@@ -1110,7 +1112,7 @@ def _meta(cfg, spec, info, r, grad_step: int = 0):
 def check_compatible(meta, spec: BK.BankSpec):
   old = BK.BankSpec.from_dict(meta["spec"])
   for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "pose", "dt", "rise",
-                "substeps", "exact_end", "t_crit", "tail"):
+                "substeps", "exact_end", "hold_while_moving", "t_crit", "tail"):
     a, b = getattr(old, field), getattr(spec, field)
     if a != b:
       name = {"tail": "rbf.tail"}.get(field, field)

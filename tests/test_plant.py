@@ -407,3 +407,61 @@ def test_check_quadrature_cli_refuses_bad_input(capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: " + field) and "\n" not in err, err
+
+
+def test_hold_off_while_moving_leaves_only_the_pulses(rng):
+  """hold_while_moving=False: from t0 to T the torque is the pulses' (plus the
+  external torque) whatever the joint's state; before t0 and after T it is the
+  hold PD, as with the blended law (pure JAX, no MJX)."""
+  import jax.numpy as jnp
+  from diverjax import decoders as dec
+  from diverjax import plant as P
+  law = P.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
+  B, rise = 64, 0.004
+  w1, w2 = rng.uniform(0.02, 0.125, (2, B))
+  h1, h2 = rng.uniform(-60, 60, (2, B))
+  p = dec.Pulses(t0=jnp.full(B, 0.01), w1=jnp.asarray(w1), h1=jnp.asarray(h1), w2=jnp.asarray(w2),
+                 h2=jnp.asarray(h2))
+  q = jnp.asarray(rng.uniform(0.5, 1.5, B), jnp.float32)          # inside the joint's range
+  qd = jnp.asarray(rng.uniform(-3, 3, B), jnp.float32)
+  target, tau_e, one = q + 0.05, jnp.full(B, 2.0), jnp.ones(B)
+  T = np.asarray(dec.end_time(p, rise))
+  for t in (0.012, 0.01 + 0.5 * rise, 0.05):                      # edges and the middle
+    tau = np.asarray(P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0])
+    inside = t < T
+    want = np.asarray(dec.moving(t, p, rise) * dec.torque(t, p, rise)) + 2.0
+    np.testing.assert_allclose(tau[inside], want[inside], rtol=1e-5, atol=1e-4)
+    blended = np.asarray(P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0])
+    if t < 0.01 + rise:                                           # the old law damps in an edge
+      assert np.abs(blended - tau)[inside].min() > 0
+  for t in (0.005, float(T.max()) + 0.01):                       # before t0, after T: the hold
+    a = P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0]
+    b = P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0]
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  with pytest.raises(ValueError, match="hold_while_moving"):
+    P.SingleDofPlant(["r_shoulder_abd"], hold_while_moving=1)
+  with pytest.raises(ValueError, match="hold_while_moving"):
+    P.DivePlant(hold_while_moving="no")
+
+
+def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
+  """Blended over the pulse edges, the hold's damping acts at the state held from
+  each step's start, a saw-tooth in the widths. Switched off from t0 to T, the
+  4-point plant is closer to its own 4x finer step in velocity (PHM controls)."""
+  from diverjax import decoders as dec
+  from diverjax import plant as P
+  B = ONE_DOF_BATCH
+  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
+  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
+                              pw_max_pwm=0.4, height_frac=0.5)
+  c = lo + (hi - lo) * rng.random((B, 3))
+  args = (np.zeros(B, int), c, np.zeros(B, int), np.zeros(B), np.zeros(B))
+  errs = {}
+  for hold in (True, False):
+    kw = dict(substeps=4, exact_end=True, hold_while_moving=hold)
+    o = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], **kw), ONE_DOF_TMAX)(*args)
+    r = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, **kw), ONE_DOF_TMAX)(*args)
+    ok = np.asarray(o.finite) & np.asarray(r.finite) & (np.asarray(r.overshoot) == 0)
+    assert ok.sum() > B // 2
+    errs[hold] = np.median(np.abs(np.asarray(o.dthetadot) - np.asarray(r.dthetadot))[ok])
+  assert errs[False] < 0.7 * errs[True], errs

@@ -41,7 +41,9 @@ if MG > 0:
   ic = copy.deepcopy(cfg.init)
   with ic.unlocked(): ic.vel_max = cfg.init.vel_max + float(os.environ.get("VMARGIN", "0.6"))
   span_ = hi - lo
-  keep = BK.prune_mask(o, mode_np, ic, spec.t_crit) & BK.in_range(v, lo - MG * span_, hi + MG * span_)
+  dims = [int(c) for c in os.environ.get("MDIMS", "012")]
+  mvec = jnp.asarray([MG if i in dims else 0.0 for i in range(3)], jnp.float32)
+  keep = BK.prune_mask(o, mode_np, ic, spec.t_crit) & BK.in_range(v, lo - mvec * span_, hi + mvec * span_)
   print("train keep with margin", int(keep[0].sum()))
 centres, nk = BK.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep), spec.sigma, cfg.rbf.prune_radius, cfg.rbf.prune_centres)
 wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)

@@ -9,7 +9,14 @@ def simv(U):
 ztr = z[0, tr]
 def eval_w(Wx):
   upx = np.clip(phid @ Wx, -spec.u_clip, spec.u_clip)
-  vpx = simv(upx); return np.median(np.abs(vpx - vd), 0)
+  vpx = simv(upx); ex = vpx - vd
+  zdn = np.asarray(zd)
+  for k, nm in ((1, "z_dthd"), (2, "z_T")):
+    bins = np.quantile(zdn[:, k], np.linspace(0, 1, 11)); ix = np.clip(np.digitize(zdn[:, k], bins[1:-1]), 0, 9)
+    print("   ", nm, "decile median |e_dthd|", " ".join(f"{np.median(np.abs(ex[ix==i,1])):.1e}" for i in range(10)))
+  dist = np.minimum(zdn, 1 - zdn).min(1)
+  print("    face<0.2:", f"{np.median(np.abs(ex[dist<0.2,1])):.2e}", "interior:", f"{np.median(np.abs(ex[dist>=0.2,1])):.2e}")
+  return np.median(np.abs(ex), 0)
 base = eval_w(W); print("base (h=0)", base)
 for dl in deltas:
   Jc = []
