@@ -211,7 +211,8 @@ def full():
   c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
   c.hold_while_moving = False      # as fig7: only the pulses act while a movement runs (README)
   c.grad.optimizer = "sobolev"     # least squares again with each trial's rollout Jacobian as rows:
-                                   #   fig7 controller 2.9x lower median |Δθ|, 1.3x |Δθ̇| (CPU, README);
+                                   #   fig7 controller 3.3x lower median |Δθ|, 2.3x |Δθ̇| with the hold
+                                   #   off while moving (2.9x, 1.3x blended; CPU, README);
                                    #   Gauss-Newton (gn, the settings below) moved the bank 1.00x
   c.grad.sobolev_h = 0.01          # the derivative rows' weight (best |Δθ̇| of 0.003-0.1 on fig7, CPU)
   c.grad.lr = 0.5                  # gn: x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)

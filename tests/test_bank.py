@@ -342,6 +342,7 @@ def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
 @pytest.mark.parametrize("override, named", [
     ("--config.sigma=0.3", "config.sigma=0.3"),
     ("--config.rbf.tail=none", "config.rbf.tail='none'"),
+    ("--config.hold_while_moving=False", "config.hold_while_moving=False"),
 ])
 def test_checkpoint_with_other_sigma_or_tail_is_refused(smoke_run, capsys, override, named):
   from experiments import train_grid

@@ -463,5 +463,8 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
     r = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, **kw), ONE_DOF_TMAX)(*args)
     ok = np.asarray(o.finite) & np.asarray(r.finite) & (np.asarray(r.overshoot) == 0)
     assert ok.sum() > B // 2
-    errs[hold] = np.median(np.abs(np.asarray(o.dthetadot) - np.asarray(r.dthetadot))[ok])
-  assert errs[False] < 0.7 * errs[True], errs
+    errs[hold] = [np.median(np.abs(np.asarray(getattr(o, f)) - np.asarray(getattr(r, f)))[ok])
+                  for f in ("dthetadot", "dtheta")]
+  # measured (2026-12-23, 248 trials): velocity 7.3e-4 -> 3.5e-5 rad/s, position 2.5e-5 -> 2.4e-6 rad
+  assert errs[False][0] < 0.1 * errs[True][0], errs
+  assert errs[False][1] < 0.25 * errs[True][1], errs
