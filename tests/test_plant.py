@@ -329,21 +329,26 @@ def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
     P.SingleDofPlant(["r_shoulder_abd"], carry="qpos")
 
 
+def _phm_shoulder_args(rng, B):
+  """Rollout arguments for B random PHM controls on right shoulder abduction
+  (heights up to half the torque bound, the training configs' width range), at rest."""
+  from diverjax import decoders as dec
+  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
+  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
+                              pw_max_pwm=0.4, height_frac=0.5)
+  c = lo + (hi - lo) * rng.random((B, 3))
+  return (np.zeros(B, int), c, np.zeros(B, int), np.zeros(B), np.zeros(B))
+
+
 def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   """The pulse edges fall anywhere inside a 2 ms step. Sampling the torque law at
   mid-step and interpolating the state at T make the outcome a saw-tooth function
   of the widths (period dt) that no smooth network can fit; averaging the law over
   4 points per step and cutting the last step to end at T remove most of it
   (reference: a 4x finer time step)."""
-  from diverjax import decoders as dec
   from diverjax import plant as P
   pl, ro = one_dof                                  # the old quadrature (substeps=1)
-  B = ONE_DOF_BATCH
-  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
-  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
-                              pw_max_pwm=0.4, height_frac=0.5)
-  c = lo + (hi - lo) * rng.random((B, 3))
-  args = (np.zeros(B, int), c, np.zeros(B, int), np.zeros(B), np.zeros(B))
+  B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
   new = P.SingleDofPlant(["r_shoulder_abd"], substeps=4, exact_end=True)
   ref = P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, substeps=4, exact_end=True)
   o_old = ro(*args)[0]
@@ -448,14 +453,8 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
   """Blended over the pulse edges, the hold's damping acts at the state held from
   each step's start, a saw-tooth in the widths. Switched off from t0 to T, the
   4-point plant is closer to its own 4x finer step in velocity (PHM controls)."""
-  from diverjax import decoders as dec
   from diverjax import plant as P
-  B = ONE_DOF_BATCH
-  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
-  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
-                              pw_max_pwm=0.4, height_frac=0.5)
-  c = lo + (hi - lo) * rng.random((B, 3))
-  args = (np.zeros(B, int), c, np.zeros(B, int), np.zeros(B), np.zeros(B))
+  B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
   errs = {}
   for hold in (True, False):
     kw = dict(substeps=4, exact_end=True, hold_while_moving=hold)
