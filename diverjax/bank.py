@@ -65,6 +65,12 @@ class BankSpec:
   hold_while_moving: bool = True  # hold PD blended over the pulse edges (plant.joint_torque)
   u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
   tail: str = "none"          # polynomial tail of the RBF features (rbf.TAILS)
+  exact_width: bool = False   # the width output is the decoder's inverse of T_d, not the network's
+
+  @property
+  def width(self):
+    """(beta, rise) for the exact width output (exact_width), else None."""
+    return (self.beta, self.rise) if self.exact_width else None
 
   @property
   def n(self) -> int:
@@ -101,7 +107,7 @@ def spec_from_config(c) -> BankSpec:
                   substeps=int(c.get("substeps", 1)), exact_end=bool(c.get("exact_end", False)),
                   hold_while_moving=bool(c.get("hold_while_moving", True)),
                   u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta),
-                  tail=str(c.rbf.tail))
+                  tail=str(c.rbf.tail), exact_width=bool(c.get("exact_width", False)))
 
 
 def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
@@ -240,29 +246,52 @@ def features(bank_centres, z, sigma, tail: str = "none"):
   return jax.vmap(lambda zz, cc: rbf.features(zz, cc, sigma, tail))(z, bank_centres)
 
 
-def _predict_row(centres, vlo, vhi, w, v, sigma, u_clip, tail):
+def set_width(u, v, ulo, uhi, mode, width, u_clip: float = 1e9):
+  """u (..., 3) with its width column the decoder's exact inverse of v's T
+  (``dec.width_u``) when width = (beta, rise) is given (BankSpec.width); ulo,
+  uhi (..., 3) and mode (...) broadcast against u's leading axes. The network's
+  own width column is then unused: the movement time is the decoder's, exactly."""
+  if width is None:
+    return u
+  beta, rise = width
+  ux = dec.width_u(v[..., 2], ulo[..., 2], uhi[..., 2], mode, beta, rise)
+  return u.at[..., 2].set(jnp.clip(ux, -u_clip, u_clip))
+
+
+def _predict_row(centres, vlo, vhi, w, ulo, uhi, mode, v, sigma, u_clip, tail, width=None):
   """One controller's clipped network outputs: v (K, 3) -> u (K, 3)."""
   phi = rbf.features(rbf.normalise(v, vlo, vhi), centres, sigma, tail)
-  return jnp.clip(jnp.einsum("kn,no->ko", phi, w, precision=_HI), -u_clip, u_clip)
+  u = jnp.clip(jnp.einsum("kn,no->ko", phi, w, precision=_HI), -u_clip, u_clip)
+  return set_width(u, v, ulo, uhi, mode, width, u_clip)
 
 
-def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9, tail: str = "none"):
+def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9, tail: str = "none", width=None):
   """Network outputs u (C, K, 3) for desired movements v (C, K, 3), clipped to
   |u| <= u_clip: the controls the plant then receives are exactly those of the
-  clipped u, so every (v_p, u) pair stays consistent (no saturated targets)."""
-  return jax.vmap(lambda c, lo, hi, w, x: _predict_row(c, lo, hi, w, x, sigma, u_clip, tail))(
-      bank.centres, bank.vlo, bank.vhi, bank.rls.w, v)
+  clipped u, so every (v_p, u) pair stays consistent (no saturated targets).
+  width = (beta, rise): the width column is the decoder's inverse of T (set_width)."""
+  return jax.vmap(lambda c, lo, hi, w, a, b, m, x: _predict_row(c, lo, hi, w, a, b, m, x, sigma, u_clip, tail,
+                                                                 width))(
+      bank.centres, bank.vlo, bank.vhi, bank.rls.w, bank.ulo, bank.uhi, bank.mode, v)
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "batch"))
 def predict_rows_clipped(bank: Bank, v, spec: "BankSpec", batch: int = 50):
-  """predict_u for every controller at the spec's sigma, u clip and tail, jitted
-  and ``batch`` controllers at a time (lax.map), so the (K, N) features of only
-  that many rows are alive at once. The evaluation's eager predict_u of the
-  `full` bank held 4.7 GB per (C, K, N) array at 1,000 movements a row."""
-  return jax.lax.map(lambda a: _predict_row(*a, spec.sigma, spec.u_clip, spec.tail),
-                     (bank.centres, bank.vlo, bank.vhi, bank.rls.w, v),
+  """predict_u for every controller at the spec's sigma, u clip, tail and width
+  output, jitted and ``batch`` controllers at a time (lax.map), so the (K, N)
+  features of only that many rows are alive at once. The evaluation's eager
+  predict_u of the `full` bank held 4.7 GB per (C, K, N) array at 1,000
+  movements a row."""
+  return jax.lax.map(lambda a: _predict_row(*a, spec.sigma, spec.u_clip, spec.tail, spec.width),
+                     (bank.centres, bank.vlo, bank.vhi, bank.rls.w, bank.ulo, bank.uhi, bank.mode, v),
                      batch_size=max(1, min(int(batch), int(v.shape[0]))))
+
+
+def decoders_end(bank: Bank, u, rows, spec: "BankSpec"):
+  """The time (after t0) at which the pulses of u (R, K, 3) from controllers
+  ``rows`` (R,) end: the T the encoder reports for them."""
+  c = dec.scale(dec.squash(u, spec.beta), bank.ulo[rows][:, None], bank.uhi[rows][:, None])
+  return dec.end_time(dec.controls_to_pulses(c, bank.mode[rows][:, None]), spec.rise)
 
 
 def u_to_controls(bank: Bank, u, beta):
@@ -477,7 +506,7 @@ def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=Non
       vd = jnp.where(use[..., None], vp0, vd)
     else:
       use = jnp.zeros((C, K), bool)
-    u = predict_u(bank, vd, sigma, u_clip, spec.tail)
+    u = predict_u(bank, vd, sigma, u_clip, spec.tail, None if spec.width is None else (beta, spec.rise))
     o = simulate(u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
     o, u, vd, use = by_ctrl((o, u, vd, use))
     hit = o.overshoot > 0.0
@@ -554,7 +583,11 @@ def blend_u(bank: Bank, idx, w, v, sigma, tail: str = "none"):
 
 
 def blend_u_clipped(bank: Bank, idx, w, v, spec: "BankSpec"):
-  return jnp.clip(blend_u(bank, idx, w, v, spec.sigma, spec.tail), -spec.u_clip, spec.u_clip)
+  """The clipped blend; with spec.exact_width the width column is the decoder's
+  inverse of T (the corners share a joint and mode, so their widths agree)."""
+  u = jnp.clip(blend_u(bank, idx, w, v, spec.sigma, spec.tail), -spec.u_clip, spec.u_clip)
+  c0 = idx[0]
+  return set_width(u, v, bank.ulo[c0], bank.uhi[c0], bank.mode[c0], spec.width, spec.u_clip)
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "batch"))

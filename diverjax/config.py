@@ -37,6 +37,9 @@ def base() -> ml_collections.ConfigDict:
   c.t_crit = 0.25                  # PHM below, PWM above (s)
   c.sigma = 0.06                   # RBF spread on the normalised input cube
   c.beta = 0.8                     # squashing slope
+  c.exact_width = False            # True: a controller's width output is the decoder's inverse of the
+                                   #   desired T (T = 2 pw + rise or W + rise), not learned: no T error
+                                   #   (not for pwm, whose T is |pw1| + |pw2|)
   c.backend = "jax"                # MJX implementation of the rollouts: jax | warp (CUDA GPU only)
   c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
   c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
@@ -120,6 +123,7 @@ def base() -> ml_collections.ConfigDict:
                                    #   sobolev (one least-squares solve of the initial data with each
                                    #   trial's rollout Jacobian as derivative rows: diverjax.jacls)
   c.grad.sobolev_h = 0.01          # sobolev: weight of the derivative rows against the value rows
+  c.grad.sobolev_p0 = 0.0          # sobolev: the solve's prior (0: each controller's least-squares p0)
   c.grad.jac_chunk = 256           # sobolev: trials per controller per Jacobian / moment block
   c.grad.lr = 2e-3                 # peak learning rate (adam: on the weights; gn: 1 = full GN step)
   c.grad.damping = 0.01            # gn: Levenberg-Marquardt damping (share of the mean eigenvalue)
@@ -180,6 +184,8 @@ def fig7():
   c.train.ckpt_every = 4
   c.hold_while_moving = False      # only the pulses act from t0 to T: half the velocity saw-tooth,
                                    #   and the sobolev rows then halve |Δθ̇| too (README, CPU)
+  c.exact_width = True             # the width output is the decoder's inverse of T_d: at θ̇0 = ±2 rad/s
+                                   #   the learned width's T error was most of |Δθ| (README, CPU)
   return c
 
 
@@ -210,6 +216,7 @@ def full():
   c.sigma = 0.06
   c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
   c.hold_while_moving = False      # as fig7: only the pulses act while a movement runs (README)
+  c.exact_width = True             # as fig7: no learned T error (README)
   c.grad.optimizer = "sobolev"     # least squares again with each trial's rollout Jacobian as rows:
                                    #   fig7 controller 3.3x lower median |Δθ|, 2.3x |Δθ̇| with the hold
                                    #   off while moving (2.9x, 1.3x blended; CPU, README);
@@ -265,6 +272,7 @@ def from_saved(d: dict) -> ml_collections.ConfigDict:
   d.setdefault("substeps", 1)
   d.setdefault("exact_end", False)
   d.setdefault("hold_while_moving", True)
+  d.setdefault("exact_width", False)
   return overlay(base(), d)
 
 
@@ -339,6 +347,10 @@ def validate(c) -> None:
   _req(isinstance(c.exact_end, bool), f"config.exact_end={c.exact_end!r} must be True or False")
   _req(isinstance(c.hold_while_moving, bool),
        f"config.hold_while_moving={c.hold_while_moving!r} must be True or False")
+  _req(isinstance(c.exact_width, bool), f"config.exact_width={c.exact_width!r} must be True or False")
+  _req(not (c.exact_width and 1 in mode_list(c)),
+       f"config.exact_width=True needs modes without pwm (its T = |pw1| + |pw2| has no width "
+       f"inverse; use pwmp or pwml): config.modes={c.modes!r}")
   _req(not c.exact_end or c.get("backend", "jax") == "jax",
        "config.backend=warp needs config.exact_end=False (MuJoCo Warp's model is not batched "
        "per trial, so the last step cannot be cut short) and a CUDA GPU")
@@ -440,6 +452,8 @@ def validate(c) -> None:
          "controller; set config.grad.subset=0")
   _req(g.sobolev_h >= 0 and math.isfinite(g.sobolev_h),
        f"config.grad.sobolev_h={g.sobolev_h} must be >= 0 and finite")
+  _req(g.get("sobolev_p0", 0.0) >= 0 and math.isfinite(g.get("sobolev_p0", 0.0)),
+       f"config.grad.sobolev_p0={g.get('sobolev_p0')} must be >= 0 and finite (0: the least-squares p0)")
   _req(isinstance(g.jac_chunk, int) and g.jac_chunk >= 1,
        f"config.grad.jac_chunk={g.jac_chunk} must be an integer >= 1")
   _req(g.damping >= 0 and g.du_max > 0, "config.grad.damping must be >= 0 and grad.du_max > 0")

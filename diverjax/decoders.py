@@ -93,6 +93,16 @@ def unsquash(c01, beta):
   return jnp.log(c01 / (1 - c01)) / beta
 
 
+def width_u(T, x_lo, x_hi, mode, beta, rise):
+  """The width output u_x whose decoded pulses end at T after t0 (the decoder's
+  own inverse of the movement time): T = 2 x + rise for PHM and PHML (two pulses
+  of width x), x + rise for PWMP and PWML (x the total width); x_lo, x_hi the
+  width's control bounds. PWM has no such inverse (its T is |pw1| + |pw2|). A T
+  outside the reachable widths gives the u of the nearest end (unsquash's clip)."""
+  x = (T - rise) / jnp.where(is_fast(mode), 2.0, 1.0)
+  return unsquash((x - x_lo) / (x_hi - x_lo), beta)
+
+
 def scale(c01, lo, hi):
   return lo + (hi - lo) * c01
 

@@ -158,7 +158,7 @@ def make_loss(outcome, spec: BK.BankSpec, gcfg):
     C = vd.shape[0]
 
     def one(vdc):                                   # (C, chunk, 3) -> sums per controller
-      u = BK.predict_u(bank_w, vdc, spec.sigma, spec.u_clip, spec.tail)
+      u = BK.predict_u(bank_w, vdc, spec.sigma, spec.u_clip, spec.tail, spec.width)
       vp, fin = outcome(BK.u_to_controls(bank_w, u, spec.beta), bank.joint, bank.vs)
       e = vp - vdc
       ok = fin[..., None]
@@ -249,7 +249,7 @@ def make_gn_loss(outcome_jac, spec: BK.BankSpec, gcfg):
   def loss(w, bank: BK.Bank, vd):
     bank_w = bank.replace(rls=bank.rls.replace(w=w))
     span = (bank.vhi - bank.vlo)[:, None]
-    u = BK.predict_u(bank_w, vd, spec.sigma, spec.u_clip, spec.tail)
+    u = BK.predict_u(bank_w, vd, spec.sigma, spec.u_clip, spec.tail, spec.width)
     us = jax.lax.stop_gradient(u)
     v, J, fin = outcome_jac(us, bank)
     e = v - vd

@@ -373,6 +373,13 @@ def row_p0(cfg, info, n: int) -> np.ndarray:
   return np.full(n, float(cfg.rls.p0), np.float32)
 
 
+def sobolev_p0(cfg, info, n: int) -> np.ndarray:
+  """The sobolev solve's prior per row: config.grad.sobolev_p0, or (0) each row's
+  least-squares prior (row_p0)."""
+  p = float(cfg.grad.get("sobolev_p0", 0.0))
+  return np.full(n, p, np.float32) if p > 0 else row_p0(cfg, info, n)
+
+
 def _post(setup: Setup, o, mode_np):
   """Initial outcomes -> (outcome vectors, kept, effective ranges, non-finite counts)."""
   cfg = setup.cfg
@@ -1047,7 +1054,7 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
     ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
     return jnp.where(ok[:, None, None], w, w_old), ok
   w, ok = setup.jitted(("sobolev_solve", centres_shape), lambda: solve_w)(
-      G, B, cnt, jnp.asarray(row_p0(cfg, info, C)), bank.rls.w)
+      G, B, cnt, jnp.asarray(sobolev_p0(cfg, info, C)), bank.rls.w)
   del G, B
   res = setup.jitted(("sobolev_res", centres_shape, jchunk), lambda: lambda cen, z, jz, k, w: jacls.residuals(
       cen, z, jz, k, w, spec.sigma, spec.tail, jchunk))
@@ -1112,7 +1119,7 @@ def _meta(cfg, spec, info, r, grad_step: int = 0):
 def check_compatible(meta, spec: BK.BankSpec):
   old = BK.BankSpec.from_dict(meta["spec"])
   for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "pose", "dt", "rise",
-                "substeps", "exact_end", "hold_while_moving", "t_crit", "tail"):
+                "substeps", "exact_end", "hold_while_moving", "t_crit", "tail", "exact_width"):
     a, b = getattr(old, field), getattr(spec, field)
     if a != b:
       name = {"tail": "rbf.tail"}.get(field, field)

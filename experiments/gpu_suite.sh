@@ -49,13 +49,14 @@ case "$stage" in
     # covariances and pools, from the seed). Same LIMIT / resume rules as full.
     # The shipped bank was fitted at p0 = 100, the preset's value before 2026-12-22.
     # It was also trained on the blended hold (the preset's law before 2026-12-23), so the
-    # run keeps that law: a bank is refused on another plant.
+    # run keeps that law: a bank is refused on another plant. Its width output was learned
+  # (exact_width came on 2026-12-24), which a bank's spec also records.
     R=${RUNS:-/tmp/diverjax_runs}; mkdir -p "$R"
     t0=$(date +%s)
     timeout "${LIMIT:-540}" python3 -m experiments.train_grid --preset full --out "$R/refine_shipped" --no-progress \
       --config.init.from_checkpoint=checkpoints/bank_full \
       --config.init.rls_stage=docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json \
-      --config.rls.p0=100 --config.hold_while_moving=True "$@" 2>&1 | grep --line-buffered -v '^Failed to import' | tee -a "$OUT/refine_shipped.log"
+      --config.rls.p0=100 --config.hold_while_moving=True --config.exact_width=False "$@" 2>&1 | grep --line-buffered -v '^Failed to import' | tee -a "$OUT/refine_shipped.log"
     echo "train_grid rc=${PIPESTATUS[0]} after $(( $(date +%s) - t0 )) s" | tee -a "$OUT/refine_shipped.log"
     for f in metrics.jsonl metrics.json; do cp "$R/refine_shipped/$f" "$OUT/refine_shipped_$f" 2>/dev/null; done
     cp "$R/refine_shipped/plots/refine.png" "$OUT/refine_shipped_refine.png" 2>/dev/null

@@ -97,6 +97,42 @@ def test_prediction_of_many_controllers_in_batches_equals_the_whole_bank_at_once
   assert float(jnp.max(jnp.abs(swapped - u))) > 1e-3
 
 
+def test_exact_width_output_ends_every_movement_at_its_desired_time():
+  """spec.exact_width: the width output is the decoder's inverse of T_d, on every
+  path a bank is asked through (predict_u, predict_rows_clipped, the corner
+  blend), so the decoded pulses end at T_d; the other outputs are the network's."""
+  c = CF.base()
+  c.joints = "r_shoulder_abd,r_hip"
+  c.modes = "phml,pwml"
+  c.grid.n_thetadot0 = 3
+  c.exact_width = True
+  spec = BK.spec_from_config(c)
+  plain = BK.spec_from_config(CF.overlay(CF.base(), {**c.to_dict(), "exact_width": False}))
+  assert spec.width == (spec.beta, spec.rise) and plain.width is None
+  bank = _toy_bank(spec)
+  C = spec.n
+  rng = np.random.default_rng(4)
+  # desired times inside every controller's reachable widths (PHM: T = 2 pw + rise, PWML: W + rise)
+  fast = np.asarray(bank.mode) == 3
+  t_lo = np.where(fast, 2 * 0.03, 2 * 0.05) + spec.rise
+  t_hi = np.where(fast, 2 * 0.12, 0.75) + spec.rise
+  v = rng.uniform(-1.0, 2.0, (C, 13, 3))
+  v[..., 2] = rng.uniform(t_lo[:, None], t_hi[:, None], (C, 13))
+  v = jnp.asarray(v, jnp.float32)
+  ends = lambda u, rows: np.asarray(BK.decoders_end(bank, u, rows, spec))
+  u = BK.predict_rows_clipped(bank, v, spec, batch=7)
+  ref = BK.predict_rows_clipped(bank, v, plain, batch=7)
+  np.testing.assert_allclose(np.asarray(u[..., :2]), np.asarray(ref[..., :2]), rtol=1e-6)
+  np.testing.assert_allclose(ends(u, np.arange(C)), np.asarray(v[..., 2]), atol=2e-6)
+  assert np.median(np.abs(ends(ref, np.arange(C)) - np.asarray(v[..., 2]))) > 1e-3   # the toy net's own widths
+  np.testing.assert_allclose(np.asarray(BK.predict_u(bank, v, spec.sigma, spec.u_clip, spec.tail, spec.width)),
+                             np.asarray(u), rtol=1e-5, atol=1e-6)
+  for j, m in ((0, 3), (1, 4)):
+    _, ub = BK.interp_controls(bank, spec, j, m, jnp.array([0.7, 0.0], jnp.float32), v[spec.index(j, m, 0, 0)])
+    c0 = spec.index(j, m, 0, 0)
+    np.testing.assert_allclose(ends(ub[None], np.array([c0]))[0], np.asarray(v[c0, :, 2]), atol=2e-6)
+
+
 def test_mode_selected_by_T_crit():
   spec = _spec()
   assert BK.select_mode(spec, 0.1) == 0 and BK.select_mode(spec, 0.4) == 1
@@ -176,6 +212,19 @@ def test_linear_plant_coordinates_beat_the_pulse_controls(smoke_run, tmp_path):
   assert lin["heldout"]["dtheta_err_median"] < 0.5 * base["heldout"]["dtheta_err_median"], (lin, base)
   assert lin["heldout"]["dthetadot_err_median"] < 0.5 * base["heldout"]["dthetadot_err_median"]
   assert lin["fig7"]["mode"] == "phml" and lin["fig7"]["dtheta_err"] < 0.01
+
+
+def test_exact_width_run_has_no_movement_time_error(tmp_path):
+  # the smoke bank in linear-plant coordinates with the width output the decoder's
+  # inverse of T_d: held-out and Fig. 7 T errors vanish (float rounding), the
+  # bank records the option, and its position and velocity errors stay the smoke's
+  from diverjax import training
+  res = training.train(_smoke_cfg(modes="phml", exact_width=True), str(tmp_path / "ew"), progress=False)
+  h = res["heldout"]
+  assert h["n"] > 50 and h["T_err_rms"] < 1e-6 and abs(res["fig7"]["T_err"]) < 1e-6, h
+  assert h["dtheta_err_median"] < 0.01 and h["dthetadot_err_median"] < 0.05, h
+  meta = json.load(open(tmp_path / "ew" / "config.json"))
+  assert meta["exact_width"] is True
 
 
 def test_heldout_summary_gives_median_p90_and_root_mean_square():
@@ -343,6 +392,7 @@ def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
     ("--config.sigma=0.3", "config.sigma=0.3"),
     ("--config.rbf.tail=none", "config.rbf.tail='none'"),
     ("--config.hold_while_moving=False", "config.hold_while_moving=False"),
+    ("--config.exact_width=True", "config.exact_width=True"),
 ])
 def test_checkpoint_with_other_sigma_or_tail_is_refused(smoke_run, capsys, override, named):
   from experiments import train_grid
@@ -398,6 +448,7 @@ def test_evaluate_cli_bad_arguments_one_line(args, msg, capsys, tmp_path):
     (["--config.modes=pwmp,pwml"], "config.modes"),
     (["--config.modes=phm,phml"], "config.modes"),
     (["--config.rbf.tail=cubic"], "config.rbf.tail"),
+    (["--config.modes=phm,pwm", "--config.exact_width=True"], "config.exact_width"),
     (["--config.grad.targets=held"], "config.grad.targets"),
     (["--config.grad.fresh_draws=0"], "config.grad.fresh_draws"),
     (["--config.nosuchfield=1"], "nosuchfield"),

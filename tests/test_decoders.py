@@ -127,6 +127,19 @@ def test_pwmp_outcomes_are_one_to_one_where_pwm_folds():
   assert d_in[near].max() < 0.5                     # 0.1 is the grid spacing; a fold would pair far controls
 
 
+@pytest.mark.parametrize("mode", [dec.PHM, dec.PWMP, dec.PHML, dec.PWML])
+def test_width_output_inverts_the_movement_time(mode):
+  # width_u gives back the u_x of any control from the time its pulses end at
+  lo, hi = dec.control_bounds(mode, 100.0, 1.0, pw_min=0.02, pw_max_phm=0.125, pw_max_pwm=0.4)
+  u = jnp.asarray(np.random.default_rng(mode).uniform(-4.0, 4.0, (500, 3)), jnp.float32)
+  T = dec.end_time(dec.decode(u, mode, lo, hi, 0.8), 0.004)
+  ux = dec.width_u(T, lo[2], hi[2], mode, 0.8, 0.004)
+  np.testing.assert_allclose(np.asarray(ux), np.asarray(u[:, 2]), atol=2e-5)
+  # and a time past the longest width gives the clip's end, not a NaN
+  far = dec.width_u(jnp.float32(5.0), lo[2], hi[2], mode, 0.8, 0.004)
+  assert np.isfinite(float(far)) and float(far) > 10
+
+
 @pytest.mark.parametrize("base,lin", [(dec.PHM, dec.PHML), (dec.PWMP, dec.PWML)])
 def test_linear_modes_decode_to_the_base_pulses(base, lin):
   # a base-family control carried in linear coordinates decodes to the same two pulses
