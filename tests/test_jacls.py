@@ -160,11 +160,34 @@ def test_sobolev_stage_resumed_from_checkpoint_0_equals_uninterrupted(sobolev_ru
   assert res2["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
 
 
+def test_sobolev_solve_takes_its_own_prior(sobolev_run, tmp_path):
+  """config.grad.sobolev_p0 > 0 replaces each row's least-squares prior in the
+  stage's solve only (0: the rows' own): resumed from the same checkpoint 0 at
+  p0 = 1e4 the stage ends with other weights, and still under the RLS stage."""
+  from diverjax import checkpoint as CK, training
+  d, res = sobolev_run
+  c = _smoke(**{"grad.sobolev_p0": 1e4})
+  assert list(training.sobolev_p0(c, {}, 3)) == [1e4] * 3
+  assert list(training.sobolev_p0(_smoke(), {}, 2)) == [float(c.rls.p0)] * 2
+  e = str(tmp_path / "p0")
+  shutil.copytree(d, e)
+  shutil.rmtree(os.path.join(e, "checkpoints", "1"))
+  os.remove(os.path.join(e, "metrics.json"))
+  rows = [l for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l)["round"] <= 0]
+  open(os.path.join(e, "metrics.jsonl"), "w").writelines(rows)
+  res2 = training.train(c, e, progress=False)
+  a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
+  b, _, _ = CK.restore(os.path.join(e, "checkpoints"), 1)
+  assert np.max(np.abs(np.asarray(a["bank"]["rls"]["w"]) - np.asarray(b["bank"]["rls"]["w"]))) > 1e-3
+  assert res2["heldout"]["dtheta_err_median"] < res2["rls_stage"]["heldout"]["dtheta_err_median"]
+
+
 def test_sobolev_config_errors_name_the_field():
   from diverjax import config as CF
   for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"grad.subset": 3}, "config.grad.subset"),
                       ({"method": "grad"}, "config.grad.optimizer=sobolev"),
                       ({"grad.sobolev_h": -1.0}, "config.grad.sobolev_h"),
+                      ({"grad.sobolev_p0": -1.0}, "config.grad.sobolev_p0"),
                       ({"grad.jac_chunk": 0}, "config.grad.jac_chunk")]:
     with pytest.raises(CF.ConfigError, match=field.replace(".", r"\.")):
       CF.validate(_smoke(**over))
