@@ -125,6 +125,17 @@ def sobolev_run(tmp_path_factory):
   return d, res
 
 
+def _cut_after_checkpoint_0(d, e):
+  """A copy at e of the run d as a kill after least squares leaves it: checkpoint 0
+  and the RLS-stage evaluation written, the Jacobian stage not."""
+  shutil.copytree(d, e)
+  shutil.rmtree(os.path.join(e, "checkpoints", "1"))
+  os.remove(os.path.join(e, "metrics.json"))
+  rows = [l for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l)["round"] <= 0]
+  open(os.path.join(e, "metrics.jsonl"), "w").writelines(rows)
+  return e
+
+
 def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
   d, res = sobolev_run
   rows = [json.loads(l) for l in open(os.path.join(d, "metrics.jsonl"))]
@@ -147,12 +158,7 @@ def test_sobolev_stage_resumed_from_checkpoint_0_equals_uninterrupted(sobolev_ru
   evaluation written, the Jacobian stage not) resumes to the same bank."""
   from diverjax import checkpoint as CK, training
   d, res = sobolev_run
-  e = str(tmp_path / "cut")
-  shutil.copytree(d, e)
-  shutil.rmtree(os.path.join(e, "checkpoints", "1"))
-  os.remove(os.path.join(e, "metrics.json"))
-  rows = [l for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l)["round"] <= 0]
-  open(os.path.join(e, "metrics.jsonl"), "w").writelines(rows)
+  e = _cut_after_checkpoint_0(d, str(tmp_path / "cut"))
   res2 = training.train(_smoke(), e, progress=False)
   a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
   b, _, _ = CK.restore(os.path.join(e, "checkpoints"), 1)
@@ -169,12 +175,7 @@ def test_sobolev_solve_takes_its_own_prior(sobolev_run, tmp_path):
   c = _smoke(**{"grad.sobolev_p0": 1e4})
   assert list(training.sobolev_p0(c, {}, 3)) == [1e4] * 3
   assert list(training.sobolev_p0(_smoke(), {}, 2)) == [float(c.rls.p0)] * 2
-  e = str(tmp_path / "p0")
-  shutil.copytree(d, e)
-  shutil.rmtree(os.path.join(e, "checkpoints", "1"))
-  os.remove(os.path.join(e, "metrics.json"))
-  rows = [l for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l)["round"] <= 0]
-  open(os.path.join(e, "metrics.jsonl"), "w").writelines(rows)
+  e = _cut_after_checkpoint_0(d, str(tmp_path / "p0"))
   res2 = training.train(c, e, progress=False)
   a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
   b, _, _ = CK.restore(os.path.join(e, "checkpoints"), 1)
