@@ -287,13 +287,6 @@ def predict_rows_clipped(bank: Bank, v, spec: "BankSpec", batch: int = 50):
                      batch_size=max(1, min(int(batch), int(v.shape[0]))))
 
 
-def decoders_end(bank: Bank, u, rows, spec: "BankSpec"):
-  """The time (after t0) at which the pulses of u (R, K, 3) from controllers
-  ``rows`` (R,) end: the T the encoder reports for them."""
-  c = dec.scale(dec.squash(u, spec.beta), bank.ulo[rows][:, None], bank.uhi[rows][:, None])
-  return dec.end_time(dec.controls_to_pulses(c, bank.mode[rows][:, None]), spec.rise)
-
-
 def u_to_controls(bank: Bank, u, beta):
   return dec.scale(dec.squash(u, beta), bank.ulo[:, None], bank.uhi[:, None])
 

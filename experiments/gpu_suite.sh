@@ -50,7 +50,7 @@ case "$stage" in
     # The shipped bank was fitted at p0 = 100, the preset's value before 2026-12-22.
     # It was also trained on the blended hold (the preset's law before 2026-12-23), so the
     # run keeps that law: a bank is refused on another plant. Its width output was learned
-  # (exact_width came on 2026-12-24), which a bank's spec also records.
+    # (exact_width came on 2026-12-24), which a bank's spec also records.
     R=${RUNS:-/tmp/diverjax_runs}; mkdir -p "$R"
     t0=$(date +%s)
     timeout "${LIMIT:-540}" python3 -m experiments.train_grid --preset full --out "$R/refine_shipped" --no-progress \

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from diverjax import bank as BK
+from diverjax import decoders as dec
 from diverjax import config as CF
 from diverjax import plant as P
 from diverjax import rls
@@ -119,7 +120,9 @@ def test_exact_width_output_ends_every_movement_at_its_desired_time():
   v = rng.uniform(-1.0, 2.0, (C, 13, 3))
   v[..., 2] = rng.uniform(t_lo[:, None], t_hi[:, None], (C, 13))
   v = jnp.asarray(v, jnp.float32)
-  ends = lambda u, rows: np.asarray(BK.decoders_end(bank, u, rows, spec))
+  def ends(u, rows):           # the time (after t0) at which the decoded pulses of u end
+    c = BK.u_to_controls(bank.replace(ulo=bank.ulo[rows], uhi=bank.uhi[rows]), u, spec.beta)
+    return np.asarray(dec.end_time(dec.controls_to_pulses(c, bank.mode[rows][:, None]), spec.rise))
   u = BK.predict_rows_clipped(bank, v, spec, batch=7)
   ref = BK.predict_rows_clipped(bank, v, plain, batch=7)
   np.testing.assert_allclose(np.asarray(u[..., :2]), np.asarray(ref[..., :2]), rtol=1e-6)
