@@ -124,6 +124,14 @@ def base() -> ml_collections.ConfigDict:
                                    #   trial's rollout Jacobian as derivative rows: diverjax.jacls)
   c.grad.sobolev_h = 0.01          # sobolev: weight of the derivative rows against the value rows
   c.grad.sobolev_p0 = 0.0          # sobolev: the solve's prior (0: each controller's least-squares p0)
+  c.grad.sobolev_targets = 0       # sobolev: n > 0 asks desired movements (a controller's kept outcomes,
+                                   #   jittered) of the least-squares controller; each rollout, kept if it
+                                   #   lands in range, adds its value and Jacobian rows. They fill each
+                                   #   controller's rows after its kept trials up to the most any kept + n
+  c.grad.sobolev_jitter = 0.02     # sobolev: those targets' jitter (share of the span, x N(0, 1))
+  c.grad.sobolev_h_select = ""     # sobolev: e.g. "0,0.003,0.01": one solve per h, and each controller's
+                                   #   A column takes the h of the lowest validation median |Δθ|, its B
+                                   #   column that of |Δθ̇| (rls.select_fresh / select_n movements)
   c.grad.jac_chunk = 256           # sobolev: trials per controller per Jacobian / moment block
   c.grad.lr = 2e-3                 # peak learning rate (adam: on the weights; gn: 1 = full GN step)
   c.grad.damping = 0.01            # gn: Levenberg-Marquardt damping (share of the mean eigenvalue)
@@ -222,6 +230,9 @@ def full():
                                    #   off while moving (2.9x, 1.3x blended; CPU, README);
                                    #   Gauss-Newton (gn, the settings below) moved the bank 1.00x
   c.grad.sobolev_h = 0.01          # the derivative rows' weight (best |Δθ̇| of 0.003-0.1 on fig7, CPU)
+  c.grad.sobolev_h_select = "0,0.003,0.01,0.03"   # h per controller and output by validation: the
+                                   #   shoulder flexion's B column was best without the rows (README, CPU)
+  c.grad.sobolev_targets = 1024    # targets fill the rows a controller would pad, + 1024 (README)
   c.grad.lr = 0.5                  # gn: x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
   c.grad.schedule = "cosine"
   c.grad.warmup = 0
@@ -311,6 +322,21 @@ def mode_list(c) -> list[int]:
 
 
 P0_SELECT_MAX = 8
+
+
+def sobolev_h_candidates(c) -> tuple[float, ...]:
+  """config.grad.sobolev_h_select as a tuple of weights (empty: the fixed config.grad.sobolev_h)."""
+  text = str(c.grad.get("sobolev_h_select", "")).strip()
+  if not text:
+    return ()
+  try:
+    xs = tuple(float(t) for t in text.split(","))
+  except ValueError:
+    raise ConfigError(f"config.grad.sobolev_h_select={text!r} must be comma-separated numbers >= 0, "
+                      f"e.g. 0,0.003,0.01") from None
+  _req(all(0 <= x < float("inf") for x in xs) and len(set(xs)) == len(xs) and 2 <= len(xs) <= P0_SELECT_MAX,
+       f"config.grad.sobolev_h_select={text!r} must be 2 to {P0_SELECT_MAX} distinct finite values >= 0")
+  return xs
 
 
 def p0_candidates(c) -> tuple[float, ...]:
@@ -450,6 +476,13 @@ def validate(c) -> None:
          "refits the initial data only and needs config.train.rounds=0")
     _req(g.subset == 0, f"config.grad.subset={g.subset}: config.grad.optimizer=sobolev refits every "
          "controller; set config.grad.subset=0")
+  sobolev_h_candidates(c)
+  st = g.get("sobolev_targets", 0)
+  _req(isinstance(st, int) and not isinstance(st, bool) and 0 <= st <= 65536,
+       f"config.grad.sobolev_targets={st!r} must be an integer in [0, 65536] (0: the initial data alone)")
+  sj = g.get("sobolev_jitter", 0.0)
+  _req(isinstance(sj, (int, float)) and 0 <= sj <= 0.5,
+       f"config.grad.sobolev_jitter={sj!r} must be in [0, 0.5]")
   _req(g.sobolev_h >= 0 and math.isfinite(g.sobolev_h),
        f"config.grad.sobolev_h={g.sobolev_h} must be >= 0 and finite")
   _req(g.get("sobolev_p0", 0.0) >= 0 and math.isfinite(g.get("sobolev_p0", 0.0)),

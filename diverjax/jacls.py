@@ -107,16 +107,18 @@ def residuals(centres, z, jz, keep, w, sigma: float, tail: str = "none", chunk: 
   return s / jnp.maximum(jnp.sum(jok, 1), 1)
 
 
-def jacobians(outcome_jac, u, bank: BK.Bank, chunk: int = 256):
+def jacobians(outcome_jac, u, bank: BK.Bank, chunk: int = 256, outcomes: bool = False):
   """dv/du (C, K, 3, 3) of every trial of controls u (C, K, 3), ``chunk`` trials
   per controller at a time (``lax.map``: forward mode holds 4 copies of a
   chunk's state, nothing per time step). ``outcome_jac`` is
-  ``refine.make_outcome_jacobian``'s."""
+  ``refine.make_outcome_jacobian``'s. outcomes: return (v (C, K, 3), J, ok
+  (C, K)), the trials' outcomes and outcome_jac's mask too."""
   C, K, _ = u.shape
   chunk = max(1, min(int(chunk), K))
   nch = -(-K // chunk)
   pad = nch * chunk - K
   up = jnp.pad(u, ((0, 0), (0, pad), (0, 0)))
   xs = up.reshape(C, nch, chunk, 3).transpose(1, 0, 2, 3)
-  _, J, _ = jax.lax.map(lambda uc: outcome_jac(uc, bank), xs)        # (nch, C, chunk, 3, 3)
-  return J.transpose(1, 0, 2, 3, 4).reshape(C, nch * chunk, 3, 3)[:, :K]
+  v, J, ok = jax.lax.map(lambda uc: outcome_jac(uc, bank), xs)       # (nch, C, chunk, 3, 3)
+  back = lambda x: jnp.moveaxis(x, 0, 1).reshape((C, nch * chunk) + x.shape[3:])[:, :K]
+  return (back(v), back(J), back(ok)) if outcomes else back(J)

@@ -175,10 +175,11 @@ def make_loss(outcome, spec: BK.BankSpec, gcfg):
   return loss
 
 
-def make_outcome_jacobian(plant, spec: BK.BankSpec, table, controls):
+def make_outcome_jacobian(plant, spec: BK.BankSpec, table, controls, no_overshoot: bool = False):
   """outcome_jac(u (C, K, 3), bank) -> (v_p (C, K, 3), dv_p/du (C, K, 3, 3), finite (C, K)),
   the Jacobian through the squashing, range scaling, decoder and rollout by
-  forward mode (3 tangents per trial)."""
+  forward mode (3 tangents per trial). no_overshoot: the third output also
+  needs the trial to stay inside its joint range (the initial pruning's test)."""
   mode_np = np.asarray(table["mode"])
   nsteps = {m: plant.n_steps(BK.horizon(spec, m, controls)) for m in spec.modes}
   beta = spec.beta
@@ -190,7 +191,8 @@ def make_outcome_jacobian(plant, spec: BK.BankSpec, table, controls):
       c = dec.scale(dec.squash(u, beta), lo, hi)
       o = plant.trial(j, c, jnp.int32(m), vs[0], vs[1], n)
       v = BK.outcome_vector(o, False)
-      return v, (v, o.finite)
+      ok = o.finite & (o.overshoot <= 0.0) if no_overshoot else o.finite
+      return v, (v, ok)
 
     def g(u, lo, hi, j, vs):
       J, (v, fin) = jax.jacfwd(f, has_aux=True)(u, lo, hi, j, vs)

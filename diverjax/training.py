@@ -344,6 +344,32 @@ def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
   return jnp.asarray(np.asarray(cands, np.float32)[np.argmin(sc, axis=1)]), sc, comp, nonfinite
 
 
+def _pick_h_by_plant(setup: Setup, bank, ws, key):
+  """The sobolev stage's weight h per controller and output, by plant-output
+  error on validation movements (``rls.select_n`` reachable outcomes of
+  ``rls.select_fresh`` new random controls, their own key, never the held-out
+  set's), asked back of the bank with each candidate's weights ``ws`` and
+  rolled out. Column A (and the width) takes the candidate of the lowest median
+  |Δθ|, column B that of the lowest median |Δθ̇|: the plant's slopes are nearly
+  diagonal in (A, B), so each output makes one of the two errors. Returns the
+  picks (C, 2) [A, B], the medians (C, n_cand, 2) and the number of non-finite
+  validation rollouts (left out of the medians)."""
+  cfg, spec = setup.cfg, setup.spec
+  c2 = cfg.copy_and_resolve_references()
+  c2.eval.n_fresh = int(cfg.rls.select_fresh)
+  v, keep = EV.reachable_sets(setup.sim, bank, setup.table, c2, spec, key)
+  vd, mask = EV.first_k(v, keep, int(cfg.rls.select_n))
+  med, nonfinite = [], 0
+  for w in ws:
+    err, ok = EV.errors(setup.sim, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec, vd, mask)
+    nonfinite += int(np.sum(mask & ~ok))
+    e = np.where(ok[..., None], np.abs(err[..., :2]), np.nan)
+    with np.errstate(all="ignore"):
+      med.append(np.nan_to_num(np.nanmedian(e, axis=1), nan=np.inf))      # (C, 2)
+  med = np.stack(med, axis=1)                                              # (C, n_cand, 2)
+  return np.argmin(med, axis=1), med, nonfinite
+
+
 def p0_counts(picks) -> dict:
   """{p0: number of rows that picked it} (rows of every stacked beta pooled), in p0 order."""
   flat = np.ravel(np.asarray(picks, np.float64))
@@ -1025,14 +1051,44 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   centres_shape = tuple(bank.centres.shape)
   h, jchunk = float(g.sobolev_h), int(g.jac_chunk)
 
-  def stage(bank, u, z, keep):
-    ojac = RF.make_outcome_jacobian(setup.plant, spec, table, cfg.controls)
-    J = jacls.jacobians(ojac, u, bank, jchunk)
+  nt, jit_t = int(g.get("sobolev_targets", 0)), float(g.get("sobolev_jitter", 0.0))
+
+  def stage(bank, u, z, keep, v_pool, key):
+    ojac = RF.make_outcome_jacobian(setup.plant, spec, table, cfg.controls, no_overshoot=True)
+    if not nt:
+      J = jacls.jacobians(ojac, u, bank, jchunk)
+      return _rows(bank, u, z, keep, J, jnp.zeros((C,), jnp.int32), jnp.zeros((C,), jnp.int32))
+    # desired movements from each controller's range (its kept outcomes,
+    # jittered), asked of the least-squares controller; each rollout is a new
+    # exact (outcome, control) pair, kept if it lands in range. They fill every
+    # slot after a controller's kept trials, up to the most any kept plus nt:
+    # the rollouts a controller that kept fewer would spend on padding
+    L = kmax + nt
+    slot = jnp.pad(keep, ((0, 0), (0, nt)))                     # kept initial trials: their own rows
+    vd = RF.sample_targets(bank.replace(pool=v_pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32)), key, L, jit_t)
+    ut = BK.predict_rows_clipped(bank, vd, spec)
+    p3 = lambda x: jnp.pad(x, ((0, 0), (0, nt), (0, 0)))
+    um = jnp.where(slot[..., None], p3(u), ut)
+    vt, J, okt = jacls.jacobians(ojac, um, bank, jchunk, outcomes=True)
+    zm = jnp.where(slot[..., None], p3(z), rbf.normalise(vt, bank.vlo[:, None], bank.vhi[:, None]))
+    kt = ~slot & okt & BK.in_range(vt, bank.vlo, bank.vhi)
+    return _rows(bank, um, zm, slot | kt, J, jnp.sum(~slot, 1), jnp.sum(kt, 1))
+
+  def _rows(bank, u, z, keep, J, n_t, kept_t):
     jz = jacls.output_jacobian_z(J, bank.vlo, bank.vhi)
-    wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
-    G, B, cnt, dropped = jacls.moments(bank.centres, z, u, jz, keep, spec.sigma, h, jchunk, wt, spec.tail)
     r0 = jacls.residuals(bank.centres, z, jz, keep, bank.rls.w, spec.sigma, spec.tail, jchunk)
-    return G, B, cnt, dropped, jz, r0
+    return (u, z, jz, keep), r0, n_t, kept_t
+
+  # the weights alone (no covariance: nothing after this stage reads one, and
+  # beside the moments the full bank's P is 9 GB more; on an H100 that ran out
+  # of memory); a row whose weights are not finite keeps its old ones. h is
+  # traced: one program for every candidate weight
+  def fit(bank, u, z, jz, keep, hh, p0):
+    wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+    G, B, cnt, dropped = jacls.moments(bank.centres, z, u, jz, keep, spec.sigma, hh, jchunk, wt, spec.tail)
+    w = BK.ls_solve_weights(G, B, p0, int(cfg.rls.ls_refine))
+    ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
+    return jnp.where(ok[:, None, None], w, bank.rls.w), ok, dropped
 
   # only kept trials have rows: each controller's kept trials first (in trial
   # order), cut to the most any controller kept (a quarter to a half of the
@@ -1042,33 +1098,48 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   kmax = min(-(-kmax // jchunk) * jchunk, int(cfg.init.n_trials))
   take = lambda x: jnp.take_along_axis(x, order[:, :kmax].reshape(order.shape[:1] + (kmax,) + (1,) * (x.ndim - 2)),
                                        axis=1)
-  u_k, z_k, keep_k = take(d["u"]), take(d["z"]), take(d["keep"])
+  u_k, z_k, keep_k, v_k = take(d["u"]), take(d["z"]), take(d["keep"]), take(d["v"])
   t1 = time.time()
-  G, B, cnt, dropped, jz, r0 = setup.jitted(("sobolev", centres_shape, h, jchunk, kmax), lambda: stage)(
-      bank, u_k, z_k, keep_k)
-  # the weights alone (no covariance: nothing after this stage reads one, and
-  # beside the moments the full bank's P is 9 GB more; on an H100 that ran out
-  # of memory); a row whose weights are not finite keeps its old ones
-  def solve_w(G, B, cnt, p0, w_old):
-    w = BK.ls_solve_weights(G, B, p0, int(cfg.rls.ls_refine))
-    ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
-    return jnp.where(ok[:, None, None], w, w_old), ok
-  w, ok = setup.jitted(("sobolev_solve", centres_shape), lambda: solve_w)(
-      G, B, cnt, jnp.asarray(sobolev_p0(cfg, info, C)), bank.rls.w)
-  del G, B
+  (u_a, z_a, jz, keep_a), r0, n_t, kept_t = setup.jitted(
+      ("sobolev", centres_shape, jchunk, kmax, nt, jit_t), lambda: stage)(
+      bank, u_k, z_k, keep_k, v_k, jax.random.fold_in(base, 2 ** 31 - 2))
+  fit_j = setup.jitted(("sobolev_fit", centres_shape, jchunk, kmax + nt), lambda: fit)
+  p0 = jnp.asarray(sobolev_p0(cfg, info, C))
+  hs = CF.sobolev_h_candidates(cfg) or (h,)
+  fits = [fit_j(bank, u_a, z_a, jz, keep_a, jnp.float32(x), p0) for x in hs]
+  picks = None
+  if len(hs) == 1:
+    w, ok, dropped = fits[0]
+  else:
+    # per controller and output: the candidate with the lowest validation median
+    # of the error that output makes (A and the width: |Δθ|; B: |Δθ̇|)
+    picks, vmed, val_nonfinite = _pick_h_by_plant(setup, bank, [f[0] for f in fits],
+                                                  jax.random.fold_in(base, 2 ** 31 - 3))
+    W = jnp.stack([f[0] for f in fits])                                  # (H, C, N, 3)
+    col = jnp.asarray(picks[:, [0, 1, 0]])                               # (C, 3): A, B, x
+    w = jnp.take_along_axis(W, col[None, :, None, :], axis=0)[0]
+    ok = jnp.all(jnp.stack([f[1] for f in fits]), axis=0)
+    dropped = fits[0][2]
+  del fits
   res = setup.jitted(("sobolev_res", centres_shape, jchunk), lambda: lambda cen, z, jz, k, w: jacls.residuals(
       cen, z, jz, k, w, spec.sigma, spec.tail, jchunk))
-  r1 = res(bank.centres, z_k, jz, keep_k, w)
+  r1 = res(bank.centres, z_a, jz, keep_a, w)
   bank = setup.place(bank.replace(rls=bank.rls.replace(w=w)))
   jax.block_until_ready(bank)
   wall = time.time() - t1
   K = int(cfg.init.n_trials)
   kept = np.asarray(d["keep"]).sum()
   row = dict(phase="grad", optimizer="sobolev", grad_step=1, steps=1, round=R + 1,
-             trials=int(C * kmax), target_trials=0, data_trials=int(C * K), kept=int(kept), dropped=0,
+             trials=int(C * (kmax + nt)), target_trials=int(np.asarray(n_t).sum()),
+             target_kept=int(np.asarray(kept_t).sum()),
+             data_trials=int(C * K), kept=int(kept), dropped=0,
              nonfinite=int(np.asarray(dropped).sum()), skipped=int((~np.asarray(ok)).sum()),
              loss_first=float(np.mean(np.asarray(r0))), loss=float(np.mean(np.asarray(r1))),
              h=h, wall_s=float(wall + t_data), data_wall_s=float(t_data))
+  if picks is not None:
+    row.update(h_candidates=list(hs), h_picks_A=np.bincount(picks[:, 0], minlength=len(hs)).tolist(),
+               h_picks_B=np.bincount(picks[:, 1], minlength=len(hs)).tolist(),
+               h_select_median=vmed.tolist(), h_select_nonfinite=int(val_nonfinite))
   rows.append(row)
   with open(mpath, "a") as f:
     f.write(json.dumps(row) + "\n")
@@ -1076,8 +1147,14 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
     callback(row["round"], row)
   CK.save(mngr, R + 1, _ckpt_state(bank, None),
           _meta(cfg, spec, info, R, grad_step=1))
-  _log(f"least squares with the rollout Jacobians (h={h:g}): {C * K} trials simulated again in "
-       f"{t_data:.1f} s, {C * kmax} differentiated ({kept} kept) and solved in {wall:.1f} s; slope residual |Df J - I|^2 "
+  tgt = (f" and {row['target_trials']} targets asked of the least-squares controllers ({row['target_kept']} "
+         f"landed in range)"
+         if nt else "")
+  hnote = (f"h picked per controller from {', '.join(f'{x:g}' for x in hs)} (A: {row['h_picks_A']}, "
+           f"B: {row['h_picks_B']})" if picks is not None else f"h={h:g}")
+  _log(f"least squares with the rollout Jacobians ({hnote}): {C * K} trials simulated again in "
+       f"{t_data:.1f} s, {C * kmax} of them ({kept} kept){tgt} differentiated and solved in {wall:.1f} s; "
+       f"slope residual |Df J - I|^2 "
        f"{row['loss_first']:.3g} -> {row['loss']:.3g}; {row['skipped']} controllers kept their RLS weights, "
        f"{row['nonfinite']} kept trials' Jacobians not finite (dropped)")
   return bank
@@ -1197,10 +1274,15 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
   sob = [r for r in grad_rows if r.get("optimizer") == "sobolev"]
   if sob:
     r = sob[-1]
-    res["grad"] = dict(optimizer="sobolev", h=r["h"], steps=1, trials=r["trials"], target_trials=0,
+    res["grad"] = dict(optimizer="sobolev", h=r["h"], steps=1, trials=r["trials"],
+                       target_trials=r.get("target_trials", 0), target_kept=r.get("target_kept", 0),
+                       kept=r.get("kept"),
                        data_trials=r["data_trials"],
                        skipped=r["skipped"], nonfinite=r["nonfinite"], slope_residual_first=r["loss_first"],
                        slope_residual_last=r["loss"], wall_s=r["wall_s"], data_wall_s=r["data_wall_s"])
+    for k in ("h_candidates", "h_picks_A", "h_picks_B", "h_select_nonfinite"):
+      if k in r:
+        res["grad"][k] = r[k]
   elif grad_rows:
     from diverjax import refine as RF
     res["grad"] = RF.summary(grad_rows)

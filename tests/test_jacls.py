@@ -93,13 +93,19 @@ def test_jacobians_in_chunks_equal_one_block():
 
   def ojac(u, bank):                          # v = M_c u^2 / 2: J = M_c diag(u)
     J = M[:, None] * u[:, :, None, :]
-    return jnp.einsum("ckij,ckj->cki", J, u) / 2, J, jnp.ones(u.shape[:2], bool)
+    return jnp.einsum("ckij,ckj->cki", J, u) / 2, J, u[..., 0] > 0
 
   u = jnp.asarray(np.random.default_rng(1).normal(size=(2, 37, 3)), jnp.float32)
   a = jacls.jacobians(ojac, u, None, chunk=37)
   b = jacls.jacobians(ojac, u, None, chunk=8)
   np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
   np.testing.assert_allclose(np.asarray(a), np.asarray(M[:, None] * u[:, :, None, :]), rtol=1e-6)
+  # outcomes=True: each trial's own outcome and mask come back beside the same J
+  v, c, ok = jacls.jacobians(ojac, u, None, chunk=8, outcomes=True)
+  np.testing.assert_array_equal(np.asarray(c), np.asarray(a))
+  v0, _, ok0 = ojac(u, None)
+  np.testing.assert_allclose(np.asarray(v), np.asarray(v0), rtol=1e-6)
+  np.testing.assert_array_equal(np.asarray(ok), np.asarray(ok0))
 
 
 def _smoke(**over):
@@ -183,12 +189,51 @@ def test_sobolev_solve_takes_its_own_prior(sobolev_run, tmp_path):
   assert res2["heldout"]["dtheta_err_median"] < res2["rls_stage"]["heldout"]["dtheta_err_median"]
 
 
+def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, tmp_path):
+  """config.grad.sobolev_targets: desired movements drawn from each controller's
+  kept outcomes are asked of the least-squares controller and rolled out; each
+  lands near its target, so nearly all are new in-range pairs, which join the
+  solve with their Jacobian rows. config.grad.sobolev_h_select: one solve per
+  h, and each output column takes the h whose weights gave the lowest
+  validation median of the error it makes (A: |Δθ|, B: |Δθ̇|). Resumed from the
+  same checkpoint 0, the stage counts both and ends under the RLS stage and
+  under the stage at the fixed h without targets in position."""
+  from diverjax import checkpoint as CK, training
+  d, res = sobolev_run
+  C = len(res["per_controller"])
+  e = _cut_after_checkpoint_0(d, str(tmp_path / "targets"))
+  res2 = training.train(_smoke(**{"grad.sobolev_targets": 256, "grad.sobolev_h_select": "0,0.1"}), e,
+                        progress=False)
+  g = res2["grad"]
+  # the targets fill each controller's rows after its kept trials, up to the most
+  # any controller kept (the stage without them differentiates that many) + 256
+  assert g["trials"] == res["grad"]["trials"] + 256 * C and g["skipped"] == 0
+  assert g["target_trials"] == g["trials"] - g["kept"] >= 256 * C
+  assert 0.8 * g["target_trials"] < g["target_kept"] <= g["target_trials"]
+  assert res2["trials"] == res["trials"] + 256 * C
+  assert g["h_candidates"] == [0.0, 0.1] and sum(g["h_picks_A"]) == sum(g["h_picks_B"]) == C
+  row = [json.loads(l) for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l).get("phase") == "grad"][0]
+  med = np.asarray(row["h_select_median"])                     # (C, 2 candidates, 2 errors)
+  picks = np.stack([np.bincount([np.argmin(med[c, :, k])], minlength=2) for c in range(C) for k in (0, 1)])
+  assert picks[0::2].sum(0).tolist() == g["h_picks_A"] and picks[1::2].sum(0).tolist() == g["h_picks_B"]
+  assert res2["rls_stage"]["heldout"] == res["rls_stage"]["heldout"]
+  for k in ("dtheta_err_median", "dthetadot_err_median"):
+    assert res2["heldout"][k] < res2["rls_stage"]["heldout"][k], k
+  # more in-range data: position beats the fixed-h stage on the initial data alone
+  assert res2["heldout"]["dtheta_err_median"] < res["heldout"]["dtheta_err_median"]
+
+
 def test_sobolev_config_errors_name_the_field():
   from diverjax import config as CF
   for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"grad.subset": 3}, "config.grad.subset"),
                       ({"method": "grad"}, "config.grad.optimizer=sobolev"),
                       ({"grad.sobolev_h": -1.0}, "config.grad.sobolev_h"),
                       ({"grad.sobolev_p0": -1.0}, "config.grad.sobolev_p0"),
+                      ({"grad.sobolev_targets": -1}, "config.grad.sobolev_targets"),
+                      ({"grad.sobolev_jitter": 0.9}, "config.grad.sobolev_jitter"),
+                      ({"grad.sobolev_h_select": "0,x"}, "config.grad.sobolev_h_select"),
+                      ({"grad.sobolev_h_select": "0.01"}, "config.grad.sobolev_h_select"),
+                      ({"grad.sobolev_h_select": "0,-1"}, "config.grad.sobolev_h_select"),
                       ({"grad.jac_chunk": 0}, "config.grad.jac_chunk")]:
     with pytest.raises(CF.ConfigError, match=field.replace(".", r"\.")):
       CF.validate(_smoke(**over))
