@@ -324,35 +324,31 @@ def mode_list(c) -> list[int]:
 P0_SELECT_MAX = 8
 
 
-def sobolev_h_candidates(c) -> tuple[float, ...]:
-  """config.grad.sobolev_h_select as a tuple of weights (empty: the fixed config.grad.sobolev_h)."""
-  text = str(c.grad.get("sobolev_h_select", "")).strip()
+def _candidates(text, field: str, zero_ok: bool, example: str) -> tuple[float, ...]:
+  """A comma-separated candidate list (empty: none): 2 to P0_SELECT_MAX distinct
+  finite numbers, > 0 (or >= 0 with zero_ok); anything else stops in one line."""
+  text = str(text).strip()
   if not text:
     return ()
+  bound = ">= 0" if zero_ok else "> 0"
   try:
     xs = tuple(float(t) for t in text.split(","))
   except ValueError:
-    raise ConfigError(f"config.grad.sobolev_h_select={text!r} must be comma-separated numbers >= 0, "
-                      f"e.g. 0,0.003,0.01") from None
-  _req(all(0 <= x < float("inf") for x in xs) and len(set(xs)) == len(xs) and 2 <= len(xs) <= P0_SELECT_MAX,
-       f"config.grad.sobolev_h_select={text!r} must be 2 to {P0_SELECT_MAX} distinct finite values >= 0")
+    raise ConfigError(f"config.{field}={text!r} must be comma-separated numbers {bound}, e.g. {example}") from None
+  _req(all((x >= 0 if zero_ok else x > 0) and x < float("inf") for x in xs) and len(set(xs)) == len(xs)
+       and 2 <= len(xs) <= P0_SELECT_MAX,
+       f"config.{field}={text!r} must be 2 to {P0_SELECT_MAX} distinct finite values {bound}")
   return xs
+
+
+def sobolev_h_candidates(c) -> tuple[float, ...]:
+  """config.grad.sobolev_h_select as a tuple of weights (empty: the fixed config.grad.sobolev_h)."""
+  return _candidates(c.grad.get("sobolev_h_select", ""), "grad.sobolev_h_select", True, "0,0.003,0.01")
 
 
 def p0_candidates(c) -> tuple[float, ...]:
   """config.rls.p0_select as a tuple of priors (empty: the fixed config.rls.p0)."""
-  text = str(c.rls.get("p0_select", "")).strip()
-  if not text:
-    return ()
-  try:
-    xs = tuple(float(t) for t in text.split(","))
-  except ValueError:
-    raise ConfigError(f"config.rls.p0_select={text!r} must be comma-separated numbers > 0, "
-                      f"e.g. 100,1000,10000") from None
-  _req(all(x > 0 and x == x and x != float("inf") for x in xs) and len(set(xs)) == len(xs)
-       and 2 <= len(xs) <= P0_SELECT_MAX,
-       f"config.rls.p0_select={text!r} must be 2 to {P0_SELECT_MAX} distinct finite values > 0")
-  return xs
+  return _candidates(c.rls.get("p0_select", ""), "rls.p0_select", False, "100,1000,10000")
 
 
 def _req(cond, msg):
