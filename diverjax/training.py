@@ -312,6 +312,25 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
 SELECT_STREAM = 0x5E1EC7     # folded into the initial dataset's key for the p0 validation draws
 
 
+def _validation_errors(setup: Setup, bank, ws, key, spec):
+  """Plant-output errors of each candidate's weights ``ws`` on validation
+  movements: ``rls.select_n`` reachable outcomes of ``rls.select_fresh`` new
+  random controls (drawn with ``key``, never the held-out set's), asked back of
+  the bank and rolled out. Returns [(err (C, n, 3), ok (C, n))] per candidate and
+  the number of non-finite validation rollouts (ok False)."""
+  cfg = setup.cfg
+  c2 = cfg.copy_and_resolve_references()
+  c2.eval.n_fresh = int(cfg.rls.select_fresh)
+  v, keep = EV.reachable_sets(setup.sim, bank, setup.table, c2, spec, key)
+  vd, mask = EV.first_k(v, keep, int(cfg.rls.select_n))
+  out, nonfinite = [], 0
+  for w in ws:
+    err, ok = EV.errors(setup.sim, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec, vd, mask)
+    nonfinite += int(np.sum(mask & ~ok))
+    out.append((err, ok))
+  return out, nonfinite
+
+
 def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
   """Each row's p0 from ``cands`` by plant-output error on validation movements:
   ``rls.select_n`` reachable outcomes of ``rls.select_fresh`` new random controls
@@ -325,17 +344,12 @@ def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
   programs compiled (fig7 on the CPU: 26 s against 32 s).
   Returns (p0 (C,), scores (C, n_cand), per-component means (C, n_cand, 3), the
   number of non-finite validation rollouts, left out of the scores)."""
-  cfg, spec = setup.cfg, setup.spec
+  spec = setup.spec
   spec_b = dataclasses.replace(spec, beta=float(beta), u_clip=spec.u_clip * spec.beta / float(beta))
-  c2 = cfg.copy_and_resolve_references()
-  c2.eval.n_fresh = int(cfg.rls.select_fresh)
-  v, keep = EV.reachable_sets(setup.sim, bank, setup.table, c2, spec_b, key)
-  vd, mask = EV.first_k(v, keep, int(cfg.rls.select_n))
   span = np.asarray(bank.vhi - bank.vlo)[:, None, :]
-  comp, nonfinite = [], 0
-  for w in ws:
-    err, ok = EV.errors(setup.sim, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec_b, vd, mask)
-    nonfinite += int(np.sum(mask & ~ok))        # dropped from the score, counted
+  comp = []
+  errs, nonfinite = _validation_errors(setup, bank, ws, key, spec_b)
+  for err, ok in errs:                         # non-finite rollouts: dropped from the score, counted
     a = np.where(ok[..., None], np.abs(err) / span, 0.0).sum(axis=1)        # (C, 3)
     n = ok.sum(axis=1)[:, None]
     comp.append(np.where(n > 0, a / np.maximum(n, 1), np.inf))
@@ -354,15 +368,9 @@ def _pick_h_by_plant(setup: Setup, bank, ws, key):
   diagonal in (A, B), so each output makes one of the two errors. Returns the
   picks (C, 2) [A, B], the medians (C, n_cand, 2) and the number of non-finite
   validation rollouts (left out of the medians)."""
-  cfg, spec = setup.cfg, setup.spec
-  c2 = cfg.copy_and_resolve_references()
-  c2.eval.n_fresh = int(cfg.rls.select_fresh)
-  v, keep = EV.reachable_sets(setup.sim, bank, setup.table, c2, spec, key)
-  vd, mask = EV.first_k(v, keep, int(cfg.rls.select_n))
-  med, nonfinite = [], 0
-  for w in ws:
-    err, ok = EV.errors(setup.sim, bank.replace(rls=bank.rls.replace(w=w)), setup.table, spec, vd, mask)
-    nonfinite += int(np.sum(mask & ~ok))
+  med = []
+  errs, nonfinite = _validation_errors(setup, bank, ws, key, setup.spec)
+  for err, ok in errs:
     e = np.where(ok[..., None], np.abs(err[..., :2]), np.nan)
     with np.errstate(all="ignore"):
       med.append(np.nan_to_num(np.nanmedian(e, axis=1), nan=np.inf))      # (C, 2)
@@ -1118,7 +1126,8 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
     W = jnp.stack([f[0] for f in fits])                                  # (H, C, N, 3)
     col = jnp.asarray(picks[:, [0, 1, 0]])                               # (C, 3): A, B, x
     w = jnp.take_along_axis(W, col[None, :, None, :], axis=0)[0]
-    ok = jnp.all(jnp.stack([f[1] for f in fits]), axis=0)
+    OK = np.stack([np.asarray(f[1]) for f in fits])                     # (H, C)
+    ok = jnp.asarray(OK[picks[:, 0], np.arange(C)] & OK[picks[:, 1], np.arange(C)])
     dropped = fits[0][2]
   del fits
   res = setup.jitted(("sobolev_res", centres_shape, jchunk), lambda: lambda cen, z, jz, k, w: jacls.residuals(
