@@ -77,7 +77,7 @@ def parse(ap: argparse.ArgumentParser, argv=None):
 @contextlib.contextmanager
 def config_errors():
   """A diverjax ConfigError raised inside exits with its one-line message (code 2)."""
-  from diverjax.config import ConfigError
+  from diverjax.configs.bank import ConfigError
   try:
     yield
   except ConfigError as e:

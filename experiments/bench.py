@@ -54,9 +54,9 @@ from experiments._benchio import device_info, median_seconds  # noqa: E402,F401
 
 # mujoco.mjx prints optional-backend import failures to stdout; stdout is the JSON
 with contextlib.redirect_stdout(sys.stderr):
-  from diverjax import decoders as dec  # noqa: E402
-  from diverjax import joints as J  # noqa: E402
-  from diverjax import plant as P  # noqa: E402
+  from diverjax.physics import decoders as dec  # noqa: E402
+  from diverjax.physics import joints as J  # noqa: E402
+  from diverjax.physics import plant as P  # noqa: E402
   from diverjax import sharding as SH  # noqa: E402
 
 PLANTS = ("single_dof", "dive")
@@ -103,7 +103,7 @@ NOTES = [
     "sparse for both plants; dense under warp). dense makes MJX factorise with batched "
     "Cholesky and triangular-solve library calls; sparse with JAX ops. Native is timed "
     "again for each layout.",
-    "sparse factorisation (--factor, both plants): unrolled is diverjax.massmatrix's "
+    "sparse factorisation (--factor, both plants): unrolled is diverjax.physics.massmatrix's "
     "scalar code (no gather or scatter), mjx MJX's own level-by-level code; auto is "
     "unrolled on a GPU wherever the layout is sparse under jax, mjx on the CPU. Native "
     "is the same for both.",
@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
                   help="sparse mass-matrix factorisation(s), comma-separated: auto (the plants' "
                        "default: unrolled on a GPU where the layout is sparse under jax, mjx on "
                        "the CPU), unrolled "
-                       "(diverjax.massmatrix) or mjx (MJX's own level-by-level code); rows named "
+                       "(diverjax.physics.massmatrix) or mjx (MJX's own level-by-level code); rows named "
                        "PLANT@factor=F when more than one")
   ap.add_argument("--substeps", default="1",
                   help="throughput mode: points of each step the MJX torque law is averaged at, "

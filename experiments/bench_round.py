@@ -36,11 +36,11 @@ def _compile(f, *args):
 
 
 def run(a) -> dict:
-  from diverjax import bank as BK
-  from diverjax import checkpoint as CK
-  from diverjax import config as CF
+  from diverjax.bank import controllers as BK
+  from diverjax.run import checkpoint as CK
+  from diverjax.configs import bank as CF
   from diverjax import sharding as SH
-  from diverjax import training as TR
+  from diverjax.trainers import bank as TR
   from experiments import _cli
   from flax import serialization
 
@@ -183,8 +183,8 @@ def run_rls(a) -> dict:
 
   No bank, no rollouts: seconds to compile, so the FLOP/s of the update are
   measured even where a whole round would not fit in the time at hand."""
-  from diverjax import bank as _bank  # noqa: F401  (sets jax_default_matmul_precision=highest)
-  from diverjax import rls
+  from diverjax.bank import controllers as _bank  # noqa: F401  (sets jax_default_matmul_precision=highest)
+  from diverjax.bank import rls
   C, N, k = a.rls_shape
   key = jax.random.PRNGKey(int(a.seed))
   k1, k2, k3 = jax.random.split(key, 3)

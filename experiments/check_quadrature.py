@@ -30,10 +30,10 @@ def _fail(msg):
 
 
 def run(batch: int, joint: str, thetadot0: list[float], dt: float = 0.002, seed: int = 0) -> dict:
-  from diverjax import config as CF
-  from diverjax import decoders as dec
-  from diverjax import joints as J
-  from diverjax import plant as P
+  from diverjax.configs import bank as CF
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import joints as J
+  from diverjax.physics import plant as P
   js = J.JOINTS[J.joint_index(joint)]
   k = CF.base().controls                 # the training configs' PHM width range
   lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=k.pw_min,
@@ -74,7 +74,7 @@ def main(argv=None):
   a = ap.parse_args(argv)
   if not 1 <= a.batch <= 1 << 20:
     _fail(f"--batch={a.batch} must be in [1, 1048576]")
-  from diverjax import joints as J
+  from diverjax.physics import joints as J
   if a.joint not in J.JOINT_NAMES:
     _fail(f"--joint={a.joint!r} must be one of {', '.join(J.JOINT_NAMES)}")
   try:

@@ -49,9 +49,9 @@ _median = _benchio.median_seconds      # warm-up call, then the median of repeat
 
 def single_dof(impl, batch, repeats, seed=0):
   import jax
-  from diverjax import decoders as dec
-  from diverjax import joints as J
-  from diverjax import plant as P
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import joints as J
+  from diverjax.physics import plant as P
   from experiments import bench
   pl = P.SingleDofPlant(["r_shoulder_abd"], impl=impl)
   ro = P.make_single_dof_rollout(pl, 0.3)
@@ -76,9 +76,9 @@ def single_dof(impl, batch, repeats, seed=0):
 def dive(impl, batch, n_steps, repeats, seed=0):
   import jax
   import jax.numpy as jnp
-  from diverjax import decoders as dec
-  from diverjax import joints as J
-  from diverjax import plant as P
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import joints as J
+  from diverjax.physics import plant as P
   from experiments import bench
   pl = P.DivePlant(impl=impl)
   nj = pl.nj
@@ -121,7 +121,7 @@ def main(argv=None):
     _fail(f"--batches: expected comma-separated positive integers, got {a.batches!r}")
   with contextlib.redirect_stdout(sys.stderr):
     import jax
-    from diverjax import plant as P
+    from diverjax.physics import plant as P
   if jax.devices()[0].platform != "gpu" and os.environ.get("DIVERJAX_WARP_CPU") != "1":
     _fail(f"check_warp needs a CUDA GPU (this process runs on {jax.devices()[0].platform})")
   try:

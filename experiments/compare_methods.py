@@ -43,7 +43,7 @@ def main(argv=None):
   for m in methods:
     if m not in METHODS:
       _cli.fail(f"--methods: unknown method {m!r}; allowed: {', '.join(METHODS)}")
-  from diverjax import config as CF
+  from diverjax.configs import bank as CF
   cfgs = {}
   try:
     for m in methods:
@@ -56,7 +56,7 @@ def main(argv=None):
     _cli.fail(str(e))
   out = a.out or f"runs/compare_{a.preset}"
   os.makedirs(out, exist_ok=True)
-  from diverjax import training
+  from diverjax.trainers import bank as training
   results = {}
   order = sorted(methods, key=lambda m: METHODS.index(m))   # rls first: rls+grad reuses it
   for m in order:

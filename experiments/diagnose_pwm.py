@@ -15,7 +15,9 @@ from experiments import _cli
 
 def split_errors(setup, bank, n: int, seed: int = 4242) -> dict:
   import jax
-  from diverjax import bank as BK, decoders as dec, evaluation as EV
+  from diverjax.bank import controllers as BK
+  from diverjax.physics import decoders as dec
+  from diverjax.bank import evaluate as EV
   spec, cfg = setup.spec, setup.cfg
   mode = np.asarray(setup.table["mode"])
   c, _ = BK.random_controls(jax.random.PRNGKey(seed), bank.ulo, bank.uhi, n, cfg.controls.eps, spec.beta, mode)
@@ -47,7 +49,7 @@ def main(argv=None):
     _cli.fail(f"--n={a.n} must be >= 1")
   from experiments.evaluate import load
   setup, bank, _ = load(a.checkpoint, over)
-  from diverjax import decoders as dec
+  from diverjax.physics import decoders as dec
   if dec.PWM not in setup.spec.modes:
     _cli.fail("--checkpoint has no PWM controllers (config.modes must include pwm)")
   res = split_errors(setup, bank, a.n)

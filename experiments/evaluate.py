@@ -30,7 +30,9 @@ from experiments import _cli
 def load(checkpoint: str, over=()):
   """(Setup, bank, meta) from a run directory or a checkpoint directory."""
   import ml_collections
-  from diverjax import checkpoint as CK, config as CF, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.configs import bank as CF
+  from diverjax.trainers import bank as training
   try:
     state, meta, step = CK.restore_latest(checkpoint, f"--checkpoint {checkpoint}", kind="bank",
                                           kind_name="single-DOF bank checkpoint")
@@ -113,7 +115,8 @@ def main(argv=None):
   elif a.cell_stride != 1 or a.cells is not None:
     ap.error("--cell-stride and --cells need --grid-from")
   setup, bank, meta = load(a.checkpoint, over)
-  from diverjax import evaluation as EV, plots
+  from diverjax.bank import evaluate as EV
+  from diverjax.run import plots
   if grid is not None:
     return _midpoints_only(a, setup, bank, meta, grid, EV)
   if q is not None:
@@ -129,7 +132,7 @@ def main(argv=None):
   if traj is not None:
     plots.fig7(traj, res["fig7"], os.path.join(a.out, "plots", "fig7.png"))
   res["checkpoint"] = dict(path=a.checkpoint, step=meta["step"])
-  from diverjax.training import device_name
+  from diverjax.trainers.bank import device_name
   res["device"] = device_name()
   with open(os.path.join(a.out, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
@@ -170,7 +173,7 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   corner = {n: p["dtheta_err_median"] for n, p in grid["per_controller"].items()}
   m = EV.midpoint_set(setup.sim, bank, setup.table, spec, cfg, k_mid, mid, corner,
                       grid["heldout"]["dtheta_err_median"])
-  from diverjax.training import device_name
+  from diverjax.trainers.bank import device_name
   res = dict(midpoint=m, grid_from=a.grid_from, cell_stride=a.cell_stride, cells=a.cells,
              checkpoint=dict(path=a.checkpoint, step=meta["step"]), device=device_name())
   os.makedirs(a.out, exist_ok=True)

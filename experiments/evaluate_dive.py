@@ -19,7 +19,7 @@ from experiments import _cli
 
 
 def main(argv=None):
-  from diverjax import render
+  from diverjax.run import render
   render.ensure_gl()
   argv = sys.argv[1:] if argv is None else list(argv)
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -38,8 +38,10 @@ def main(argv=None):
   import jax
   import jax.numpy as jnp
   import numpy as np
-  from diverjax import coordinator as CO, dives as DV, episode as E
-  from diverjax.config import ConfigError
+  from diverjax.trainers import dive as CO
+  from diverjax.dive import dives as DV
+  from diverjax.dive import episode as E
+  from diverjax.configs.bank import ConfigError
   try:
     trainer, qs, meta = CO.load(a.checkpoint, a.bank)
   except (FileNotFoundError, ValueError, ConfigError) as e:

@@ -139,7 +139,7 @@ PY
   jacobian)
     # the training simulator's own block program (Setup.sim, as the initial dataset runs
     # it) with the one-joint models' mass matrix dense, then sparse (README "Plant")
-    python3 docs/results/jacobian_h100_2026-12-23/probe_train_block.py "${PRESET:-full}" \
+    python3 experiments/probes/jacobian_h100_2026-12-23/probe_train_block.py "${PRESET:-full}" \
       "${TRIALS:-2048}" "${CHUNK:-1024}" "${REPEATS:-2}" 2>&1 | grep --line-buffered -v '^Failed to import' \
       | tee "$OUT/probe_train_block.jsonl" ;;
   *) python3 -m experiments.train_grid --preset "$stage" --out "runs/$stage" "$@"

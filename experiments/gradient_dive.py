@@ -36,8 +36,11 @@ def main(argv=None):
   import jax
   import jax.numpy as jnp
   import numpy as np
-  from diverjax import coordinator as CO, dive_gradient as DG, dives as DV, episode as E
-  from diverjax.config import ConfigError
+  from diverjax.trainers import dive as CO
+  from diverjax.dive import gradient as DG
+  from diverjax.dive import dives as DV
+  from diverjax.dive import episode as E
+  from diverjax.configs.bank import ConfigError
   try:
     trainer, qs, meta = CO.load(a.checkpoint)
   except (FileNotFoundError, ValueError, ConfigError) as e:

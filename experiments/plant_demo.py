@@ -15,7 +15,8 @@ def run_demo(seconds: float = 1.5, L: float = 60.0, dt: float = 0.002):
   import jax
   import jax.numpy as jnp
   import numpy as np
-  from diverjax import joints as J, plant as P
+  from diverjax.physics import joints as J
+  from diverjax.physics import plant as P
 
   dp = P.default_dive_plant(dt)
   n = int(round(seconds / dt))

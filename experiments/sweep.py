@@ -28,8 +28,8 @@ def main(argv=None):
   ap.add_argument("--out", default=None, help="sweep directory (default runs/sweep_PRESET)")
   ap.add_argument("--no-progress", action="store_true")
   a = ap.parse_args(rest)
-  from diverjax import config as CF
-  from diverjax import sweep as SW
+  from diverjax.configs import bank as CF
+  from diverjax.trainers import sweep as SW
   try:
     s = CF.sweep_get(a.preset)
     _cli.apply_overrides(s, over)

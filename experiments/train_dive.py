@@ -18,10 +18,10 @@ from experiments import _cli
 def main(argv=None):
   ap = _cli.train_parser(__doc__, "run directory (default runs/dives_PRESET)")
   a, over = _cli.parse(ap, argv)
-  from diverjax import dive_config as DC
+  from diverjax.configs import dive as DC
   cfg = _cli.preset_config(DC.get, DC.validate, a.preset, over)
   out = a.out or f"runs/dives_{a.preset}"
-  from diverjax import coordinator as CO
+  from diverjax.trainers import dive as CO
   res = _cli.run_training(CO.train, cfg, out, a)
   if res is None:
     return None
@@ -31,7 +31,7 @@ def main(argv=None):
 
 
 def report(res) -> str:
-  from diverjax import run_clock as RC
+  from diverjax.run import run_clock as RC
   lines = []
   for code, m in res["dives"].items():
     lines.append(f"{code}: somersault {m['somersault_rev']:.3f} rev, twist {m['twist_rev']:.3f} rev, "

@@ -17,10 +17,10 @@ def main(argv=None):
   ap = _cli.train_parser(__doc__, "run directory (default runs/train_grid_PRESET)")
   ap.add_argument("--export", default=None, help="also write the trained bank, compact (.npz + meta)")
   a, over = _cli.parse(ap, argv)
-  from diverjax import config as CF
+  from diverjax.configs import bank as CF
   cfg = _cli.preset_config(CF.get, CF.validate, a.preset, over)
   out = a.out or f"runs/train_grid_{a.preset}"
-  from diverjax import training
+  from diverjax.trainers import bank as training
   res = _cli.run_training(training.train, cfg, out, a)
   if res is None:
     return None
@@ -33,7 +33,7 @@ def main(argv=None):
 
 
 def report(res) -> str:
-  from diverjax import run_clock as RC
+  from diverjax.run import run_clock as RC
   h = res["heldout"]
   lines = [f"held-out (reachable) over {h['n']} movements: |Δθ| median {h['dtheta_err_median']:.4f} rad, "
            f"p90 {h['dtheta_err_p90']:.4f} rad; |Δθ̇| median {h['dthetadot_err_median']:.4f} rad/s; "

@@ -24,7 +24,7 @@ ONE_DOF_TMAX = 0.6
 @pytest.fixture(scope="session")
 def one_dof():
   """Single-DOF shoulder abduction plant and its batched recording rollout."""
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   pl = P.SingleDofPlant(["r_shoulder_abd"])
   ro = P.make_single_dof_rollout(pl, ONE_DOF_TMAX, record=True)
   return pl, ro

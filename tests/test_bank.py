@@ -9,11 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from diverjax import bank as BK
-from diverjax import decoders as dec
-from diverjax import config as CF
-from diverjax import plant as P
-from diverjax import rls
+from diverjax.bank import controllers as BK
+from diverjax.physics import decoders as dec
+from diverjax.configs import bank as CF
+from diverjax.physics import plant as P
+from diverjax.bank import rls
 
 
 def _toy_bank(spec, N=20, seed=0):
@@ -36,7 +36,7 @@ def _spec():
   c.modes = "phm,pwm"
   c.grid.n_thetadot0 = 3
   c.grid.n_tau = 4
-  return BK.spec_from_config(c)
+  return CF.spec_from_config(c)
 
 
 def test_interpolation_exact_at_grid_points_and_bilinear_between():
@@ -66,7 +66,7 @@ def test_midpoint_blend_of_many_rows_in_batches_equals_each_row_alone():
   (jitted, a few cells at a time: the eager vmap over the full bank's 320 cells
   ran out of memory on an H100). Every cell equals blend_u_clipped of that cell
   alone, for a batch that leaves a remainder, and lies inside the u clip."""
-  from diverjax import evaluation as EV
+  from diverjax.bank import evaluate as EV
   spec = _spec()
   bank = _toy_bank(spec)
   mid = EV.midpoint_rows(spec, BK.controller_table(spec, CF.base().controls), bank)
@@ -107,8 +107,8 @@ def test_exact_width_output_ends_every_movement_at_its_desired_time():
   c.modes = "phml,pwml"
   c.grid.n_thetadot0 = 3
   c.exact_width = True
-  spec = BK.spec_from_config(c)
-  plain = BK.spec_from_config(CF.overlay(CF.base(), {**c.to_dict(), "exact_width": False}))
+  spec = CF.spec_from_config(c)
+  plain = CF.spec_from_config(CF.overlay(CF.base(), {**c.to_dict(), "exact_width": False}))
   assert spec.width == (spec.beta, spec.rise) and plain.width is None
   bank = _toy_bank(spec)
   C = spec.n
@@ -141,20 +141,20 @@ def test_mode_selected_by_T_crit():
   assert BK.select_mode(spec, 0.1) == 0 and BK.select_mode(spec, 0.4) == 1
   c = CF.base()
   c.modes = "pwml,phml"
-  lin = BK.spec_from_config(c)
+  lin = CF.spec_from_config(c)
   assert BK.select_mode(lin, 0.1) == 3 and BK.select_mode(lin, 0.4) == 4
 
 
 def test_random_controls_of_linear_modes_are_the_base_pulses():
   # a phml/pwml bank draws the same random movements as a phm/pwmp one (same key),
   # carried in linear coordinates
-  from diverjax import decoders as dec
+  from diverjax.physics import decoders as dec
   c = CF.base()
   c.joints = "r_shoulder_abd,r_hip"
   outs = {}
   for modes in ("phm,pwmp", "phml,pwml"):
     c.modes = modes
-    spec = BK.spec_from_config(c)
+    spec = CF.spec_from_config(c)
     t = BK.controller_table(spec, c.controls)
     cc, u = BK.random_controls(jax.random.PRNGKey(3), jnp.asarray(t["ulo"]), jnp.asarray(t["uhi"]), 64,
                                c.controls.eps, spec.beta, t["mode"])
@@ -167,7 +167,7 @@ def test_random_controls_of_linear_modes_are_the_base_pulses():
 
 
 def test_reachable_matches_a_direct_computation():
-  from diverjax import evaluation as EV
+  from diverjax.bank import evaluate as EV
   rng = np.random.default_rng(4)
   C, n, K = 3, 50, 300
   zf = rng.uniform(0, 1, (C, K, 3)).astype(np.float32)
@@ -199,7 +199,7 @@ def _smoke_cfg(**kw):
 
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory):
-  from diverjax import training
+  from diverjax.trainers import bank as training
   out = str(tmp_path_factory.mktemp("smoke"))
   res = training.train(_smoke_cfg(), out, progress=False)
   return out, res
@@ -208,7 +208,7 @@ def smoke_run(tmp_path_factory):
 def test_linear_plant_coordinates_beat_the_pulse_controls(smoke_run, tmp_path):
   # the smoke bank again with its PHM controller in linear-plant coordinates
   # (phml), all else equal: the same random movements, a near-linear inverse map
-  from diverjax import training
+  from diverjax.trainers import bank as training
   training.train(_smoke_cfg(modes="phml"), str(tmp_path / "lin"), progress=False)
   base = json.load(open(os.path.join(smoke_run[0], "metrics.json")))
   lin = json.load(open(tmp_path / "lin" / "metrics.json"))
@@ -221,7 +221,7 @@ def test_exact_width_run_has_no_movement_time_error(tmp_path):
   # the smoke bank in linear-plant coordinates with the width output the decoder's
   # inverse of T_d: held-out and Fig. 7 T errors vanish (float rounding), the
   # bank records the option, and its position and velocity errors stay the smoke's
-  from diverjax import training
+  from diverjax.trainers import bank as training
   res = training.train(_smoke_cfg(modes="phml", exact_width=True), str(tmp_path / "ew"), progress=False)
   h = res["heldout"]
   assert h["n"] > 50 and h["T_err_rms"] < 1e-6 and abs(res["fig7"]["T_err"]) < 1e-6, h
@@ -233,7 +233,7 @@ def test_exact_width_run_has_no_movement_time_error(tmp_path):
 def test_heldout_summary_gives_median_p90_and_root_mean_square():
   """The pooled summary over masked entries: medians (the targets' measure) and the
   root mean square (what a squared-error refinement lowers)."""
-  from diverjax import evaluation as EV
+  from diverjax.bank import evaluate as EV
   err = np.zeros((2, 4, 3))
   err[0, :, 0] = [1.0, -2.0, 3.0, -4.0]
   err[1, :, 0] = [10.0, 99.0, 99.0, 99.0]
@@ -275,7 +275,8 @@ def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
 
 
 def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   out, _ = smoke_run
   cfg = _smoke_cfg()
   a = str(tmp_path / "a")
@@ -300,7 +301,9 @@ def test_initial_dataset_in_saved_pieces_resumes_to_the_same_bank(smoke_run, tmp
   pieces of another seed are refused; train() removes them after checkpoint 0.
   (Pieces of 400 trials: the shape evaluation already compiled in smoke_run.)"""
   import jax
-  from diverjax import checkpoint as CK, config as CF, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.configs import bank as CF
+  from diverjax.trainers import bank as training
   cfg = _smoke_cfg(**{"init.n_trials": 800, "init.piece_trials": 400, "train.rounds": 0,
                       "method": "rls"})
   out = str(tmp_path / "run")
@@ -339,7 +342,8 @@ def test_chunked_simulation_shares_one_compiled_block_across_trial_counts(smoke_
   one unchunked call to float32 round-off."""
   import jax
   import jax.numpy as jnp
-  from diverjax import bank as BK, training
+  from diverjax.bank import controllers as BK
+  from diverjax.trainers import bank as training
   cfg = _smoke_cfg()
   setup = training.get_setup(cfg)
   tb = setup.table
@@ -483,7 +487,7 @@ def test_batch_not_dividing_over_devices_is_refused(tmp_path):
 
 
 def test_export_ship_roundtrip_evaluates_the_same(smoke_run, tmp_path):
-  from diverjax import training
+  from diverjax.trainers import bank as training
   from experiments import evaluate
   out, res = smoke_run
   npz = str(tmp_path / "bank.npz")
@@ -503,7 +507,8 @@ def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick
   The pick rolls out through the evaluation's chunked block programs only: the
   run is made with the unchunked simulator refused (an unchunked pick ran an H100
   out of memory on the `full` bank, 2026-12-23)."""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   cands = (1.0, 10000.0)
   sel = _smoke_cfg(**{"train.rounds": 0, "rls.p0_select": "1,10000", "rls.select_fresh": 400,
                       "rls.select_n": 100})        # the smoke evaluation's shapes: its programs

@@ -29,7 +29,7 @@ def test_single_dof_bench_writes_json_and_png(tmp_path):
   on_disk = json.loads(out.read_text())
   variants = [(jc, fc) for jc in ("dense", "sparse") for fc in ("auto", "mjx")]
   keys = [f"single_dof@jacobian={jc}@factor={fc}" for jc, fc in variants]
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   resolved = {("dense", "auto"): "mjx", ("dense", "mjx"): "mjx",
               ("sparse", "auto"): P.resolve_factor("auto", "jax", "sparse"), ("sparse", "mjx"): "mjx"}
   for r in (report, on_disk):

@@ -1,4 +1,4 @@
-"""diverjax.compile_time: the compile share of a block's wall time."""
+"""diverjax.run.compile_time: the compile share of a block's wall time."""
 from __future__ import annotations
 
 import time
@@ -6,7 +6,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from diverjax.compile_time import CompileTimer
+from diverjax.run.compile_time import CompileTimer
 
 
 def test_compile_timer_counts_a_compile_once_and_a_cached_call_not_at_all():

@@ -1,8 +1,8 @@
 """Bank configs read back from checkpoints (no compilation)."""
 import json
 
-from diverjax import checkpoint as CK
-from diverjax import config as CF
+from diverjax.run import checkpoint as CK
+from diverjax.configs import bank as CF
 
 
 def test_saved_config_without_new_fields_loads_with_defaults():

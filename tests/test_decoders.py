@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from diverjax import decoders as dec
+from diverjax.physics import decoders as dec
 
 
 def _integrate(p, rise, dt=1e-5, t_end=1.0):

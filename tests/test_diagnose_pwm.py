@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from diverjax import config as CF
+from diverjax.configs import bank as CF
 
 
 def test_phm_only_bank_is_refused_in_one_line(capsys):
@@ -15,7 +15,7 @@ def test_phm_only_bank_is_refused_in_one_line(capsys):
 
 
 def test_split_covers_every_kept_pwm_movement(tmp_path):
-  from diverjax import training
+  from diverjax.trainers import bank as training
   from experiments import diagnose_pwm
   cfg = CF.get("smoke")
   cfg.modes = "pwm"
@@ -32,6 +32,6 @@ def test_split_covers_every_kept_pwm_movement(tmp_path):
   # n counts kept movements out of 400 draws for the one controller
   assert sum(r["n"] for r in res.values()) <= 400
   # a bank without PHM gets no Fig. 7 (a PHM movement) entry, but its held-out set
-  from diverjax import evaluation as EV
+  from diverjax.bank import evaluate as EV
   m = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg)
   assert "fig7" not in m and np.isfinite(m["heldout"]["dtheta_err_median"])

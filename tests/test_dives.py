@@ -13,7 +13,7 @@ BANK = "checkpoints/bank_dive"
 
 # --------------------------------------------------------------------------- dives + reward
 def test_dive_table_and_bad_codes():
-  from diverjax import dives as DV
+  from diverjax.dive import dives as DV
   assert DV.get("103B").somersault_rev == 1.5 and DV.get("103B").twist_rev == 0.0
   assert DV.get("5132D").twist_rev == 1.0
   np.testing.assert_allclose(DV.desired("5132D"), [1.5, 1.0])
@@ -27,7 +27,7 @@ def test_dive_table_and_bad_codes():
 
 def test_reward_is_zero_for_the_desired_dive_and_falls_off():
   import jax.numpy as jnp
-  from diverjax import dives as DV
+  from diverjax.dive import dives as DV
   yd, tol = jnp.asarray(DV.desired("5132D")), jnp.asarray(DV.tolerances("5132D"))
   perfect = jnp.array([1.5, -1.0, 0.0, 0.0, 0.0])         # twist either way
   assert float(DV.reward(perfect, yd, tol, 0.0, True)) == pytest.approx(0.0, abs=1e-6)
@@ -45,8 +45,8 @@ def test_reward_is_zero_for_the_desired_dive_and_falls_off():
 
 # --------------------------------------------------------------------------- config errors
 def test_dive_config_errors_are_one_line():
-  from diverjax import dive_config as DC
-  from diverjax.config import ConfigError
+  from diverjax.configs import dive as DC
+  from diverjax.configs.bank import ConfigError
   DC.validate(DC.get("default"))
   DC.validate(DC.get("full"))
   cases = [("dives", "103B,999X", "config.dives: unknown dive code '999X'"),
@@ -84,7 +84,7 @@ def test_train_dive_cli_bad_input_exits_before_compiling(capsys):
 
 # --------------------------------------------------------------------------- Q function
 def _fake_batch(rng, T, A):
-  from diverjax import episode as E
+  from diverjax.dive import episode as E
   y = rng.normal(size=(T, E.NY)).astype(np.float32)
   y[:, 5] = rng.uniform(0, 2, T)
   y1 = y + 0.1 * rng.normal(size=y.shape).astype(np.float32)
@@ -95,7 +95,7 @@ def _fake_batch(rng, T, A):
 
 def test_td_update_lowers_td_error_on_a_fixed_batch(rng):
   import jax.numpy as jnp
-  from diverjax import qfunction as Q
+  from diverjax.dive import qfunction as Q
   A, T = 6, 300
   b = _fake_batch(rng, T, A)
   tr = {k: jnp.asarray(v) for k, v in b.items()}
@@ -119,7 +119,7 @@ def test_td_update_lowers_td_error_on_a_fixed_batch(rng):
 
 def test_mc_bound_targets_never_below_the_achieved_return(rng):
   import jax.numpy as jnp
-  from diverjax import qfunction as Q
+  from diverjax.dive import qfunction as Q
   A, T = 4, 100
   b = _fake_batch(rng, T, A)
   b["ret"] = np.full(T, -0.5, np.float32)                  # better than the prior Q of -3
@@ -138,7 +138,8 @@ def test_mc_bound_targets_never_below_the_achieved_return(rng):
 def test_select_greedy_and_exploring(rng):
   import jax
   import jax.numpy as jnp
-  from diverjax import qfunction as Q, episode as E
+  from diverjax.dive import qfunction as Q
+  from diverjax.dive import episode as E
   qs = Q.init([(k, 1.0, 0.0) for k in range(5)], np.full((3, Q.NZ), 0.5, np.float32), 0.3)
   qs = qs.replace(W=qs.W.at[3, -1].set(2.0))       # action 3 has the largest Q everywhere
   y, yd = jnp.zeros(E.NY), jnp.array([1.5, 0.0])
@@ -167,8 +168,10 @@ def scripted():
   one batch of 4 scripted 103B episodes (one compile for all episode tests)."""
   import jax
   import jax.numpy as jnp
-  from diverjax import episode as E, synergies as SY
-  bs = SY.load_bankset(BANK)
+  from diverjax.dive import episode as E
+  from diverjax.dive import synergies as SY
+  from diverjax.run import checkpoint as CK
+  bs = CK.load_bankset(BANK)
   spec = E.make_spec(["pike", "open", "throw", "catch"], {}, {"pike": (1.0, 1.4), "throw": (1.0,)},
                      (0.0, 0.16, 1.0), max_decisions=3, horizon=2.1)
   r = E.Runner(spec, bs, lambda p, y, yd, key, k, ex: p[k])
@@ -184,7 +187,7 @@ def scripted():
 
 
 def test_episode_ends_at_the_water(scripted):
-  from diverjax import episode as E
+  from diverjax.dive import episode as E
   r, to, ep = scripted
   spec = r.spec
   # the dive plant uses the step quadrature the bank was trained on (the shipped
@@ -211,7 +214,7 @@ def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
   """Pike and throw executed through the bank in a dive: sampled when the
   synergy completes, the joints have moved in the synergy's ratios and the
   others stayed put."""
-  from diverjax import joints as J
+  from diverjax.physics import joints as J
   r, to, ep = scripted
   rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
   la, ra = J.joint_index("l_shoulder_abd"), J.joint_index("r_shoulder_abd")
@@ -227,7 +230,10 @@ def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
 
 # --------------------------------------------------------------------------- training loop
 def test_train_dive_resumes_to_the_same_result(tmp_path):
-  from diverjax import coordinator as CO, dive_config as DC, checkpoint as CK, qfunction as Q
+  from diverjax.trainers import dive as CO
+  from diverjax.configs import dive as DC
+  from diverjax.run import checkpoint as CK
+  from diverjax.dive import qfunction as Q
   cfg = DC.get("smoke")
   cfg.bank = BANK
   cfg.train.episodes_per_dive = 4
@@ -247,7 +253,7 @@ def test_train_dive_resumes_to_the_same_result(tmp_path):
   assert (tmp_path / "a" / "plots" / "learning_curve.png").exists()
   # the first call compiled its programs, the resumed one found them in the trainer's cache
   assert 0 < a["compile_s"] <= a["wall_s"] and b["compile_s"] < a["compile_s"]
-  # both calls on b are in its calls.json (diverjax.run_clock), their sum in metrics.json
+  # both calls on b are in its calls.json (diverjax.run.run_clock), their sum in metrics.json
   assert a["calls"]["calls"] == 1 and a["calls"]["wall_s"] >= a["wall_s"]
   assert b["calls"]["calls"] == 2 and b["calls"]["cut"] == 0
   assert b["calls"]["wall_s"] > b["wall_s"] and b["calls"]["compile_s"] >= b["compile_s"]
@@ -256,7 +262,8 @@ def test_train_dive_resumes_to_the_same_result(tmp_path):
 
 
 def test_shipped_checkpoint_meets_103B_targets():
-  from diverjax import coordinator as CO, dives as DV
+  from diverjax.trainers import dive as CO
+  from diverjax.dive import dives as DV
   trainer, qs, meta = CO.load("checkpoints/dives")
   res = CO.evaluate(trainer, qs)
   m = res["103B"]
@@ -273,7 +280,7 @@ def test_saved_dive_config_from_before_a_field_existed_loads():
   """Checkpoints written before ``devices`` existed (checkpoints/dives) load
   over today's defaults."""
   import json
-  from diverjax import dive_config as DC
+  from diverjax.configs import dive as DC
   d = json.loads(DC.get("smoke").to_json())
   del d["devices"]
   d["q"]["gamma"] = 0.9

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from diverjax import encoders as enc
+from diverjax.physics import encoders as enc
 
 
 def rx(a):

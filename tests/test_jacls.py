@@ -1,4 +1,4 @@
-"""Least squares with the rollout Jacobians (diverjax.jacls): the derivative
+"""Least squares with the rollout Jacobians (diverjax.bank.jacls): the derivative
 rows are the features' true derivatives, the moments are those of the stacked
 rows, h = 0 is plain least squares, the derivative rows recover a known inverse
 map from fewer samples, and the training stage (grad.optimizer=sobolev) on the
@@ -12,8 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from diverjax import bank as BK
-from diverjax import jacls, rbf
+from diverjax.bank import controllers as BK
+from diverjax.bank import jacls
+from diverjax.bank import features as rbf
 
 
 def _problem(K=40, seed=0, sigma=0.3, tail="quadratic"):
@@ -109,7 +110,7 @@ def test_jacobians_in_chunks_equal_one_block():
 
 
 def _smoke(**over):
-  from diverjax import config as CF
+  from diverjax.configs import bank as CF
   c = CF.get("smoke")
   c.method = "rls+grad"
   c.train.rounds = 0
@@ -125,7 +126,7 @@ def _smoke(**over):
 
 @pytest.fixture(scope="module")
 def sobolev_run(tmp_path_factory):
-  from diverjax import training
+  from diverjax.trainers import bank as training
   d = str(tmp_path_factory.mktemp("sobolev") / "run")
   res = training.train(_smoke(), d, progress=False)
   return d, res
@@ -162,7 +163,8 @@ def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
 def test_sobolev_stage_resumed_from_checkpoint_0_equals_uninterrupted(sobolev_run, tmp_path):
   """A run killed after least squares (checkpoint 0 and the RLS-stage
   evaluation written, the Jacobian stage not) resumes to the same bank."""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   d, res = sobolev_run
   e = _cut_after_checkpoint_0(d, str(tmp_path / "cut"))
   res2 = training.train(_smoke(), e, progress=False)
@@ -176,7 +178,8 @@ def test_sobolev_solve_takes_its_own_prior(sobolev_run, tmp_path):
   """config.grad.sobolev_p0 > 0 replaces each row's least-squares prior in the
   stage's solve only (0: the rows' own): resumed from the same checkpoint 0 at
   p0 = 1e4 the stage ends with other weights, and still under the RLS stage."""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   d, res = sobolev_run
   c = _smoke(**{"grad.sobolev_p0": 1e4})
   assert list(training.sobolev_p0(c, {}, 3)) == [1e4] * 3
@@ -198,7 +201,8 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
   validation median of the error it makes (A: |Δθ|, B: |Δθ̇|). Resumed from the
   same checkpoint 0, the stage counts both and ends under the RLS stage and
   under the stage at the fixed h without targets in position."""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   d, res = sobolev_run
   C = len(res["per_controller"])
   e = _cut_after_checkpoint_0(d, str(tmp_path / "targets"))
@@ -224,7 +228,7 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
 
 
 def test_sobolev_config_errors_name_the_field():
-  from diverjax import config as CF
+  from diverjax.configs import bank as CF
   for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"grad.subset": 3}, "config.grad.subset"),
                       ({"method": "grad"}, "config.grad.optimizer=sobolev"),
                       ({"grad.sobolev_h": -1.0}, "config.grad.sobolev_h"),
@@ -244,7 +248,8 @@ def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp
   the repository ships banks (no covariances, no pool) with its rls_stage.json;
   a run from it simulates the initial data again for the stage alone and ends
   with the uninterrupted run's weights bit for bit."""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   d, res = sobolev_run
   ls_run = str(tmp_path / "ls_run")
   shutil.copytree(os.path.join(d, "checkpoints", "0"), os.path.join(ls_run, "checkpoints", "0"))

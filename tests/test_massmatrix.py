@@ -1,4 +1,4 @@
-"""The unrolled sparse mass-matrix factorisation (diverjax.massmatrix) against MJX's own."""
+"""The unrolled sparse mass-matrix factorisation (diverjax.physics.massmatrix) against MJX's own."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import smooth as S
 
-from diverjax import massmatrix as MM
-from diverjax import model as M
+from diverjax.physics import massmatrix as MM
+from diverjax.physics import model as M
 
 
 def _batch(mj, rng, B=8):

@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from diverjax import joints as J
-from diverjax import model as M
+from diverjax.physics import joints as J
+from diverjax.physics import model as M
 from tests.conftest import ONE_DOF_BATCH, ONE_DOF_TMAX
 
 
@@ -57,7 +57,7 @@ def test_demo_twists_from_arm_drop(demo):
 
 def test_pd_hold_keeps_pose_and_somersault_rate_is_L_over_I(demo):
   import jax.numpy as jnp
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   _, tr = demo
   dp = P.default_dive_plant()
   st0 = tr["state0"]
@@ -100,7 +100,7 @@ def _descends(m, k, b):
 
 def test_single_dof_batch_256_zero_momentum_and_finite(one_dof, rng):
   import jax.numpy as jnp
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   pl, ro = one_dof
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
@@ -143,7 +143,7 @@ def test_joint_limit_pd_holds_hard_driven_joint(one_dof):
 
 
 def test_bad_inputs_fail_before_compiling(one_dof):
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   with pytest.raises(ValueError, match="unknown joint name 'elbow_x'"):
     P.SingleDofPlant(["elbow_x"])
   with pytest.raises(ValueError, match="range low"):
@@ -176,7 +176,7 @@ def test_plant_demo_cli(tmp_path, capsys, demo):
 def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
   """unroll (time steps per lax.scan iteration, a GPU speed knob) changes
   nothing but the compiled program."""
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   pl, ro = one_dof
   B = ONE_DOF_BATCH                   # the fixture's compiled shape
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
@@ -199,10 +199,10 @@ def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof,
   taken whole into the program (share_model) instead of a copy gathered per trial; the
   sparse mass matrix (no batched Cholesky / triangular-solve library calls) instead of
   the dense one; and the sparse factorisation unrolled into scalar updates
-  (diverjax.massmatrix) against MJX's level-by-level gathers and scatters (the default
+  (diverjax.physics.massmatrix) against MJX's level-by-level gathers and scatters (the default
   is one on a GPU and the other on the CPU; the per-trial model takes the other one as
   well). The rollouts agree to float32 round-off."""
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   pl, ro = one_dof
   assert pl.model(0) is pl._mx_one
   assert pl.jacobian == "sparse" and pl.factor == P.resolve_factor("auto", "jax", "sparse")
@@ -268,7 +268,7 @@ def test_jacobian_auto_is_the_better_layout_per_plant_and_bad_ones_are_refused()
   and by MJX's own on the CPU; with MJX's own named, the whole diver is dense on a GPU
   (README "Plant"); dense under warp; explicit layouts as given. Bad layouts and
   factorisations, and the unrolled one where it cannot apply, are refused."""
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   assert P.resolve_jacobian("auto", "jax", "single_dof") == "sparse"
   for platform in ("gpu", "cpu"):
     assert P.resolve_jacobian("auto", "jax", "dive", platform=platform) == "sparse"
@@ -305,8 +305,8 @@ def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
   """carry='state' (qpos and qvel alone through the scan, each step's mjx.Data
   rebuilt from the zero data) is a speed knob: outcomes and trajectories equal
   the whole-Data carry's exactly, on the training plant's quadrature."""
-  from diverjax import decoders as dec
-  from diverjax import plant as P
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import plant as P
   B = 64
   js = J.JOINTS[J.joint_index("r_shoulder_abd")]
   lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
@@ -332,7 +332,7 @@ def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
 def _phm_shoulder_args(rng, B):
   """Rollout arguments for B random PHM controls on right shoulder abduction
   (heights up to half the torque bound, the training configs' width range), at rest."""
-  from diverjax import decoders as dec
+  from diverjax.physics import decoders as dec
   js = J.JOINTS[J.joint_index("r_shoulder_abd")]
   lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
                               pw_max_pwm=0.4, height_frac=0.5)
@@ -346,7 +346,7 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   of the widths (period dt) that no smooth network can fit; averaging the law over
   4 points per step and cutting the last step to end at T remove most of it
   (reference: a 4x finer time step)."""
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   pl, ro = one_dof                                  # the old quadrature (substeps=1)
   B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
   new = P.SingleDofPlant(["r_shoulder_abd"], substeps=4, exact_end=True)
@@ -376,8 +376,8 @@ def test_step_torque_integrates_the_pulses_better_per_step(rng):
   (pure JAX, no MJX)."""
   import jax
   import jax.numpy as jnp
-  from diverjax import decoders as dec
-  from diverjax import plant as P
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import plant as P
   dt, rise, n = 0.002, 0.004, 160
   law = P.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
   B = 256
@@ -419,8 +419,8 @@ def test_hold_off_while_moving_leaves_only_the_pulses(rng):
   external torque) whatever the joint's state; before t0 and after T it is the
   hold PD, as with the blended law (pure JAX, no MJX)."""
   import jax.numpy as jnp
-  from diverjax import decoders as dec
-  from diverjax import plant as P
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import plant as P
   law = P.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
   B, rise = 64, 0.004
   w1, w2 = rng.uniform(0.02, 0.125, (2, B))
@@ -453,7 +453,7 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
   """Blended over the pulse edges, the hold's damping acts at the state held from
   each step's start, a saw-tooth in the widths. Switched off from t0 to T, the
   4-point plant is closer to its own 4x finer step in velocity (PHM controls)."""
-  from diverjax import plant as P
+  from diverjax.physics import plant as P
   B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
   errs = {}
   for hold in (True, False):

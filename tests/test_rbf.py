@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from diverjax import rbf
+from diverjax.bank import features as rbf
 
 
 def _pairwise(x):

@@ -22,7 +22,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _FD_SCRIPT = textwrap.dedent("""
     import json, sys, jax, jax.numpy as jnp, numpy as np
     assert jax.config.jax_enable_x64
-    from diverjax import plant as P, bank as BK, grad as G
+    from diverjax.physics import plant as P
+    from diverjax.bank import controllers as BK
+    from diverjax.bank import grad as G
     class _F64:
       def __getattr__(self, k):
         return jnp.float64 if k == "float32" else getattr(jnp, k)
@@ -77,7 +79,7 @@ def test_rollout_gradient_matches_central_differences_float64():
 
 
 def _cfg(method="rls+grad", **over):
-  from diverjax import config as CF
+  from diverjax.configs import bank as CF
   c = CF.get("smoke")
   c.method = method
   # the smoke bank without its polynomial tail: a weaker RLS fit that the
@@ -103,7 +105,7 @@ def _cfg(method="rls+grad", **over):
 @pytest.fixture(scope="module")
 def refined(tmp_path_factory):
   """An rls smoke run, and an rls+grad run resumed from its final checkpoint."""
-  from diverjax import training
+  from diverjax.trainers import bank as training
   base = tmp_path_factory.mktemp("refine")
   a = str(base / "rls")
   res_rls = training.train(_cfg("rls"), a, progress=False)
@@ -143,7 +145,9 @@ def test_final_evaluation_reuses_the_rls_stage_fresh_draws_exactly(refined):
   outcomes from the RLS-stage evaluation (they depend on the ranges, not the
   weights) and reports what a from-scratch evaluation of the refined bank does;
   saved draws for other ranges are not reused."""
-  from diverjax import checkpoint as CK, evaluation as EV, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.bank import evaluate as EV
+  from diverjax.trainers import bank as training
   _, b, res_rls, res = refined
   assert res["eval_reused_fresh"] and not res_rls["eval_reused_fresh"]
   assert os.path.exists(os.path.join(b, training.FRESH))
@@ -171,7 +175,8 @@ def test_resumed_refinement_equals_uninterrupted(refined):
   """A run killed after refinement step 30 (its checkpoint 33 = 3 rounds + 30
   steps) and resumed ends with the same weights and Adam state as the
   uninterrupted run."""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   _, b, _, _ = refined
   d = os.path.join(os.path.dirname(b), "resumed")
   shutil.copytree(b, d)
@@ -189,7 +194,7 @@ def test_resumed_refinement_equals_uninterrupted(refined):
 
 
 def test_nonfinite_gradient_rows_skipped_and_counted():
-  from diverjax import grad as G
+  from diverjax.bank import grad as G
   a = jnp.asarray([[1.0, 2.0], [3.0, 4.0]])
 
   def loss(p, a):
@@ -218,7 +223,9 @@ def test_refinement_skips_and_counts_a_nonfinite_controller(refined):
   """A NaN desired movement (injected into the bank's pool) makes the rollouts
   non-finite and the gradient NaN: the step is skipped and counted, the weights
   and Adam state stay as they were."""
-  from diverjax import checkpoint as CK, refine as RF, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.bank import refine as RF
+  from diverjax.trainers import bank as training
   cfg = _cfg()
   setup = training.get_setup(cfg)
   _, b, _, _ = refined
@@ -244,7 +251,11 @@ def test_fresh_targets_are_new_reachable_movements(refined):
   random controls that pass the pruning (how the held-out set is made), inside
   the controller's range and not rows of its pool; a Gauss-Newton call on them
   runs finite, moves the weights and counts the fresh targets."""
-  from diverjax import checkpoint as CK, config as CF, evaluation as EV, refine as RF, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.configs import bank as CF
+  from diverjax.bank import evaluate as EV
+  from diverjax.bank import refine as RF
+  from diverjax.trainers import bank as training
   cfg = _cfg(**{"grad.optimizer": "gn", "grad.lr": 0.5, "grad.ridge": 1.0, "grad.targets": "fresh"})
   CF.validate(cfg)
   setup = training.get_setup(cfg)
@@ -296,7 +307,10 @@ def test_huber_weights_scale_only_the_outlier_in_the_gauss_newton_step():
   eight times larger: the Huber surrogate's gradient is the squared one's with
   the outlier's term scaled by delta / |r| = huber x median / |r|, the
   others' untouched; huber = 0 is the squared loss."""
-  from diverjax import bank as BK, config as CF, refine as RF, rls
+  from diverjax.bank import controllers as BK
+  from diverjax.configs import bank as CF
+  from diverjax.bank import refine as RF
+  from diverjax.bank import rls
   N, K, huber = 6, 8, 2.0
   rng = np.random.default_rng(0)
   d = rng.normal(size=(K, 3))
@@ -346,7 +360,9 @@ def test_checkpoints_keep_only_the_covariances_still_needed():
   every controller), none after least squares with no rounds ahead (rls, or
   Adam refinement), the subset's rows beside a placeholder for a GN subset."""
   import types
-  from diverjax import bank as BK, rls, training
+  from diverjax.bank import controllers as BK
+  from diverjax.bank import rls
+  from diverjax.trainers import bank as training
   plan = lambda R, **o: training._cov_plan(types.SimpleNamespace(cfg=_cfg(**o)), "/nonexistent", R)
   assert plan(3) == "all" and plan(3, method="rls") == "all"
   assert plan(0, method="rls") is None and plan(0, **{"grad.optimizer": "adam"}) is None

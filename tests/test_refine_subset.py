@@ -23,7 +23,7 @@ def _subset_cfg(**over):
 @pytest.fixture(scope="module")
 def subset_run(tmp_path_factory):
   """One uninterrupted grad.subset=1 run of a two-controller smoke bank: (cfg, run dir, metrics)."""
-  from diverjax import training
+  from diverjax.trainers import bank as training
   cfg = _subset_cfg()
   a = str(tmp_path_factory.mktemp("subset") / "uninterrupted")
   return cfg, a, training.train(cfg, a, progress=False)
@@ -38,7 +38,8 @@ def test_refining_a_subset_leaves_the_other_controllers_alone(subset_run, tmp_pa
   placeholder), and a run killed after the first refinement call and resumed
   from them ends with the same weights. (That refinement lowers the error is
   test_refine.py's smoke test.)"""
-  from diverjax import checkpoint as CK, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.trainers import bank as training
   cfg, a, res = subset_run
   stage = json.load(open(os.path.join(a, training.RLS_STAGE)))["per_controller"]
   names = list(res["per_controller"])
@@ -134,7 +135,9 @@ def test_refinement_starts_from_a_shipped_least_squares_bank(subset_run, tmp_pat
   the RLS stage again: it recomputes the refined controller's covariance and
   pool from the seed, that row alone, and ends with the uninterrupted run's
   refined weights bit for bit. A bank made from other data is refused."""
-  from diverjax import checkpoint as CK, config as CF, training
+  from diverjax.run import checkpoint as CK
+  from diverjax.configs import bank as CF
+  from diverjax.trainers import bank as training
   cfg, a, res = subset_run
   ls_run = str(tmp_path / "ls_run")
   shutil.copytree(os.path.join(a, "checkpoints", "0"), os.path.join(ls_run, "checkpoints", "0"))
@@ -230,7 +233,7 @@ def test_subset_refused_with_grad_alone_and_when_negative_accepted_with_rls():
   """grad alone has no RLS stage to rank and a negative subset means nothing: both
   refused naming the field. rls refines nothing, so a subset is accepted there (the
   full preset's 64 need no --config.grad.subset=0 with rls)."""
-  from diverjax import config as CF
+  from diverjax.configs import bank as CF
   with pytest.raises(CF.ConfigError, match="grad.subset"):
     CF.validate(_cfg("grad", **{"grad.subset": 1}))
   with pytest.raises(CF.ConfigError, match="grad.subset"):

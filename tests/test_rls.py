@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from diverjax import rbf, rls
+from diverjax.bank import features as rbf
+from diverjax.bank import rls
 from jax.scipy.linalg import solve_triangular
 
 SIGMA = 0.2          # 108 FCC centres: realistic overlap and conditioning
@@ -322,7 +323,7 @@ def test_bank_least_squares_solved_a_few_controllers_at_a_time_equals_all_at_onc
   (lax.map; the full bank's 500 at once ran out of memory on an 80 GB H100): a
   batch that divides C, one that leaves a remainder, and all at once give the
   same states, each the closed-form least squares of that controller alone."""
-  from diverjax import bank as BK
+  from diverjax.bank import controllers as BK
   C, K = 5, 300
   z, u, keep, wt, cen = _bank_ls_problem(3, C, K, 0.8, CENTRES)
   fit = jax.jit(lambda sb: BK.ls_init(cen, z, u, keep, SIGMA, 100.0, chunk=128, weight=wt,
@@ -346,7 +347,7 @@ def test_leave_one_out_error_equals_refitting_without_each_trial():
   """bank.loo_error's PRESS shortcut e_i / (1 - h_i) is the error of each kept
   trial under the ridge fit of all the other kept trials, refitted one by one
   here in float64 (weighted rows, some trials not kept, two priors)."""
-  from diverjax import bank as BK
+  from diverjax.bank import controllers as BK
   C, K = 2, 60
   z, u, keep, wt, cen = _bank_ls_problem(11, C, K, 0.85, CENTRES[:12])
   phi = np.asarray(BK.features(cen, z, SIGMA, "linear"), np.float64) * np.asarray(wt)[..., None]
@@ -370,7 +371,7 @@ def test_least_squares_picks_each_rows_prior_by_leave_one_out_error():
   ridge (large p0), a row of pure noise a strong one (small p0); each row's pick
   is the argmin of its own leave-one-out errors and its state is ls_init's at
   that prior."""
-  from diverjax import bank as BK
+  from diverjax.bank import controllers as BK
   rng = np.random.default_rng(5)
   C, K = 2, 400
   z = jnp.asarray(rng.uniform(size=(C, K, 3)), jnp.float32)

@@ -1,4 +1,4 @@
-"""diverjax.run_clock: one entry per call in RUN/calls.json, kept current by a
+"""diverjax.run.run_clock: one entry per call in RUN/calls.json, kept current by a
 background thread, so a run finished over several calls (some killed) reports
 its end-to-end wall and compile time."""
 import json
@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from diverjax import run_clock as RC
-from diverjax.compile_time import CompileTimer
+from diverjax.run import run_clock as RC
+from diverjax.run.compile_time import CompileTimer
 
 
 def test_each_call_is_recorded_while_it_runs_and_a_killed_one_counts(tmp_path):

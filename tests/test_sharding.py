@@ -20,7 +20,9 @@ SCRIPT = r"""
 import json, sys
 import numpy as np
 import jax
-from diverjax import config as CF, sharding as SH, training as TR
+from diverjax.configs import bank as CF
+from diverjax import sharding as SH
+from diverjax.trainers import bank as TR
 out = {}
 for nd in (1, 4):
   c = CF.get("smoke"); c.devices = nd; c.joints = "r_shoulder_abd,r_elbow"

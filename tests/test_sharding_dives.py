@@ -15,7 +15,9 @@ SCRIPT = r"""
 import json, sys
 import numpy as np
 import jax
-from diverjax import checkpoint as CK, coordinator as CO, dive_config as DC
+from diverjax.run import checkpoint as CK
+from diverjax.trainers import dive as CO
+from diverjax.configs import dive as DC
 out = {}
 for nd in (1, 4):
   c = DC.get("smoke"); c.devices = nd

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from diverjax import evaluation as EV
+from diverjax.bank import evaluate as EV
 from experiments import evaluate as E
 
 # the GPU run's evaluation of this bank (least squares, before any refinement)

@@ -62,7 +62,7 @@ def test_smoke_sweep_one_row_and_directory_per_point(smoke_sweep):
   a, b = (json.load(open(os.path.join(out, "points", f"sigma0.2_beta{x}_seed0", "metrics.json")))
           for x in ("0.5", "0.8"))
   assert a["centres"] == b["centres"]
-  from diverjax import checkpoint as CK
+  from diverjax.run import checkpoint as CK
   wa, wb = (CK.restore_latest(os.path.join(out, "points", f"sigma0.2_beta{x}_seed0"))[0]["bank"]["rls"]["w"]
             for x in ("0.5", "0.8"))
   scale = float(np.max(np.abs(wb)))
@@ -90,8 +90,8 @@ def test_rerun_does_no_work(smoke_sweep):
 def test_killed_job_resumes_to_the_same_points(smoke_sweep, tmp_path):
   """A job stopped after its first round resumes from its checkpoint and ends
   with the points of the uninterrupted sweep (compiled functions are shared)."""
-  from diverjax import config as CF
-  from diverjax import sweep as SW
+  from diverjax.configs import bank as CF
+  from diverjax.trainers import sweep as SW
   from experiments import _cli
   out, _ = smoke_sweep
   s = CF.sweep_get("smoke")
@@ -106,7 +106,7 @@ def test_killed_job_resumes_to_the_same_points(smoke_sweep, tmp_path):
     b = json.load(open(os.path.join(SW.point_dir(new, p), "metrics.json")))
     assert b["heldout"] == a["heldout"] and b["fig7"]["v_p"] == a["fig7"]["v_p"]
   assert not os.path.exists(os.path.join(new, "jobs", job.name, "checkpoints"))
-  # both calls of the job are on its record (diverjax.run_clock)
+  # both calls of the job are on its record (diverjax.run.run_clock)
   sw = json.load(open(os.path.join(SW.point_dir(new, job.points()[0]), "sweep.json")))
   assert sw["job_calls"]["calls"] == 2 and sw["job_calls"]["cut"] == 0
   calls = json.load(open(os.path.join(new, "jobs", job.name, "calls.json")))

@@ -10,7 +10,8 @@ BANK = "checkpoints/bank_dive"
 
 def test_coupled_deltas_follow_the_couplings():
   import jax.numpy as jnp
-  from diverjax import joints as J, synergies as SY
+  from diverjax.physics import joints as J
+  from diverjax.dive import synergies as SY
   q = jnp.asarray(J.pose("overhead"), jnp.float32)
   d, m = SY.coupled_deltas(SY.get("pike"), 1.2, q)
   rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
@@ -29,7 +30,8 @@ def test_coupled_deltas_follow_the_couplings():
 
 
 def test_bad_synergy_and_bank_input():
-  from diverjax import synergies as SY, episode as E
+  from diverjax.dive import synergies as SY
+  from diverjax.dive import episode as E
   with pytest.raises(ValueError, match="unknown synergy 'twirl'"):
     SY.get("twirl")
   with pytest.raises(ValueError, match="action set is empty"):
@@ -39,11 +41,12 @@ def test_bad_synergy_and_bank_input():
   with pytest.raises(ValueError, match="wait time -0.1 must be >= 0"):
     E.make_spec(["pike"], {}, {}, (0.0, -0.1))
   with pytest.raises(FileNotFoundError, match="no checkpoint"):
-    SY.load_bankset("/nonexistent/bank")
+    from diverjax.run import checkpoint as CK
+    CK.load_bankset("/nonexistent/bank")
 
 
 def test_filmstrip_samples_every_tenth_of_a_second_until_entry():
-  from diverjax import render
+  from diverjax.run import render
   t = np.arange(1, 901) * 0.002                     # recorded step times
   idx = render.sample_times(t, 1.76, 0.1)
   assert len(idx) == 18                              # 0.0, 0.1, ..., 1.7 s

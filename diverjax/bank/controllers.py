@@ -1,0 +1,637 @@
+"""Controller banks: every (joint, mode, v_s grid point) as one row of stacked arrays.
+
+A bank is trained together: the initial random-control dataset, pruning, the
+effective ranges, least-squares initial weights, then rounds of online
+fixed-point RLS, all ``vmap``-ed over controllers and trials in jitted calls.
+Controllers for a v_s between grid points blend the neighbours' outputs
+bilinearly; PWM or PHM is picked by T_d against T_crit.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from diverjax.physics import decoders as dec
+from diverjax.physics import joints as J
+from diverjax.physics import plant as P
+from diverjax.bank import features as rbf
+from diverjax.bank import rls
+from diverjax import sharding as SH
+
+_HI = jax.lax.Precision.HIGHEST
+FAR = 10.0     # padded (unused) centres sit here: their features are exactly 0
+
+
+@struct.dataclass
+class Bank:
+  """Stacked controllers (leading axis C)."""
+  rls: rls.RLSState        # w (C, N + T, 3), P (C, N + T, N + T) or (C, 1, 1) when stripped
+                           #   (T = rbf.n_tail(spec.tail) polynomial-tail features)
+  centres: jax.Array       # (C, N, 3) normalised, padded with FAR
+  vlo: jax.Array           # (C, 3) effective range of v = (Δθ, Δθ̇, T)
+  vhi: jax.Array
+  ulo: jax.Array           # (C, 3) scaled control bounds
+  uhi: jax.Array
+  joint: jax.Array         # (C,) index into BankSpec.joints
+  mode: jax.Array          # (C,) decoders.MODES index: 0 phm, 1 pwm, 2 pwmp, 3 phml, 4 pwml
+  vs: jax.Array            # (C, 2) (θ̇_0, τ)
+  pool: jax.Array          # (C, Kp, 3) kept initial outcomes (reachable v_d for online training)
+  pool_n: jax.Array        # (C,) valid rows of pool
+
+
+@dataclasses.dataclass(frozen=True)
+class BankSpec:
+  """Static description of a bank: which controllers, grids and constants."""
+  joints: tuple[str, ...]
+  modes: tuple[int, ...]
+  thetadot0: tuple[float, ...]            # v_s grid axis 1 (rad/s)
+  tau_accel: tuple[float, ...]            # v_s grid axis 2: external torque / joint inertia (rad/s^2)
+  sigma: float
+  beta: float
+  t_crit: float
+  pose: str = "neutral"
+  dt: float = 0.002
+  rise: float = 0.004
+  substeps: int = 1           # torque-law points per step (plant.SingleDofPlant); 1 before 2026-12-16
+  exact_end: bool = False     # last step cut to end at T (plant.SingleDofPlant)
+  hold_while_moving: bool = True  # hold PD blended over the pulse edges (plant.joint_torque)
+  u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
+  tail: str = "none"          # polynomial tail of the RBF features (rbf.TAILS)
+  exact_width: bool = False   # the width output is the decoder's inverse of T_d, not the network's
+
+  @property
+  def width(self):
+    """(beta, rise) for the exact width output (exact_width), else None."""
+    return (self.beta, self.rise) if self.exact_width else None
+
+  @property
+  def n(self) -> int:
+    return len(self.joints) * len(self.modes) * len(self.thetadot0) * len(self.tau_accel)
+
+  def index(self, joint: int, mode: int, a: int, b: int) -> int:
+    m = self.modes.index(mode)
+    return ((joint * len(self.modes) + m) * len(self.thetadot0) + a) * len(self.tau_accel) + b
+
+  def tau_values(self, joint: int) -> np.ndarray:
+    inertia = J.JOINTS[J.joint_index(self.joints[joint])].inertia
+    return np.asarray(self.tau_accel) * inertia
+
+  def to_dict(self) -> dict:
+    return dataclasses.asdict(self)
+
+  @classmethod
+  def from_dict(cls, d) -> "BankSpec":
+    d = dict(d)
+    for k in ("joints", "modes", "thetadot0", "tau_accel"):
+      d[k] = tuple(d[k])
+    return cls(**d)
+
+
+def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
+  """Per-controller joint, mode, v_s and control bounds (numpy, C rows)."""
+  rows = []
+  for j, name in enumerate(spec.joints):
+    js = J.JOINTS[J.joint_index(name)]
+    taus = spec.tau_values(j)
+    for m in spec.modes:
+      lo, hi = dec.control_bounds(m, js.torque_max, js.inertia, pw_min=controls.pw_min,
+                                  pw_max_phm=controls.pw_max_phm, pw_max_pwm=controls.pw_max_pwm,
+                                  height_frac=controls.height_frac,
+                                  phm_accel_max=controls.phm_accel_max,
+                                  pwm_accel_max=controls.pwm_accel_max,
+                                  pwm_min_frac=controls.pwm_min_frac)
+      for a, v0 in enumerate(spec.thetadot0):
+        for b, tau in enumerate(taus):
+          rows.append((j, m, v0, tau, lo, hi))
+  t = dict(joint=np.array([r[0] for r in rows], np.int32), mode=np.array([r[1] for r in rows], np.int32),
+           vs=np.array([[r[2], r[3]] for r in rows], np.float32),
+           ulo=np.stack([r[4] for r in rows]), uhi=np.stack([r[5] for r in rows]))
+  assert len(rows) == spec.n
+  return t
+
+
+def mode_groups(spec: BankSpec, mode: np.ndarray) -> list[tuple[int, np.ndarray]]:
+  return [(m, np.nonzero(mode == m)[0]) for m in spec.modes if np.any(mode == m)]
+
+
+def horizon(spec: BankSpec, mode: int, controls) -> float:
+  """Longest movement time of a mode (s)."""
+  if dec.is_fast(mode):
+    return 2 * controls.pw_max_phm + spec.rise
+  return 2 * controls.pw_max_pwm + spec.rise
+
+
+# --------------------------------------------------------------------------- simulation
+def make_simulator(plant: P.SingleDofPlant, spec: BankSpec, controls, mesh=None):
+  """simulate(c (R, K, 3), joint (R,), mode (R,) numpy, vs (R, 2)) -> OneDofOutcome (R, K).
+
+  Rows are split by mode (static numpy index sets, each with its own horizon)
+  and every (row, trial) pair of a mode runs in one vmapped rollout, laid out
+  over the mesh's (ctrl, trial) axes when one is given (sharding.py)."""
+  nsteps = {m: plant.n_steps(horizon(spec, m, controls)) for m in spec.modes}
+  lay = lambda x: SH.constrain(x, mesh, SH.CTRL, SH.TRIAL)
+
+  def simulate(c, joint, mode: np.ndarray, vs):
+    mode = np.asarray(mode)
+    R, K = c.shape[:2]
+    outs = []
+    for m in spec.modes:
+      idx = np.nonzero(mode == m)[0]
+      if len(idx) == 0:
+        continue
+      n = nsteps[m]
+      trial = lambda cc, j, v, n=n, m=m: plant.trial(j, cc, jnp.int32(m), v[0], v[1], n)
+      f = jax.vmap(jax.vmap(trial, in_axes=(0, None, None)), in_axes=(0, 0, 0))
+      outs.append((idx, lay(f(lay(c[idx]), lay(joint[idx]), lay(vs[idx])))))
+    if len(outs) == 1 and len(outs[0][0]) == R:
+      return outs[0][1]
+    full = jax.tree.map(lambda x: jnp.zeros((R, K) + x.shape[2:], x.dtype), outs[0][1])
+    for idx, o in outs:
+      full = jax.tree.map(lambda F, x: F.at[idx].set(x), full, o)
+    return full
+
+  simulate.nsteps = nsteps
+  return simulate
+
+
+def random_controls(key, ulo, uhi, K: int, eps: float, beta: float, mode=None):
+  """Uniform scaled controls inside the bounds and the u that produces them.
+
+  Rows of a linear-plant mode (mode (C,) given) draw their pulses uniformly in
+  the base family's controls (PHM, PWMP) and carry them in linear coordinates,
+  so both kinds of bank see the same random movements."""
+  C = ulo.shape[0]
+  c01 = jax.random.uniform(key, (C, K, 3), minval=eps, maxval=1 - eps)
+  c = dec.scale(c01, ulo[:, None], uhi[:, None])
+  if mode is None or not any(int(m) in dec.LINEAR for m in np.unique(np.asarray(mode))):
+    return c, dec.unsquash(c01, beta)
+  mode = jnp.asarray(mode)
+  blo, bhi = dec.base_bounds(mode[:, None], ulo[:, None], uhi[:, None])
+  cb = dec.scale(c01, blo, bhi)
+  for lin, base in dec.LINEAR.items():
+    c = jnp.where((mode == lin)[:, None, None], dec.to_linear(cb, base), c)
+  c01 = (c - ulo[:, None]) / (uhi - ulo)[:, None]
+  return c, dec.unsquash(c01, beta)
+
+
+def outcome_vector(o: P.OneDofOutcome, virtual: bool):
+  """v_p = (Δθ, Δθ̇, T); with virtual=True the joint-limit's effect is taken out."""
+  v = jnp.stack([o.dtheta, o.dthetadot, o.T], -1)
+  if virtual:
+    v = v - jnp.stack([o.virt_dtheta, o.virt_dthetadot, jnp.zeros_like(o.T)], -1)
+  return v
+
+
+def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
+  """Initial-dataset pruning: finite, no joint-limit hit, velocity and T windows."""
+  keep = o.finite & (o.overshoot <= 0.0)
+  if init_cfg.vel_prune:
+    keep = keep & (jnp.abs(o.dthetadot) <= init_cfg.vel_max)
+  m = jnp.asarray(mode)[:, None]
+  tw = jnp.where(dec.is_fast(m), o.T <= t_crit + init_cfg.t_margin, o.T >= t_crit - init_cfg.t_margin)
+  return keep & tw
+
+
+def fresh_outcomes(simulate, key, n: int, joint, mode, vs, ulo, uhi, vlo, vhi, eps, beta,
+                   init_cfg, t_crit):
+  """Outcomes of n new random controls per row (R, n, 3) and the mask (R, n) of
+  those that pass the initial-dataset pruning and lie in [vlo, vhi]: the
+  reachable movements a held-out set (or a fresh refinement target) is drawn
+  from. A kept outcome is finite (the pruning requires ``o.finite``)."""
+  c, _ = random_controls(key, ulo, uhi, n, eps, beta, mode)
+  o = simulate(c, joint, mode, vs)
+  v = outcome_vector(o, False)
+  keep = prune_mask(o, mode, init_cfg, t_crit) & in_range(v, vlo, vhi)
+  return v, keep
+
+
+def effective_range(v, keep, pct: float):
+  """Per-controller [pct, 100-pct] percentiles of the kept outcomes (C, 3) each."""
+  x = jnp.where(keep[..., None], v, jnp.nan)
+  lo = jnp.nanpercentile(x, pct, axis=1)
+  hi = jnp.nanpercentile(x, 100 - pct, axis=1)
+  span = jnp.maximum(hi - lo, 1e-4)
+  return lo, lo + span
+
+
+def in_range(v, lo, hi):
+  return jnp.all((v >= lo[:, None]) & (v <= hi[:, None]), axis=-1)
+
+
+def features(bank_centres, z, sigma, tail: str = "none"):
+  """Per-controller features: centres (C, N, 3), z (C, K, 3) -> (C, K, N + T)."""
+  return jax.vmap(lambda zz, cc: rbf.features(zz, cc, sigma, tail))(z, bank_centres)
+
+
+def set_width(u, v, ulo, uhi, mode, width, u_clip: float = 1e9):
+  """u (..., 3) with its width column the decoder's exact inverse of v's T
+  (``dec.width_u``) when width = (beta, rise) is given (BankSpec.width); ulo,
+  uhi (..., 3) and mode (...) broadcast against u's leading axes. The network's
+  own width column is then unused: the movement time is the decoder's, exactly."""
+  if width is None:
+    return u
+  beta, rise = width
+  ux = dec.width_u(v[..., 2], ulo[..., 2], uhi[..., 2], mode, beta, rise)
+  return u.at[..., 2].set(jnp.clip(ux, -u_clip, u_clip))
+
+
+def _predict_row(centres, vlo, vhi, w, ulo, uhi, mode, v, sigma, u_clip, tail, width=None):
+  """One controller's clipped network outputs: v (K, 3) -> u (K, 3)."""
+  phi = rbf.features(rbf.normalise(v, vlo, vhi), centres, sigma, tail)
+  u = jnp.clip(jnp.einsum("kn,no->ko", phi, w, precision=_HI), -u_clip, u_clip)
+  return set_width(u, v, ulo, uhi, mode, width, u_clip)
+
+
+def predict_u(bank: Bank, v, sigma, u_clip: float = 1e9, tail: str = "none", width=None):
+  """Network outputs u (C, K, 3) for desired movements v (C, K, 3), clipped to
+  |u| <= u_clip: the controls the plant then receives are exactly those of the
+  clipped u, so every (v_p, u) pair stays consistent (no saturated targets).
+  width = (beta, rise): the width column is the decoder's inverse of T (set_width)."""
+  return jax.vmap(lambda c, lo, hi, w, a, b, m, x: _predict_row(c, lo, hi, w, a, b, m, x, sigma, u_clip, tail,
+                                                                 width))(
+      bank.centres, bank.vlo, bank.vhi, bank.rls.w, bank.ulo, bank.uhi, bank.mode, v)
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "batch"))
+def predict_rows_clipped(bank: Bank, v, spec: "BankSpec", batch: int = 50):
+  """predict_u for every controller at the spec's sigma, u clip, tail and width
+  output, jitted and ``batch`` controllers at a time (lax.map), so the (K, N)
+  features of only that many rows are alive at once. The evaluation's eager
+  predict_u of the `full` bank held 4.7 GB per (C, K, N) array at 1,000
+  movements a row."""
+  return jax.lax.map(lambda a: _predict_row(*a, spec.sigma, spec.u_clip, spec.tail, spec.width),
+                     (bank.centres, bank.vlo, bank.vhi, bank.rls.w, bank.ulo, bank.uhi, bank.mode, v),
+                     batch_size=max(1, min(int(batch), int(v.shape[0]))))
+
+
+def u_to_controls(bank: Bank, u, beta):
+  return dec.scale(dec.squash(u, beta), bank.ulo[:, None], bank.uhi[:, None])
+
+
+# --------------------------------------------------------------------------- initialisation
+def select_centres(lattice: np.ndarray, z, keep, sigma: float, radius: float, prune: bool):
+  """Per-controller centre sets padded to a common size N (numpy; setup only)."""
+  C = z.shape[0]
+  if not prune:
+    return np.broadcast_to(lattice, (C,) + lattice.shape).copy(), np.full(C, len(lattice))
+  sets = []
+  for c in range(C):
+    data = np.asarray(z[c])[np.asarray(keep[c])]
+    sets.append(rbf.prune_centres(lattice, data, sigma, radius))
+  n = max(1, max(len(s) for s in sets))
+  out = np.full((C, n, 3), FAR, np.float32)
+  for c, s in enumerate(sets):
+    out[c, :len(s)] = s
+  return out, np.array([len(s) for s in sets])
+
+
+def sample_weight(u, beta, kind: str):
+  """Per-trial RLS row weight (C, K). 'squash': the slope of the squashing at u
+  (normalised to 1 at u = 0), so errors count as errors of the applied control
+  rather than of the unbounded u; 'none': the paper's unweighted fit."""
+  if kind == "none":
+    return jnp.ones(u.shape[:-1], u.dtype)
+  h = dec.squash(u, beta)
+  return jnp.sqrt(jnp.mean(4.0 * h * (1.0 - h), axis=-1))
+
+
+def _padded_chunks(z, u, keep, weight, chunk):
+  C, K, _ = z.shape
+  nch = -(-K // chunk)
+  pad = nch * chunk - K
+  zp = jnp.pad(z, ((0, 0), (0, pad), (0, 0)))
+  up = jnp.pad(u, ((0, 0), (0, pad), (0, 0)))
+  kp = jnp.pad(keep, ((0, 0), (0, pad)))
+  wp = jnp.pad(jnp.ones(keep.shape) if weight is None else weight, ((0, 0), (0, pad)))
+
+  def chunk_at(i, centres, sigma, tail):
+    """The i-th chunk's masked, weighted features (C, chunk, N) and targets (C, chunk, 3)."""
+    sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk, axis=1)
+    zc, uc, kc, wc = sl(zp), sl(up), sl(kp), sl(wp)
+    phi = jnp.where(kc[..., None], features(centres, zc, sigma, tail) * wc[..., None], 0.0)
+    return phi, jnp.where(kc[..., None], uc * wc[..., None], 0.0)
+
+  return nch, chunk_at
+
+
+def ls_moments(centres, z, u, keep, sigma: float, chunk: int = 1024, weight=None, tail: str = "none"):
+  """G = Phi^T Phi (C, N, N), B = Phi^T U (C, N, 3) and the kept count (C,) of
+  the initial data, accumulated over chunks of trials so Phi is never held whole."""
+  C = z.shape[0]
+  N = centres.shape[1] + rbf.n_tail(tail)
+  nch, chunk_at = _padded_chunks(z, u, keep, weight, chunk)
+
+  def body(acc, i):
+    G, B = acc
+    phi, uc = chunk_at(i, centres, sigma, tail)
+    G = G + jnp.einsum("ckn,ckm->cnm", phi, phi, precision=_HI)
+    B = B + jnp.einsum("ckn,cko->cno", phi, uc, precision=_HI)
+    return (G, B), None
+
+  G0 = jnp.zeros((C, N, N), jnp.float32)
+  B0 = jnp.zeros((C, N, 3), jnp.float32)
+  (G, B), _ = jax.lax.scan(body, (G0, B0), jnp.arange(nch))
+  return G, B, jnp.sum(keep, axis=1)
+
+
+def ls_solve(G, B, cnt, p0, refine: int = 0, solve_batch: int = 50) -> rls.RLSState:
+  """The least-squares states from the moments, ``solve_batch`` controllers at a
+  time (``lax.map``): the solve's working copies (scaled A, its Cholesky factor,
+  the inverse factor) are each as large as all the moments G, so solving the
+  `full` bank's 500 controllers at once needed ~57 GB beside G and P and ran out
+  of memory on an 80 GB H100 (2026-12-22). ``p0`` is one prior for all rows or
+  one per row (C,)."""
+  C = G.shape[0]
+  p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
+  return jax.lax.map(lambda a: rls.least_squares_from_moments(*a, refine), (G, B, cnt, p0),
+                     batch_size=max(1, min(int(solve_batch), C)))
+
+
+def ls_solve_weights(G, B, p0, refine: int = 0, solve_batch: int = 50):
+  """The weights of ls_solve alone, (C, N, n_out): ``solve_batch`` controllers
+  at a time (at most; a divisor of C), each chunk sliced from G in place, so the
+  working memory beside G is two chunk-sized copies and no covariance is formed.
+  The sobolev refinement's solve of the `full` bank through ls_solve ran out of
+  memory on an 80 GB H100 (2026-12-23, a 17 GiB buffer beside the moments)."""
+  C = G.shape[0]
+  b = max(d for d in range(1, max(1, min(int(solve_batch), C)) + 1) if C % d == 0)
+  p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
+
+  def chunk(i):
+    sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * b, b, 0)
+    return jax.vmap(lambda g, y, p: rls.weights_from_moments(g, y, p, refine))(sl(G), sl(B), sl(p0))
+
+  w = jax.lax.map(chunk, jnp.arange(C // b))
+  return w.reshape((C,) + w.shape[2:])
+
+
+def loo_error(centres, z, u, keep, sigma: float, state: rls.RLSState, chunk: int = 1024, weight=None,
+              tail: str = "none"):
+  """Leave-one-out (PRESS) mean squared error of each row's least-squares fit, (C,).
+
+  For ridge regression the residual of trial i with i left out of the fit is
+  e_i / (1 - h_i), with e_i its residual in the full fit and h_i = phi_i^T P phi_i
+  (P = (I / p0 + Phi^T Phi)^-1, the state's covariance): exact, so no refit is
+  needed. Summed over the three outputs, in the rows' weighted units, over the
+  kept trials."""
+  nch, chunk_at = _padded_chunks(z, u, keep, weight, chunk)
+
+  def body(acc, i):
+    phi, uc = chunk_at(i, centres, sigma, tail)
+    e = uc - jnp.einsum("ckn,cno->cko", phi, state.w, precision=_HI)
+    h = jnp.einsum("ckn,cnm,ckm->ck", phi, state.P, phi, precision=_HI)
+    r = e / jnp.maximum(1.0 - h, 1e-6)[..., None]
+    return acc + jnp.sum(r * r, axis=(1, 2)), None
+
+  sse, _ = jax.lax.scan(body, jnp.zeros(z.shape[0], jnp.float32), jnp.arange(nch))
+  return sse / jnp.maximum(jnp.sum(keep, axis=1), 1)
+
+
+def ls_init(centres, z, u, keep, sigma: float, p0, chunk: int = 1024, weight=None,
+            tail: str = "none", refine: int = 0, solve_batch: int = 50):
+  """Least-squares initial RLS states from the kept initial data, per controller
+  (``ls_moments`` then ``ls_solve``); ``p0`` is a scalar or one per row (C,)."""
+  G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
+  return ls_solve(G, B, cnt, p0, refine, solve_batch)
+
+
+def ls_init_select(centres, z, u, keep, sigma: float, candidates, chunk: int = 1024, weight=None,
+                   tail: str = "none", refine: int = 0, solve_batch: int = 50):
+  """Least squares with each row's prior p0 picked from ``candidates`` by its
+  leave-one-out error on its own initial data (``loo_error``): no data is held
+  back and nothing is simulated again. One moment pass; then a solve and a
+  PRESS pass per candidate (a ``lax.scan``, so one candidate's covariances are
+  alive at a time); then the final solve at each row's pick.
+  Returns (state, p0 per row (C,), LOO errors (C, n_candidates))."""
+  cand = jnp.asarray(candidates, jnp.float32)
+  G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
+
+  def score(_, p):
+    st = ls_solve(G, B, cnt, p, refine, solve_batch)
+    return None, loo_error(centres, z, u, keep, sigma, st, chunk, weight, tail)
+
+  _, err = jax.lax.scan(score, None, cand)                     # (n_candidates, C)
+  err = jnp.where(jnp.isfinite(err), err, jnp.inf).T
+  pick = cand[jnp.argmin(err, axis=1)]
+  return ls_solve(G, B, cnt, pick, refine, solve_batch), pick, err
+
+
+# --------------------------------------------------------------------------- online RLS
+@struct.dataclass
+class BlockStats:
+  """Per-controller statistics of one block of online trials."""
+  u_sq: jax.Array        # (C, 3) mean (u - f(v_p))^2 over kept trials, before the update
+  vp_sq: jax.Array       # (C, 3) mean (v_p - v_d)^2 over kept trials
+  vp_sq_data: jax.Array  # (C, 3) the same over kept trials whose v_d came from the data pool
+  kept: jax.Array        # (C,)
+  dropped: jax.Array     # (C,) left the range (or hit a limit without virtual error)
+  nonfinite: jax.Array   # (C,)
+  limit_hits: jax.Array  # (C,)
+  plot_u_sq: jax.Array   # (K, 3) per-trial errors of the plot controller (NaN if not kept)
+  plot_vp_sq: jax.Array  # (K, 3)
+  plot_pool: jax.Array   # (K,) the plot controller's v_d came from the data pool
+
+
+def update_controllers(state: rls.RLSState, phi, y, ok, rcfg) -> rls.RLSState:
+  """One block RLS update of every controller (leading axis), then the guard that
+  resets a covariance that lost positive definiteness (``rcfg``: lam, reset_p0,
+  max_trace)."""
+  state = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, rcfg.lam))(state, phi, y, ok)
+  state, _ = jax.vmap(lambda s: rls.guard(s, rcfg.reset_p0, rcfg.max_trace))(state)
+  return state
+
+
+def make_round(simulate, spec: BankSpec, table, rcfg, tcfg, plot_index, mesh=None):
+  """round(bank, key, reset[, beta]) -> (bank, BlockStats stacked over blocks). Pure; jit it.
+
+  beta (a traced scalar, default spec.beta) lets sweeps vmap one round over
+  several squashing slopes; the |u| clip scales with it (same eps). plot_index
+  may be an int or an int array (then the plot fields get a leading axis).
+  With a mesh, the RLS step runs with controllers split over all devices."""
+  K = int(rcfg.block)
+  mode_np = np.asarray(table["mode"])
+  sigma = spec.sigma
+  plot_index = plot_index if np.ndim(plot_index) == 0 else np.asarray(plot_index)
+  rls_axes = SH.ctrl_axes(mesh, spec.n)
+  by_ctrl = lambda x: SH.constrain(x, mesh, rls_axes)
+  virtual = bool(tcfg.virtual_error)
+
+  frac = float(tcfg.data_frac)
+  weighting = str(rcfg.weighting)
+  jitter = float(tcfg.data_jitter)
+
+  def block(bank: Bank, key, beta, u_clip):
+    C = bank.vlo.shape[0]
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    span = (bank.vhi - bank.vlo)[:, None]
+    vd = jax.random.uniform(k1, (C, K, 3)) * span + bank.vlo[:, None]
+    if frac > 0:
+      # a share of the desired movements comes from the reachable set: kept
+      # initial outcomes, jittered (the rest is uniform over the range box)
+      idx = jax.random.randint(k2, (C, K), 0, jnp.maximum(bank.pool_n, 1)[:, None])
+      vp0 = jnp.take_along_axis(bank.pool, idx[..., None], axis=1)
+      vp0 = vp0 + jitter * span * jax.random.normal(k3, (C, K, 3))
+      vp0 = jnp.clip(vp0, bank.vlo[:, None], bank.vhi[:, None])
+      use = jax.random.uniform(k4, (C, K)) < frac
+      vd = jnp.where(use[..., None], vp0, vd)
+    else:
+      use = jnp.zeros((C, K), bool)
+    u = predict_u(bank, vd, sigma, u_clip, spec.tail, None if spec.width is None else (beta, spec.rise))
+    o = simulate(u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
+    o, u, vd, use = by_ctrl((o, u, vd, use))
+    hit = o.overshoot > 0.0
+    vp = outcome_vector(o, virtual)
+    ok = o.finite & in_range(vp, bank.vlo, bank.vhi)
+    if not virtual:
+      ok = ok & ~hit
+    z = rbf.normalise(vp, bank.vlo[:, None], bank.vhi[:, None])
+    phi = jnp.where(ok[..., None], features(bank.centres, z, sigma, spec.tail), 0.0)
+    pred = jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI)
+    u_sq = (u - pred) ** 2
+    vp_sq = (vp - vd) ** 2
+    wt = sample_weight(u, beta, weighting)[..., None]
+    state = update_controllers(bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok, rcfg)
+    n_ok = jnp.maximum(jnp.sum(ok, 1), 1)[:, None]
+    mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
+    okd = ok & use
+    mean_d = jnp.sum(jnp.where(okd[..., None], vp_sq, 0.0), 1) / jnp.maximum(jnp.sum(okd, 1), 1)[:, None]
+    nanmask = lambda x: jnp.where(ok[plot_index][..., None], x[plot_index], jnp.nan)
+    st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), vp_sq_data=mean_d, kept=jnp.sum(ok, 1),
+                    dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
+                    limit_hits=jnp.sum(hit & o.finite, 1),
+                    plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq), plot_pool=use[plot_index])
+    return bank.replace(rls=by_ctrl(state)), st
+
+  def round_fn(bank: Bank, key, reset, beta=None):
+    beta, u_clip = (spec.beta, spec.u_clip) if beta is None else (beta, spec.u_clip * spec.beta / beta)
+    keys = jax.random.split(key, int(tcfg.blocks_per_round))
+    bank, stats = jax.lax.scan(lambda b, k: block(b, k, beta, u_clip), bank, keys)
+    # covariance reset (after the round) where requested
+    fresh = jax.vmap(lambda s: rls.reset_covariance(s, rcfg.reset_p0))(bank.rls)
+    state = jax.tree.map(lambda a, b: jnp.where(reset, a, b), fresh, bank.rls)
+    return bank.replace(rls=state), stats
+
+  return round_fn
+
+
+# --------------------------------------------------------------------------- querying
+def controller_u(bank: Bank, c: int | jax.Array, v, sigma, tail: str = "none"):
+  """u for desired v (K, 3) from controller c."""
+  z = rbf.normalise(v, bank.vlo[c], bank.vhi[c])
+  phi = rbf.features(z, bank.centres[c], sigma, tail)
+  return jnp.matmul(phi, bank.rls.w[c], precision=_HI)
+
+
+def interp_weights(spec: BankSpec, joint: int, mode: int, thetadot0, tau):
+  """Corner controller indices (4,) and bilinear weights (4,) for a v_s query.
+
+  Queries outside the grid are clamped to its edge."""
+  ax0 = np.asarray(spec.thetadot0, np.float32)
+  ax1 = np.asarray(spec.tau_values(joint), np.float32)
+
+  def locate(ax, x):
+    if len(ax) == 1:
+      return jnp.int32(0), jnp.int32(0), jnp.float32(0.0)
+    x = jnp.clip(x, ax[0], ax[-1])
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(ax), x, side="right") - 1, 0, len(ax) - 2)
+    f = (x - jnp.asarray(ax)[i]) / (jnp.asarray(ax)[i + 1] - jnp.asarray(ax)[i])
+    return i, i + 1, f
+
+  a0, a1, fa = locate(ax0, thetadot0)
+  b0, b1, fb = locate(ax1, tau)
+  base = spec.index(joint, mode, 0, 0)
+  nb = len(spec.tau_accel)
+  idx = jnp.stack([base + a0 * nb + b0, base + a0 * nb + b1, base + a1 * nb + b0, base + a1 * nb + b1])
+  w = jnp.stack([(1 - fa) * (1 - fb), (1 - fa) * fb, fa * (1 - fb), fa * fb])
+  return idx, w
+
+
+def blend_u(bank: Bank, idx, w, v, sigma, tail: str = "none"):
+  """Bilinear blend of the corner controllers' outputs: idx, w (4,), v (K, 3) -> u (K, 3)."""
+  us = jax.vmap(lambda c: controller_u(bank, c, v, sigma, tail))(idx)      # (4, K, 3)
+  return jnp.einsum("i,iko->ko", w, us, precision=_HI)
+
+
+def blend_u_clipped(bank: Bank, idx, w, v, spec: "BankSpec"):
+  """The clipped blend; with spec.exact_width the width column is the decoder's
+  inverse of T (the corners share a joint and mode, so their widths agree)."""
+  u = jnp.clip(blend_u(bank, idx, w, v, spec.sigma, spec.tail), -spec.u_clip, spec.u_clip)
+  c0 = idx[0]
+  return set_width(u, v, bank.ulo[c0], bank.uhi[c0], bank.mode[c0], spec.width, spec.u_clip)
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "batch"))
+def blend_rows_clipped(bank: Bank, idx, w, v, spec: "BankSpec", batch: int = 8):
+  """blend_u_clipped for many rows: idx, w (R, 4), v (R, K, 3) -> u (R, K, 3),
+  jitted and ``batch`` rows at a time (lax.map). An eager vmap over the `full`
+  bank's 320 v_s-midpoint cells held each (cells, 4, K, N) feature array whole
+  (11 GB at K = 1000) and ran out of memory on an 80 GB H100 (2026-12-22)."""
+  return jax.lax.map(lambda a: blend_u_clipped(bank, *a, spec), (idx, w, v),
+                     batch_size=max(1, min(int(batch), int(idx.shape[0]))))
+
+
+def interp_controls(bank: Bank, spec: BankSpec, joint: int, mode: int, vs, v):
+  """Scaled controls (and u) for desired v (K, 3) at context vs (2,), bilinear over the grid."""
+  idx, w = interp_weights(spec, joint, mode, vs[0], vs[1])
+  u = blend_u_clipped(bank, idx, w, v, spec)
+  c0 = idx[0]
+  return dec.scale(dec.squash(u, spec.beta), bank.ulo[c0], bank.uhi[c0]), u
+
+
+def select_mode(spec: BankSpec, T_d: float) -> int:
+  """The slow mode (PWM, PWMP or PWML) above T_crit, the fast one (PHM, PHML) below (falls back to the one mode the bank has)."""
+  if T_d > spec.t_crit:
+    slow = [m for m in spec.modes if m in dec.SLOW]
+    return slow[0] if slow else spec.modes[0]
+  fast = [m for m in spec.modes if m in dec.FAST]
+  return fast[0] if fast else spec.modes[0]
+
+
+def strip(bank: Bank) -> Bank:
+  """The bank without covariances or the data pool, for shipping."""
+  C = bank.vlo.shape[0]
+  # size-1 placeholders: Orbax does not store zero-size arrays
+  return bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 1, 1), bank.rls.w.dtype)),
+                      pool=jnp.zeros((C, 1, 3), bank.pool.dtype), pool_n=jnp.zeros(C, jnp.int32))
+
+
+# --------------------------------------------------------------------------- compact export
+def export_arrays(bank: Bank, spec: BankSpec) -> dict[str, np.ndarray]:
+  """Compact arrays of a bank for shipping: weights and ranges in float32 and the
+  centres as int16 indices into the FCC lattice of spec.sigma (-1 = padding)."""
+  lattice = rbf.fcc_centres(spec.sigma)
+  cen = np.asarray(bank.centres)
+  C, N, _ = cen.shape
+  idx = np.full((C, N), -1, np.int32)
+  lut = {tuple(np.round(p / spec.sigma).astype(int)): i for i, p in enumerate(lattice)}
+  for c in range(C):
+    for n in range(N):
+      if cen[c, n, 0] < FAR / 2:
+        idx[c, n] = lut[tuple(np.round(cen[c, n] / spec.sigma).astype(int))]
+  assert len(lattice) < 2 ** 15
+  return dict(w=np.asarray(bank.rls.w, np.float32), centre_idx=idx.astype(np.int16),
+              vlo=np.asarray(bank.vlo), vhi=np.asarray(bank.vhi), ulo=np.asarray(bank.ulo),
+              uhi=np.asarray(bank.uhi), joint=np.asarray(bank.joint), mode=np.asarray(bank.mode),
+              vs=np.asarray(bank.vs), count=np.asarray(bank.rls.count), resets=np.asarray(bank.rls.resets))
+
+
+def import_arrays(a: dict, spec: BankSpec) -> Bank:
+  """Inverse of export_arrays (covariances and the data pool come back as
+  size-1 placeholders, as in ``strip``)."""
+  lattice = rbf.fcc_centres(spec.sigma)
+  idx = np.asarray(a["centre_idx"]).astype(np.int64)
+  cen = np.where(idx[..., None] >= 0, lattice[np.maximum(idx, 0)], FAR).astype(np.float32)
+  C = idx.shape[0]
+  st = rls.RLSState(w=jnp.asarray(a["w"]), P=jnp.zeros((C, 1, 1), jnp.float32),
+                    count=jnp.asarray(a["count"]), resets=jnp.asarray(a["resets"]))
+  return Bank(rls=st, centres=jnp.asarray(cen), vlo=jnp.asarray(a["vlo"]), vhi=jnp.asarray(a["vhi"]),
+              ulo=jnp.asarray(a["ulo"]), uhi=jnp.asarray(a["uhi"]), joint=jnp.asarray(a["joint"]),
+              mode=jnp.asarray(a["mode"]), vs=jnp.asarray(a["vs"]), pool=jnp.zeros((C, 1, 3)),
+              pool_n=jnp.zeros(C, jnp.int32))

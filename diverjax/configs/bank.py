@@ -1,0 +1,570 @@
+"""ml_collections presets for single-DOF bank training (``train_grid``).
+
+Every preset is a complete ConfigDict; ``--config.a.b=value`` overrides any
+field. ``validate`` checks a resolved config and raises ``ConfigError`` with a
+one-line message naming the field and its allowed range.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import ml_collections
+import numpy as np
+
+from diverjax.physics import joints as J
+from diverjax.bank import controllers as BK
+
+ALL_JOINTS = ",".join(J.JOINT_NAMES)
+
+
+class ConfigError(ValueError):
+  """A config field is out of range (one-line message naming the field)."""
+
+
+def base() -> ml_collections.ConfigDict:
+  c = ml_collections.ConfigDict()
+  c.preset = "base"
+  c.seed = 0
+  c.method = "rls"                 # rls | rls+grad | grad (gradient refinement: issue 4)
+  c.joints = "r_shoulder_abd"      # comma-separated joint names
+  c.modes = "phm"                  # comma-separated: a fast mode phm | phml and a slow mode pwm | pwmp
+                                   #   (PWM in polar form) | pwml; phml, pwml: linear-plant coordinates
+  c.pose = "neutral"               # pose of the locked joints
+  c.dt = 0.002
+  c.rise = 0.004                   # decoder edge rise time (s)
+  c.substeps = 4                   # points the torque law is averaged at over each step (1: mid-step)
+  c.exact_end = True               # the step crossing the movement's end T is cut to end at T
+  c.hold_while_moving = True       # the hold PD blended over the pulse edges (False: off from t0 to T)
+  c.t_crit = 0.25                  # PHM below, PWM above (s)
+  c.sigma = 0.06                   # RBF spread on the normalised input cube
+  c.beta = 0.8                     # squashing slope
+  c.exact_width = False            # True: a controller's width output is the decoder's inverse of the
+                                   #   desired T (T = 2 pw + rise or W + rise), not learned: no T error
+                                   #   (not for pwm, whose T is |pw1| + |pw2|)
+  c.backend = "jax"                # MJX implementation of the rollouts: jax | warp (CUDA GPU only)
+  c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
+  c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
+
+  c.controls = ml_collections.ConfigDict()
+  c.controls.height_frac = 1.0     # pulse heights up to this share of the joint torque bound
+  c.controls.pw_min = 0.02         # PHM pulse width range (s)
+  c.controls.pw_max_phm = 0.125
+  c.controls.pw_max_pwm = 0.4      # PWM |width| bound (s)
+  c.controls.phm_accel_max = 300.0 # PHM heights <= joint inertia x this (rad/s^2)
+  c.controls.pwm_accel_max = 40.0  # PWM heights <= joint inertia x this (rad/s^2)
+  c.controls.pwm_min_frac = 0.05   # PWM heights >= this share of their bound
+  c.controls.eps = 0.02            # random controls drawn in [eps, 1-eps] of the squashed range
+
+  c.grid = ml_collections.ConfigDict()
+  c.grid.thetadot0_max = 2.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
+  c.grid.n_thetadot0 = 1           # 1 = only 0
+  c.grid.tau_accel = 5.0           # external torque in [-a, a] x joint inertia (a in rad/s^2)
+  c.grid.n_tau = 1
+
+  c.init = ml_collections.ConfigDict()
+  c.init.n_trials = 4096           # random-control trials per controller
+  c.init.vel_prune = True          # prune outcomes with |Δθ̇| > vel_max
+  c.init.vel_max = 4.0             # rad/s
+  c.init.range_pct = 1.0           # effective range = [pct, 100-pct] percentiles of the outcomes
+  c.init.t_margin = 0.03           # PHM keeps T <= t_crit + margin, PWM T >= t_crit - margin
+  c.init.min_kept = 32             # fewer kept trials than this is an error
+  c.init.piece_trials = 0          # > 0: simulate the initial dataset this many trials per controller
+                                   #   at a time, each piece saved (a killed run resumes mid-collection)
+  c.init.from_checkpoint = ""      # a least-squares bank's checkpoint directory (e.g. checkpoints/bank_full)
+                                   #   to start from instead of the initial dataset (method rls+grad)
+  c.init.rls_stage = ""            # with from_checkpoint: that bank's rls_stage.json (its held-out
+                                   #   evaluation), so the run does not evaluate it again
+
+  c.rbf = ml_collections.ConfigDict()
+  c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
+  c.rbf.prune_radius = 2.0
+  c.rbf.tail = "none"              # polynomial tail of the features: none | linear | quadratic
+
+  c.rls = ml_collections.ConfigDict()
+  c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
+  c.rls.p0_select = ""             # e.g. "100,1000,3000,10000": each controller's least squares takes
+                                   #   the p0 of these that scores best (select_by); rls.p0 is then
+                                   #   unused (README, "Picking the ridge per controller")
+  c.rls.select_by = "plant"        # plant: error of rollouts on validation movements drawn apart from
+                                   #   the held-out set; loo: leave-one-out error of u on the initial data
+  c.rls.select_fresh = 4000        # plant: fresh random controls per controller for the validation set
+  c.rls.select_n = 1000            # plant: validation movements per controller (reachable, first n);
+                                   #   both as eval's, so the evaluation reuses the rollout programs
+  c.rls.ls_refine = 1              # iterative-refinement steps of the least-squares solve (0: none;
+                                   #   both solve through the Cholesky factor, not an explicit inverse: README)
+  c.rls.lam = 1.0                  # forgetting factor
+  c.rls.block = 256                # trials per block update (per controller)
+  c.rls.reset_every = 0            # covariance reset every n rounds (0 = never)
+  c.rls.reset_p0 = 1.0
+  c.rls.max_trace = 1e9            # guard: P with a larger trace is reset
+  c.rls.weighting = "squash"       # none (the paper) | squash: weight rows by the squashing slope
+
+  c.train = ml_collections.ConfigDict()
+  c.train.rounds = 10
+  c.train.blocks_per_round = 4     # trials per round per controller = blocks x block
+  c.train.virtual_error = True     # joint-limit overshoot -> virtual error instead of dropping
+  c.train.data_frac = 0.5          # share of online v_d drawn from kept initial outcomes (0 = paper: box only)
+  c.train.data_jitter = 0.02       # their jitter, as a share of the range
+  c.train.ckpt_every = 5           # rounds between checkpoints
+  c.train.max_to_keep = 2
+
+  c.eval = ml_collections.ConfigDict()
+  c.eval.n_heldout = 1000          # reachable held-out movements per controller
+  c.eval.n_fresh = 4000            # fresh random controls to draw them from
+  c.eval.n_paper = 1000            # paper-style set (Δθ̇_d = 0)
+  c.eval.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
+  c.eval.seed = 12345
+  c.eval.midpoints = False         # also evaluate at v_s midway between grid points
+
+  # gradient refinement (method rls+grad: after the RLS rounds; grad: instead of them)
+  c.grad = ml_collections.ConfigDict()
+  c.grad.steps = 200               # optimiser steps over the whole bank
+  c.grad.optimizer = "adam"        # adam (on the loss gradient) | gn (Gauss-Newton: SGD on the
+                                   #   RLS-covariance-preconditioned gradient of a GN surrogate) |
+                                   #   sobolev (one least-squares solve of the initial data with each
+                                   #   trial's rollout Jacobian as derivative rows: diverjax.bank.jacls)
+  c.grad.sobolev_h = 0.01          # sobolev: weight of the derivative rows against the value rows
+  c.grad.sobolev_p0 = 0.0          # sobolev: the solve's prior (0: each controller's least-squares p0)
+  c.grad.sobolev_targets = 0       # sobolev: n > 0 asks desired movements (a controller's kept outcomes,
+                                   #   jittered) of the least-squares controller; each rollout, kept if it
+                                   #   lands in range, adds its value and Jacobian rows. They fill each
+                                   #   controller's rows after its kept trials up to the most any kept + n
+  c.grad.sobolev_jitter = 0.02     # sobolev: those targets' jitter (share of the span, x N(0, 1))
+  c.grad.sobolev_h_select = ""     # sobolev: e.g. "0,0.003,0.01": one solve per h, and each controller's
+                                   #   A column takes the h of the lowest validation median |Δθ|, its B
+                                   #   column that of |Δθ̇| (rls.select_fresh / select_n movements)
+  c.grad.jac_chunk = 256           # sobolev: trials per controller per Jacobian / moment block
+  c.grad.lr = 2e-3                 # peak learning rate (adam: on the weights; gn: 1 = full GN step)
+  c.grad.damping = 0.01            # gn: Levenberg-Marquardt damping (share of the mean eigenvalue)
+  c.grad.ridge = 1.0               # gn: ridge on the feature metric (x its mean eigenvalue)
+  c.grad.eps = 1e-8                # adam: epsilon
+  c.grad.du_max = 1.0              # gn: per-movement output correction bound (units of u)
+  c.grad.huber = 0.0               # gn: 0 = squared loss; h > 0 = Huber IRLS weights, movements whose
+                                   #   error is over h x the batch median count as delta / |error|
+  c.grad.schedule = "cosine"       # constant | cosine | linear (decay to final_frac x lr)
+  c.grad.warmup = 10               # linear warm-up steps
+  c.grad.final_frac = 0.05
+  c.grad.batch = 256               # desired movements per controller per step
+  c.grad.chunk = 256               # trials per controller per rematerialised chunk (divides batch)
+  c.grad.mode = "fwd"              # rollout derivative: fwd (3x3 Jacobian per trial by forward mode) | rev
+  c.grad.remat = True              # rev: recompute each chunk's rollout in the backward pass
+  c.grad.targets = "pool"          # pool: v_d = a kept initial outcome + jitter x span x N(0, 1);
+                                   #   fresh: outcomes of new random controls that pass the pruning
+                                   #   (the held-out distribution)
+  c.grad.fresh_draws = 4           # fresh: controls rolled out (forward only) per target, the first
+                                   #   batch kept ones used (fewer kept: pool rows fill the rest)
+  c.grad.jitter = 0.01             # v_d = pool outcome + jitter x span x N(0, 1)
+  c.grad.w_dtheta = 1.0            # loss weights per component (errors divided by the range span)
+  c.grad.w_dthetadot = 1.0
+  c.grad.w_T = 1.0
+  c.grad.steps_per_call = 10       # Adam steps per jitted call (one metrics row each)
+  c.grad.ckpt_every = 50           # steps between checkpoints (a multiple of steps_per_call)
+  c.grad.init = "zero"             # method grad only: start from zero | ls (least-squares) weights
+  c.grad.subset = 0                # rls+grad: refine only the n controllers with the largest held-out
+                                   #   median |Δθ error| after the RLS stage (0 = all)
+  return c
+
+
+def smoke():
+  c = base()
+  c.preset = "smoke"
+  c.sigma = 0.2
+  c.rbf.tail = "quadratic"         # the tests exercise the polynomial tail end to end
+  c.init.n_trials = 512
+  c.rls.block = 64
+  c.train.rounds = 3
+  c.train.blocks_per_round = 2
+  c.train.ckpt_every = 1
+  c.eval.n_heldout = 100
+  c.eval.n_fresh = 400
+  c.eval.n_paper = 100
+  return c
+
+
+def fig7():
+  c = base()
+  c.preset = "fig7"
+  c.sigma = 0.06
+  c.beta = 0.8
+  c.init.n_trials = 8192
+  c.rls.block = 256
+  c.train.rounds = 12
+  c.train.blocks_per_round = 4
+  c.train.ckpt_every = 4
+  c.hold_while_moving = False      # only the pulses act from t0 to T: half the velocity saw-tooth,
+                                   #   and the sobolev rows then halve |Δθ̇| too (README, CPU)
+  c.exact_width = True             # the width output is the decoder's inverse of T_d: at θ̇0 = ±2 rad/s
+                                   #   the learned width's T error was most of |Δθ| (README, CPU)
+  return c
+
+
+def default():
+  c = base()
+  c.preset = "default"
+  c.joints = "r_shoulder_abd,r_elbow,r_hip"
+  c.modes = "phml,pwml"            # linear-plant coordinates (README: ~10x lower errors than phm,pwmp)
+  c.sigma = 0.12
+  c.rbf.tail = "quadratic"
+  c.init.n_trials = 2048
+  c.rls.block = 128
+  c.train.rounds = 8
+  c.train.blocks_per_round = 2
+  c.train.ckpt_every = 2
+  c.eval.n_heldout = 300
+  c.eval.n_fresh = 1200
+  c.eval.n_paper = 300
+  return c
+
+
+def full():
+  c = base()
+  c.preset = "full"
+  c.joints = ALL_JOINTS
+  c.modes = "phml,pwml"            # linear-plant coordinates: the inverse map is near-linear (README)
+  c.method = "rls+grad"            # least squares, then the refinement by rollout gradients (issue 4)
+  c.sigma = 0.06
+  c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
+  c.hold_while_moving = False      # as fig7: only the pulses act while a movement runs (README)
+  c.exact_width = True             # as fig7: no learned T error (README)
+  c.grad.optimizer = "sobolev"     # least squares again with each trial's rollout Jacobian as rows:
+                                   #   fig7 controller 3.3x lower median |Δθ|, 2.3x |Δθ̇| with the hold
+                                   #   off while moving (2.9x, 1.3x blended; CPU, README);
+                                   #   Gauss-Newton (gn, the settings below) moved the bank 1.00x
+  c.grad.sobolev_h = 0.01          # the derivative rows' weight (best |Δθ̇| of 0.003-0.1 on fig7, CPU)
+  c.grad.sobolev_h_select = "0,0.003,0.01,0.03"   # h per controller and output by validation: the
+                                   #   shoulder flexion's B column was best without the rows (README, CPU)
+  c.grad.sobolev_targets = 1024    # targets fill the rows a controller would pad, + 1024 (README)
+  c.grad.lr = 0.5                  # gn: x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
+  c.grad.schedule = "cosine"
+  c.grad.warmup = 0
+  c.grad.final_frac = 0.2
+  c.grad.steps = 20                # 20 steps halved the slow-mode shoulder errors (README, H200)
+  c.grad.subset = 0                # sobolev refits all; with gn use 64 (the 64 worst after least
+                                   #   squares): a gn step over all 500 costs ~6x one over 50 (H200)
+  c.grad.batch = 256
+  c.grad.chunk = 256
+  c.grad.steps_per_call = 10
+  c.grad.ckpt_every = 10           # small saves: only the refined rows' covariances are kept
+  c.grid.n_thetadot0 = 5
+  c.grid.n_tau = 5
+  c.init.n_trials = 8192           # with the Cholesky solve and 4-point quadrature, 8192 put all 80
+                                   #   corner controllers 6.7x under the per-controller bound (CPU,
+                                   #   README); a quarter of the 32768 the 2026-12-16 bank took
+  c.init.piece_trials = 2048       # 4 saved pieces: a GPU call cut mid-collection loses at most one
+  c.rls.block = 256
+  c.rls.p0 = 1000.0                # a weaker ridge than base's 100: every controller's held-out median
+                                   #   fell (1.45x pooled), H100 2026-12-22 (README, "The ridge was too strong")
+  c.train.rounds = 0               # least squares on the random data only: the online rounds
+                                   #   raised the held-out error of the fig7 controller (README)
+  c.train.blocks_per_round = 8
+  c.train.ckpt_every = 2
+  c.eval.midpoints = True
+  return c
+
+
+def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.ConfigDict:
+  """``d`` (a config read back from a checkpoint) laid over ``defaults``, in place."""
+  def merge(dst, src):
+    for k, v in src.items():
+      if isinstance(v, dict) and isinstance(dst.get(k), ml_collections.ConfigDict):
+        merge(dst[k], v)
+      else:
+        dst[k] = v
+
+  merge(defaults, dict(d))
+  return defaults
+
+
+def from_saved(d: dict) -> ml_collections.ConfigDict:
+  """A bank config read back from a checkpoint, laid over today's defaults, so a
+  checkpoint written before a field existed (e.g. ``grad``) still loads. The plant's
+  step quadrature is the exception: a checkpoint without ``substeps`` / ``exact_end``
+  was trained on the plant as it was then (mid-step torque, interpolated end)."""
+  d = dict(d)
+  d.setdefault("substeps", 1)
+  d.setdefault("exact_end", False)
+  d.setdefault("hold_while_moving", True)
+  d.setdefault("exact_width", False)
+  return overlay(base(), d)
+
+
+PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
+
+
+def get(name: str) -> ml_collections.ConfigDict:
+  if name not in PRESETS:
+    raise ConfigError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
+  return PRESETS[name]()
+
+
+def joint_list(c) -> list[str]:
+  names = [s.strip() for s in str(c.joints).split(",") if s.strip()]
+  if not names:
+    raise ConfigError("config.joints is empty; give comma-separated names from: " + ALL_JOINTS)
+  for n in names:
+    if n not in J.JOINT_NAMES:
+      raise ConfigError(f"config.joints: unknown joint {n!r}; allowed: {ALL_JOINTS}")
+  if len(set(names)) != len(names):
+    raise ConfigError(f"config.joints has duplicates: {c.joints}")
+  return names
+
+
+def mode_list(c) -> list[int]:
+  names = [s.strip().lower() for s in str(c.modes).split(",") if s.strip()]
+  allowed = ("phm", "pwm", "pwmp", "phml", "pwml")
+  if not names or any(n not in allowed for n in names) or len(set(names)) != len(names):
+    raise ConfigError(f"config.modes={c.modes!r} must be a comma list of distinct phm, pwm, pwmp, "
+                      "phml, pwml")
+  if sum(n in ("pwm", "pwmp", "pwml") for n in names) > 1:
+    raise ConfigError(f"config.modes={c.modes!r}: pwm, pwmp and pwml are forms of the slow mode; pick one")
+  if sum(n in ("phm", "phml") for n in names) > 1:
+    raise ConfigError(f"config.modes={c.modes!r}: phm and phml are forms of the fast mode; pick one")
+  return [allowed.index(n) for n in names]
+
+
+P0_SELECT_MAX = 8
+
+
+def _candidates(text, field: str, zero_ok: bool, example: str) -> tuple[float, ...]:
+  """A comma-separated candidate list (empty: none): 2 to P0_SELECT_MAX distinct
+  finite numbers, > 0 (or >= 0 with zero_ok); anything else stops in one line."""
+  text = str(text).strip()
+  if not text:
+    return ()
+  bound = ">= 0" if zero_ok else "> 0"
+  try:
+    xs = tuple(float(t) for t in text.split(","))
+  except ValueError:
+    raise ConfigError(f"config.{field}={text!r} must be comma-separated numbers {bound}, e.g. {example}") from None
+  _req(all((x >= 0 if zero_ok else x > 0) and x < float("inf") for x in xs) and len(set(xs)) == len(xs)
+       and 2 <= len(xs) <= P0_SELECT_MAX,
+       f"config.{field}={text!r} must be 2 to {P0_SELECT_MAX} distinct finite values {bound}")
+  return xs
+
+
+def sobolev_h_candidates(c) -> tuple[float, ...]:
+  """config.grad.sobolev_h_select as a tuple of weights (empty: the fixed config.grad.sobolev_h)."""
+  return _candidates(c.grad.get("sobolev_h_select", ""), "grad.sobolev_h_select", True, "0,0.003,0.01")
+
+
+def p0_candidates(c) -> tuple[float, ...]:
+  """config.rls.p0_select as a tuple of priors (empty: the fixed config.rls.p0)."""
+  return _candidates(c.rls.get("p0_select", ""), "rls.p0_select", False, "100,1000,10000")
+
+
+def _req(cond, msg):
+  if not cond:
+    raise ConfigError(msg)
+
+
+def validate(c) -> None:
+  """Check every field; the first problem raises ConfigError naming it."""
+  joint_list(c)
+  mode_list(c)
+  _req(c.method in ("rls", "rls+grad", "grad"), f"config.method={c.method!r} must be rls, rls+grad or grad")
+  _req(c.pose in J.POSES_DEG, f"config.pose={c.pose!r} must be one of {', '.join(J.POSES_DEG)}")
+  _req(0 < c.dt <= 0.005, f"config.dt={c.dt} must be in (0, 0.005] s")
+  _req(0 < c.rise <= 0.05, f"config.rise={c.rise} must be in (0, 0.05] s")
+  _req(isinstance(c.substeps, int) and not isinstance(c.substeps, bool) and 1 <= c.substeps <= 16,
+       f"config.substeps={c.substeps!r} must be an integer in [1, 16]")
+  _req(isinstance(c.exact_end, bool), f"config.exact_end={c.exact_end!r} must be True or False")
+  _req(isinstance(c.hold_while_moving, bool),
+       f"config.hold_while_moving={c.hold_while_moving!r} must be True or False")
+  _req(isinstance(c.exact_width, bool), f"config.exact_width={c.exact_width!r} must be True or False")
+  _req(not (c.exact_width and 1 in mode_list(c)),
+       f"config.exact_width=True needs modes without pwm (its T = |pw1| + |pw2| has no width "
+       f"inverse; use pwmp or pwml): config.modes={c.modes!r}")
+  _req(not c.exact_end or c.get("backend", "jax") == "jax",
+       "config.backend=warp needs config.exact_end=False (MuJoCo Warp's model is not batched "
+       "per trial, so the last step cannot be cut short) and a CUDA GPU")
+  _req(c.sigma > 0 and math.isfinite(c.sigma), f"config.sigma={c.sigma} must be > 0")
+  _req(c.sigma <= 1.0, f"config.sigma={c.sigma} must be in (0, 1]")
+  _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")
+  _req(c.get("backend", "jax") in ("jax", "warp"), f"config.backend={c.get('backend')!r} must be jax or warp")
+  _req(c.get("devices", 0) >= 0, f"config.devices={c.get('devices')} must be >= 0 (0 = all local devices)")
+  _req(0 < c.t_crit < 1.0, f"config.t_crit={c.t_crit} must be in (0, 1) s")
+  k = c.controls
+  _req(0 < k.height_frac <= 1, f"config.controls.height_frac={k.height_frac} must be in (0, 1]")
+  _req(0 < k.pw_min < k.pw_max_phm, "config.controls.pw_min must be in (0, pw_max_phm)")
+  from diverjax.physics.decoders import SLOW
+  slow = any(m in SLOW for m in mode_list(c))             # pwm or pwmp in the bank
+  _req(2 * k.pw_max_phm + c.rise <= c.t_crit + c.init.t_margin + 1e-9 or not slow,
+       "config.controls.pw_max_phm: PHM movements must end by t_crit + t_margin")
+  _req(0 < k.pw_max_pwm <= 1.0, f"config.controls.pw_max_pwm={k.pw_max_pwm} must be in (0, 1] s")
+  _req(k.phm_accel_max > 0 and k.pwm_accel_max > 0,
+       "config.controls.phm_accel_max and pwm_accel_max must be > 0 (rad/s^2)")
+  _req(0 <= k.pwm_min_frac < 1, f"config.controls.pwm_min_frac={k.pwm_min_frac} must be in [0, 1)")
+  _req(0 < k.eps < 0.5, f"config.controls.eps={k.eps} must be in (0, 0.5)")
+  g = c.grid
+  _req(g.n_thetadot0 >= 1 and g.n_tau >= 1,
+       f"config.grid.n_thetadot0={g.n_thetadot0}, n_tau={g.n_tau}: the v_s grid must not be empty (>= 1)")
+  _req(g.thetadot0_max >= 0 and g.tau_accel >= 0,
+       "config.grid: thetadot0_max and tau_accel must be >= 0 (an inverted v_s grid is not allowed)")
+  _req(g.n_thetadot0 == 1 or g.thetadot0_max > 0,
+       "config.grid.thetadot0_max must be > 0 when n_thetadot0 > 1")
+  _req(g.n_tau == 1 or g.tau_accel > 0, "config.grid.tau_accel must be > 0 when n_tau > 1")
+  _req(g.tau_accel <= 100.0, f"config.grid.tau_accel={g.tau_accel} must be in [0, 100] rad/s^2")
+  i = c.init
+  _req(i.n_trials >= 64, f"config.init.n_trials={i.n_trials} must be >= 64")
+  _req(i.vel_max > 0, f"config.init.vel_max={i.vel_max} must be > 0")
+  _req(0 <= i.range_pct < 50, f"config.init.range_pct={i.range_pct} must be in [0, 50)")
+  _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
+  _req(isinstance(i.piece_trials, int) and not isinstance(i.piece_trials, bool) and i.piece_trials >= 0,
+       f"config.init.piece_trials={i.piece_trials!r} must be an integer >= 0 (0 = one piece, nothing saved)")
+  src, stage = str(i.get("from_checkpoint", "")), str(i.get("rls_stage", ""))
+  _req(not src or c.method == "rls+grad",
+       f"config.init.from_checkpoint needs config.method=rls+grad (got {c.method!r}): it starts the refinement "
+       "from a finished least-squares bank")
+  _req(not src or os.path.isdir(src), f"config.init.from_checkpoint={src!r} is not a directory")
+  _req(not stage or src, "config.init.rls_stage needs config.init.from_checkpoint (the bank it evaluates)")
+  _req(not stage or os.path.isfile(stage), f"config.init.rls_stage={stage!r} is not a file")
+  _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
+  from diverjax.bank.features import TAILS
+  _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")
+  r = c.rls
+  _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
+  p0_candidates(c)
+  _req(r.get("select_by", "plant") in ("plant", "loo"),
+       f"config.rls.select_by={r.get('select_by')!r} must be plant or loo")
+  for f, lo, hi in (("select_fresh", 16, 1 << 20), ("select_n", 8, 1 << 20)):
+    x = r.get(f, lo)
+    _req(isinstance(x, int) and not isinstance(x, bool) and lo <= x <= hi,
+         f"config.rls.{f}={x!r} must be an integer in [{lo}, {hi}]")
+  _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")
+  _req(isinstance(r.ls_refine, int) and 0 <= r.ls_refine <= 8,
+       f"config.rls.ls_refine={r.ls_refine} must be an integer in [0, 8]")
+  _req(r.block >= 1, f"config.rls.block={r.block} must be >= 1")
+  _req(r.reset_every >= 0, "config.rls.reset_every must be >= 0")
+  _req(r.weighting in ("none", "squash"), f"config.rls.weighting={r.weighting!r} must be none or squash")
+  t = c.train
+  _req(t.rounds >= 0, f"config.train.rounds={t.rounds} must be >= 0")
+  _req(t.blocks_per_round >= 1, "config.train.blocks_per_round must be >= 1")
+  _req(t.ckpt_every >= 1, "config.train.ckpt_every must be >= 1")
+  _req(0 <= t.data_frac <= 1, f"config.train.data_frac={t.data_frac} must be in [0, 1]")
+  _req(0 <= t.data_jitter <= 0.5, f"config.train.data_jitter={t.data_jitter} must be in [0, 0.5]")
+  e = c.eval
+  _req(e.n_heldout >= 1 and e.n_fresh >= e.n_heldout,
+       "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")
+  _req(e.n_paper >= 1, "config.eval.n_paper must be >= 1")
+  _req(e.reach_tol > 0, "config.eval.reach_tol must be > 0")
+  g = c.grad
+  _req(g.steps >= 1, f"config.grad.steps={g.steps} must be >= 1")
+  _req(g.lr > 0 and math.isfinite(g.lr), f"config.grad.lr={g.lr} must be > 0")
+  _req(g.schedule in ("constant", "cosine", "linear"),
+       f"config.grad.schedule={g.schedule!r} must be constant, cosine or linear")
+  _req(0 <= g.warmup < g.steps, f"config.grad.warmup={g.warmup} must be in [0, grad.steps)")
+  _req(0 <= g.final_frac <= 1, f"config.grad.final_frac={g.final_frac} must be in [0, 1]")
+  _req(g.batch >= 1 and 1 <= g.chunk, f"config.grad.batch={g.batch}, chunk={g.chunk} must be >= 1")
+  _req(g.batch % min(g.chunk, g.batch) == 0,
+       f"config.grad.chunk={g.chunk} must divide config.grad.batch={g.batch}")
+  _req(0 <= g.jitter <= 0.5, f"config.grad.jitter={g.jitter} must be in [0, 0.5]")
+  _req(min(g.w_dtheta, g.w_dthetadot, g.w_T) >= 0 and g.w_dtheta + g.w_dthetadot + g.w_T > 0,
+       "config.grad.w_dtheta, w_dthetadot, w_T must be >= 0 and not all 0")
+  _req(g.steps_per_call >= 1 and g.steps % g.steps_per_call == 0,
+       f"config.grad.steps_per_call={g.steps_per_call} must be >= 1 and divide grad.steps={g.steps}")
+  _req(g.ckpt_every >= 1 and g.ckpt_every % g.steps_per_call == 0,
+       f"config.grad.ckpt_every={g.ckpt_every} must be a positive multiple of grad.steps_per_call={g.steps_per_call}")
+  _req(g.optimizer in ("adam", "gn", "sobolev"),
+       f"config.grad.optimizer={g.optimizer!r} must be adam, gn or sobolev")
+  if g.optimizer == "sobolev" and c.method != "rls":
+    _req(c.method == "rls+grad", "config.grad.optimizer=sobolev needs config.method=rls+grad "
+         "(it refits the least-squares stage's data)")
+    _req(c.train.rounds == 0, f"config.train.rounds={c.train.rounds}: config.grad.optimizer=sobolev "
+         "refits the initial data only and needs config.train.rounds=0")
+    _req(g.subset == 0, f"config.grad.subset={g.subset}: config.grad.optimizer=sobolev refits every "
+         "controller; set config.grad.subset=0")
+  sobolev_h_candidates(c)
+  st = g.get("sobolev_targets", 0)
+  _req(isinstance(st, int) and not isinstance(st, bool) and 0 <= st <= 65536,
+       f"config.grad.sobolev_targets={st!r} must be an integer in [0, 65536] (0: the initial data alone)")
+  sj = g.get("sobolev_jitter", 0.0)
+  _req(isinstance(sj, (int, float)) and 0 <= sj <= 0.5,
+       f"config.grad.sobolev_jitter={sj!r} must be in [0, 0.5]")
+  _req(g.sobolev_h >= 0 and math.isfinite(g.sobolev_h),
+       f"config.grad.sobolev_h={g.sobolev_h} must be >= 0 and finite")
+  _req(g.get("sobolev_p0", 0.0) >= 0 and math.isfinite(g.get("sobolev_p0", 0.0)),
+       f"config.grad.sobolev_p0={g.get('sobolev_p0')} must be >= 0 and finite (0: the least-squares p0)")
+  _req(isinstance(g.jac_chunk, int) and g.jac_chunk >= 1,
+       f"config.grad.jac_chunk={g.jac_chunk} must be an integer >= 1")
+  _req(g.damping >= 0 and g.du_max > 0, "config.grad.damping must be >= 0 and grad.du_max > 0")
+  _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
+  _req(g.huber >= 0 and math.isfinite(g.huber), f"config.grad.huber={g.huber} must be >= 0 (0 = off)")
+  _req(g.huber == 0 or g.optimizer == "gn", f"config.grad.huber={g.huber} needs config.grad.optimizer=gn")
+  _req(isinstance(g.fresh_draws, int) and 1 <= g.fresh_draws <= 64,
+       f"config.grad.fresh_draws={g.fresh_draws} must be an integer in [1, 64]")
+  _req(g.targets in ("pool", "fresh"), f"config.grad.targets={g.targets!r} must be pool or fresh")
+  _req(g.mode in ("fwd", "rev"), f"config.grad.mode={g.mode!r} must be fwd or rev")
+  _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")
+  _req(isinstance(g.subset, int) and g.subset >= 0,
+       f"config.grad.subset={g.subset} must be an integer >= 0 (0 = all controllers)")
+  # (method=rls refines nothing, so the full preset's subset is inert there)
+  _req(g.subset == 0 or c.method != "grad",
+       f"config.grad.subset={g.subset} needs config.method=rls+grad (it ranks the RLS-stage controllers)")
+  _req(c.method == "rls" or c.get("backend", "jax") == "jax",
+       f"config.method={c.method!r} needs config.backend=jax (gradients through the jax MJX rollout)")
+  from diverjax.bank import features as rbf
+  try:
+    n = rbf.count_centres(c.sigma)
+  except ValueError as err:
+    raise ConfigError(f"config.sigma={c.sigma}: {err}") from None
+  _req(n >= 4, f"config.sigma={c.sigma} gives only {n} RBF centres; use sigma <= 0.5")
+
+
+# --------------------------------------------------------------------------- sweeps (experiments.sweep)
+def sweep_smoke() -> ml_collections.ConfigDict:
+  """2 sigma x 2 beta on the smoke bank (CPU minutes; used by tests)."""
+  s = ml_collections.ConfigDict()
+  s.preset = "smoke"
+  s.base = smoke()                 # the train_grid config of every point (--config.base.x=y)
+  s.sigmas = "0.2,0.3"             # comma lists; every (sigma, beta, seed) is one point
+  s.betas = "0.5,0.8"
+  s.seeds = "0"
+  s.stack = "auto"                 # betas of a job: auto (vmap on 1 device, map on several) | vmap | map (see sweep.py)
+  s.launcher = "local"             # local: points one after another here | slurm: submitit job array
+  s.distributed = False            # jax.distributed.initialize() in every job (multi-host Slurm)
+  s.slurm = ml_collections.ConfigDict()
+  s.slurm.partition = ""
+  s.slurm.timeout_min = 60
+  s.slurm.gpus_per_node = 1
+  s.slurm.cpus_per_task = 8
+  s.slurm.mem_gb = 32
+  s.slurm.nodes = 1                # > 1 only with distributed (one process per host)
+  s.slurm.array_parallelism = 16
+  s.slurm.folder = ""              # submitit logs (default OUT/slurm)
+  s.slurm.executor = "slurm"       # slurm | local (submitit's local executor: tests, no cluster)
+  return s
+
+
+def sweep_full() -> ml_collections.ConfigDict:
+  """4 sigma x 4 beta on the fig7 controller (one GPU, minutes)."""
+  s = sweep_smoke()
+  s.preset = "full"
+  s.base = fig7()
+  s.sigmas = "0.06,0.08,0.1,0.12"
+  s.betas = "0.4,0.8,1.2,1.6"
+  return s
+
+
+SWEEP_PRESETS = {"smoke": sweep_smoke, "full": sweep_full}
+
+
+def sweep_get(name: str) -> ml_collections.ConfigDict:
+  if name not in SWEEP_PRESETS:
+    raise ConfigError(f"unknown sweep preset {name!r}; allowed: {', '.join(SWEEP_PRESETS)}")
+  return SWEEP_PRESETS[name]()
+
+
+def spec_from_config(c) -> BK.BankSpec:
+  """The bank spec that a config describes."""
+  g = c.grid
+  td = np.linspace(-g.thetadot0_max, g.thetadot0_max, g.n_thetadot0) if g.n_thetadot0 > 1 else [0.0]
+  tf = np.linspace(-g.tau_accel, g.tau_accel, g.n_tau) if g.n_tau > 1 else [0.0]
+  return BK.BankSpec(joints=tuple(joint_list(c)), modes=tuple(mode_list(c)),
+                  thetadot0=tuple(float(x) for x in td), tau_accel=tuple(float(x) for x in tf),
+                  sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
+                  pose=c.pose, dt=float(c.dt), rise=float(c.rise),
+                  substeps=int(c.get("substeps", 1)), exact_end=bool(c.get("exact_end", False)),
+                  hold_while_moving=bool(c.get("hold_while_moving", True)),
+                  u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta),
+                  tail=str(c.rbf.tail), exact_width=bool(c.get("exact_width", False)))

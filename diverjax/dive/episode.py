@@ -1,0 +1,303 @@
+"""Dive episodes: the coordinator's state machine over the whole-dive MJX plant.
+
+One episode = take-off, then up to ``max_decisions`` synergies, one at a time,
+then flight to the water. Time runs in ticks of ``tick_steps`` physics steps;
+at every tick an episode that is not busy (its last synergy has completed)
+samples its state y_s, asks the policy for an action (synergy, amplitude, wait
+t_s) and schedules the synergy to start t_s later. The action ``none`` ends
+the decisions (the diver glides to the water). The episode ends when the
+lowest body point reaches the water (DivePlant records the entry state; the
+physics runs on to the fixed horizon, so all episodes stay in lockstep in one
+``lax.scan``, vmapped over episodes and jitted once).
+
+y_s = (somersault angle, somersault rate, tilt, twist angle, twist rate,
+time, ten joint angles): rad, rad/s, s.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from diverjax.physics import decoders as dec
+from diverjax.dive import dives as DV
+from diverjax.physics import joints as J
+from diverjax.physics import plant as P
+from diverjax.dive import synergies as SY
+
+NY = 6 + J.NJ
+NONE = "none"
+_ARMS = np.array([J.joint_index(n) for n in J.JOINT_NAMES if "hip" not in n])
+_HIPS = np.array([J.joint_index("r_hip"), J.joint_index("l_hip")])
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSpec:
+  """Static description of the episodes (hashable: one compile per spec)."""
+  synergies: tuple[str, ...]                 # order of synergy ids (0 = none)
+  T_d: tuple[float, ...]                     # movement time per synergy (s)
+  actions: tuple[tuple[int, float, float], ...]   # (synergy id, amplitude, wait)
+  max_decisions: int = 4
+  tick_steps: int = 10
+  horizon: float = 2.2                       # s of simulated flight (entry happens before)
+  dt: float = 0.002
+  rise: float = 0.004
+
+  @property
+  def tick(self) -> float:
+    return self.tick_steps * self.dt
+
+  @property
+  def n_ticks(self) -> int:
+    return int(math.ceil(self.horizon / self.tick))
+
+  @property
+  def n_actions(self) -> int:
+    return len(self.actions)
+
+  def action_name(self, a: int) -> str:
+    s, amp, wait = self.actions[a]
+    nm = self.synergies[s]
+    if nm == NONE:
+      return NONE
+    return f"{nm}(a={amp:.2f}, wait={wait:.2f}s)"
+
+
+def make_spec(synergies, T_d, amplitudes: dict, waits, **kw) -> EpisodeSpec:
+  """Action set: 'none' plus every (synergy, amplitude, wait) combination.
+
+  amplitudes: {synergy: tuple of amplitudes} (pose synergies use (1.0,))."""
+  names = list(synergies)
+  if not names:
+    raise ValueError("action set is empty: give at least one synergy")
+  waits = tuple(float(w) for w in waits)
+  if not waits:
+    raise ValueError("action set is empty: give at least one wait time")
+  for w in waits:
+    if not (math.isfinite(w) and w >= 0):
+      raise ValueError(f"wait time {w} must be >= 0 s")
+  for n in names:
+    SY.get(n)
+  acts = [(0, 0.0, 0.0)]
+  for i, n in enumerate(names):
+    amps = tuple(amplitudes.get(n, (1.0,)))
+    if not amps:
+      raise ValueError(f"synergy {n}: no amplitudes given")
+    for a in amps:
+      for w in waits:
+        acts.append((i + 1, float(a), w))
+  T = tuple(float(T_d.get(n, 0.2)) for n in names)
+  for n, t in zip(names, T):
+    if not t > 0:
+      raise ValueError(f"synergy {n}: T_d={t} must be > 0 s")
+  return EpisodeSpec(synergies=(NONE,) + tuple(names), T_d=(0.0,) + T, actions=tuple(acts), **kw)
+
+
+@struct.dataclass
+class Takeoff:
+  """Per-episode take-off and desired dive."""
+  L: jax.Array          # angular momentum magnitude (kg m^2/s), forward somersault
+  v_up: jax.Array
+  v_fwd: jax.Array
+  y_d: jax.Array        # (2,) desired (somersault rev, |twist| rev)
+  tol: jax.Array        # (5,) reward tolerances
+
+
+def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
+  """Stacked take-offs, n_each per dive code, and the dive index per episode."""
+  if n_each < 1:
+    raise ValueError(f"episodes per dive must be >= 1, got {n_each}")
+  rows, which = [], []
+  for k, c in enumerate(codes):
+    d = DV.get(c)
+    for _ in range(n_each):
+      rows.append((d.L, d.v_up, d.v_fwd, DV.desired(c), DV.tolerances(c)))
+      which.append(k)
+  f = lambda i: jnp.asarray(np.stack([np.asarray(r[i], np.float32) for r in rows]))
+  return Takeoff(L=f(0), v_up=f(1), v_fwd=f(2), y_d=f(3), tol=f(4)), np.asarray(which)
+
+
+@struct.dataclass
+class Carry:
+  st: P.DiveState
+  pulses: dec.Pulses       # absolute start times (s since take-off)
+  active: jax.Array        # (nj,)
+  busy_until: jax.Array
+  k: jax.Array             # decisions made
+  stopped: jax.Array       # chose 'none'
+  prev_angles: jax.Array   # (3,) unwrapped angles one tick ago
+  ys: jax.Array            # (K + 1, NY) state at each decision (row k: before action k)
+  acts: jax.Array          # (K,) int
+  dec_t: jax.Array         # (K,) time of each decision
+  y_entry: jax.Array       # (NY,) state at the entry tick
+
+
+@struct.dataclass
+class Episodes:
+  """What a batch of episodes produced (leading axis = episodes)."""
+  ys: jax.Array            # (B, K + 1, NY); row k < n_dec: state at decision k; row n_dec: at the
+                           # end of the simulated horizon (terminal transitions do not use it)
+  y_entry: jax.Array       # (B, NY) state at the tick of water entry
+  acts: jax.Array          # (B, K)
+  dec_t: jax.Array         # (B, K)
+  n_dec: jax.Array         # (B,)
+  y_p: jax.Array           # (B, 5) somersault, twist, from_vertical, hip_err, arm_err
+  tilt: jax.Array          # (B,) tilt at entry (rad)
+  energy: jax.Array        # (B,)
+  flight: jax.Array        # (B,) entry time (s)
+  reward: jax.Array        # (B,)
+  entered: jax.Array       # (B,)
+  finite: jax.Array        # (B,)
+
+
+def state_vector(st: P.DiveState, prev_angles, tick: float):
+  a = st.track.total
+  rate = (a - prev_angles) / tick
+  return jnp.concatenate([jnp.stack([a[0], rate[0], a[1], a[2], rate[2], st.t]), st.d.qpos[7:]])
+
+
+def entry_outcome(st: P.DiveState):
+  """(y_p (5,), tilt) at water entry from a DivePlant state."""
+  q_over = jnp.asarray(J.pose("overhead"), jnp.float32)
+  som = st.entry_angles[0] / (2 * jnp.pi)
+  tw = st.entry_angles[2] / (2 * jnp.pi)
+  hip = jnp.max(jnp.abs(st.entry_q[_HIPS]))
+  arm = jnp.max(jnp.abs(st.entry_q[_ARMS] - q_over[_ARMS]))
+  return jnp.stack([som, tw, st.entry_axis, hip, arm]), st.entry_angles[1]
+
+
+class Runner:
+  """Batched jitted episodes for one EpisodeSpec, BankSet and policy function.
+
+  policy(params, y_s (NY,), y_d (2,), key, k, explore) -> action index (int32), pure;
+  explore is the episode's own (temperature, eps)."""
+
+  def __init__(self, spec: EpisodeSpec, bs: SY.BankSet, policy, plant: P.DivePlant | None = None):
+    self.spec = spec
+    self.bs = bs
+    # the dive runs the controllers on the step quadrature their bank was trained on
+    self.plant = plant or P.default_dive_plant(spec.dt, spec.rise,
+                                               substeps=bs.spec.substeps,
+                                               hold_while_moving=bs.spec.hold_while_moving)
+    self.syns = [None] + [SY.get(n) for n in spec.synergies[1:]]
+    SY.check_bankset(bs, self.syns[1:])
+    self.policy = policy
+    acts = np.asarray(spec.actions, np.float32)
+    self.a_syn = jnp.asarray(acts[:, 0].astype(np.int32))
+    self.a_amp = jnp.asarray(acts[:, 1])
+    self.a_wait = jnp.asarray(acts[:, 2])
+    self._run = jax.jit(jax.vmap(self.episode, in_axes=(None, 0, 0, 0)))
+    self._rec = {}
+
+  def takeoff(self, to: Takeoff) -> P.DiveState:
+    q = jnp.asarray(J.pose("overhead"), jnp.float32)
+    return self.plant.takeoff(q, jnp.zeros(J.NJ), jnp.stack([0.0, to.v_fwd, to.v_up]),
+                              jnp.stack([-to.L, 0.0, 0.0]))
+
+  def _decide(self, c: Carry, params, to: Takeoff, explore, key, cont=None):
+    spec, st = self.spec, c.st
+    K = spec.max_decisions
+    ready = (st.t >= c.busy_until - 1e-6) & (c.k < K) & ~c.stopped & ~st.entered
+    y = state_vector(st, c.prev_angles, spec.tick)
+    a = jnp.asarray(self.policy(params, y, to.y_d, jax.random.fold_in(key, c.k), c.k,
+                                explore), jnp.int32)
+    s, amp, wait = self.a_syn[a], self.a_amp[a], self.a_wait[a]
+    if cont is not None:        # continuous (amplitude, wait) per decision: the gradient baseline
+      kc = jnp.minimum(c.k, K - 1)
+      amp, wait = cont[kc, 0], jnp.maximum(cont[kc, 1], 0.0)
+    q, qd = st.d.qpos[7:], st.d.qvel[6:]
+    t0 = st.t + wait
+    law = self.plant.law
+    new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), st.t
+    for i, syn in enumerate(self.syns):
+      if syn is None:
+        continue
+      p, m, tend = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd, st.target, law)
+      pick = s == i
+      new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
+      new_m = jnp.where(pick, m, new_m)
+      new_end = jnp.where(pick, tend + spec.rise, new_end)
+    take = ready & (s > 0)
+    upd = take & new_m
+    pulses = jax.tree.map(lambda x, y: jnp.where(upd, x, y), new_p, c.pulses)
+    active = jnp.where(upd, 1.0, c.active)
+    kk = jnp.minimum(c.k, K - 1)
+    return c.replace(
+        pulses=pulses, active=active,
+        busy_until=jnp.where(take, new_end, c.busy_until),
+        stopped=c.stopped | (ready & (s == 0)),
+        ys=jnp.where(ready, c.ys.at[kk].set(y), c.ys),
+        acts=jnp.where(ready, c.acts.at[kk].set(a), c.acts),
+        dec_t=jnp.where(ready, c.dec_t.at[kk].set(st.t), c.dec_t),
+        k=c.k + ready.astype(jnp.int32))
+
+  def episode(self, params, to: Takeoff, explore, key, record: bool = False, cont=None):
+    spec = self.spec
+    K = spec.max_decisions
+    st = self.takeoff(to)
+    z = jnp.zeros(J.NJ, jnp.float32)
+    c = Carry(st=st, pulses=dec.Pulses(t0=z, w1=z, h1=z, w2=z, h2=z), active=z,
+              busy_until=jnp.zeros((), jnp.float32), k=jnp.zeros((), jnp.int32),
+              stopped=jnp.array(False), prev_angles=st.track.total,
+              ys=jnp.zeros((K + 1, NY), jnp.float32), acts=jnp.zeros(K, jnp.int32),
+              dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32))
+
+    def tick(c: Carry, _):
+      c = self._decide(c, params, to, explore, key, cont)
+      rel = c.pulses.replace(t0=c.pulses.t0 - c.st.t)
+      before = c.st.track.total
+      out = self.plant.segment(c.st, rel, c.active, spec.tick_steps, record=record)
+      st, tr = out if record else (out, None)
+      hit = st.entered & ~c.st.entered
+      y_now = state_vector(st, before, spec.tick)
+      return c.replace(st=st, prev_angles=before, y_entry=jnp.where(hit, y_now, c.y_entry)), tr
+
+    c, tr = jax.lax.scan(tick, c, None, length=spec.n_ticks)
+    st = c.st
+    y_p, tilt = entry_outcome(st)
+    y_end = state_vector(st, c.prev_angles, spec.tick)
+    ys = c.ys.at[jnp.minimum(c.k, K)].set(y_end)
+    ok = st.entered & st.finite & jnp.all(jnp.isfinite(y_p))
+    R = DV.reward(y_p, to.y_d, to.tol, st.entry_energy, ok)
+    ep = Episodes(ys=ys, y_entry=c.y_entry, acts=c.acts, dec_t=c.dec_t, n_dec=c.k, y_p=y_p, tilt=tilt,
+                  energy=st.entry_energy, flight=st.entry_time, reward=R, entered=st.entered,
+                  finite=ok)
+    if record:
+      return ep, tr
+    return ep
+
+  def run(self, params, to: Takeoff, explore, keys) -> Episodes:
+    return self._run(params, to, explore, keys)
+
+  def record(self, params, to: Takeoff, explore, key):
+    """One episode with its per-step trajectory (DiveTraj flattened over ticks)."""
+    if "f" not in self._rec:
+      self._rec["f"] = jax.jit(lambda p, t, e, k: self.episode(p, t, e, k, record=True))
+    ep, tr = self._rec["f"](params, to, explore, key)
+    tr = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), tr)
+    return ep, tr
+
+
+def transitions(ep: Episodes, y_d, K: int):
+  """Flatten episodes into TD transitions (y, a, r, y', terminal, valid), each (B*K, ...).
+
+  Transition k of an episode is valid for k < n_dec; it is terminal when it is
+  the last decision; only terminal transitions carry the reward. Episodes that
+  went non-finite or never reached the water are dropped."""
+  B = ep.acts.shape[0]
+  k = jnp.arange(K)[None, :]
+  valid = (k < ep.n_dec[:, None]) & ep.finite[:, None]
+  term = k == (ep.n_dec[:, None] - 1)
+  r = jnp.where(term, ep.reward[:, None], 0.0)
+  ret = jnp.broadcast_to(ep.reward[:, None], (B, K))     # the episode's return (gamma = 1)
+  y = ep.ys[:, :K]
+  y1 = ep.ys[:, 1:K + 1]
+  f = lambda x: x.reshape((B * K,) + x.shape[2:])
+  yd = jnp.broadcast_to(jnp.asarray(y_d)[:, None, :], (B, K, 2))
+  return dict(y=f(y), yd=f(yd), a=f(ep.acts), r=f(r), ret=f(ret), y1=f(y1), term=f(term),
+              valid=f(valid))

@@ -1,0 +1,162 @@
+"""Synergies: multi-joint movements executed through the single-DOF controller banks.
+
+A synergy has a leading joint and coupling factors alpha for its other joints.
+Two kinds:
+  * ``delta``: the action's amplitude a is the leading joint's Δθ_d; joint j
+    moves by alpha_j a (pike: both hips flex by a; throw: the left arm lowers
+    by a and the right by alpha a, an asymmetric arm movement that tilts the
+    body and starts the twist).
+  * ``pose``: every joint of the synergy moves to a target pose, Δθ_j =
+    q*_j - q_j (open: hips straight and arms overhead, the entry pose; catch:
+    arms back overhead, the reverse of the throw, which removes the tilt and
+    stops the twist). The couplings are then Δθ_j / Δθ_lead, set by the state.
+
+Execution: each involved joint gets the desired movement v_d = (Δθ_j, 0, T_d),
+clipped into its controller's effective range, and its controller is chosen
+by v_s = (current joint velocity, estimated external torque) and interpolated
+bilinearly within the bank (``bank.interp_controls``). The external-torque
+estimate is minus the PD hold torque that keeps the joint still just before
+the movement: in a steady hold the two balance. Joints without a bank of
+their own use their mirror (``l_`` <-> ``r_``; the diver is symmetric and the
+hinge axes are mirrored so positive angles mean the same movement).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from diverjax.bank import controllers as BK
+from diverjax.physics import decoders as dec
+from diverjax.physics import joints as J
+from diverjax.physics import plant as P
+
+
+@dataclasses.dataclass(frozen=True)
+class Synergy:
+  name: str
+  lead: str
+  couplings: tuple[tuple[str, float], ...] = ()   # (joint, alpha) of the other joints
+  kind: str = "delta"                               # delta | pose
+  sign: float = 1.0                                 # delta: Δθ_lead = sign * amplitude
+  pose: tuple[tuple[str, float], ...] = ()          # pose: (joint, target deg) incl. the lead
+
+  @property
+  def joints(self) -> tuple[str, ...]:
+    return (self.lead,) + tuple(j for j, _ in self.couplings)
+
+
+SYNERGIES: dict[str, Synergy] = {
+    "pike": Synergy("pike", "r_hip", (("l_hip", 1.0),), "delta", 1.0),
+    "open": Synergy("open", "r_hip", (("l_hip", 1.0), ("r_shoulder_abd", 1.0), ("l_shoulder_abd", 1.0)),
+                    "pose", pose=(("r_hip", 0.0), ("l_hip", 0.0), ("r_shoulder_abd", 180.0),
+                                  ("l_shoulder_abd", 180.0))),
+    "throw": Synergy("throw", "l_shoulder_abd", (("r_shoulder_abd", 0.25),), "delta", -1.0),
+    "catch": Synergy("catch", "l_shoulder_abd", (("r_shoulder_abd", 1.0),), "pose",
+                     pose=(("l_shoulder_abd", 180.0), ("r_shoulder_abd", 180.0))),
+}
+
+
+def get(name: str) -> Synergy:
+  if name not in SYNERGIES:
+    raise ValueError(f"unknown synergy {name!r}; allowed: {', '.join(SYNERGIES)}")
+  return SYNERGIES[name]
+
+
+def coupled_deltas(syn: Synergy, amplitude, q):
+  """Desired Δθ (nj,) and the involved-joint mask (nj,) for one synergy at joint angles q."""
+  q = jnp.asarray(q)
+  d = jnp.zeros(J.NJ, q.dtype)
+  mask = np.zeros(J.NJ, bool)
+  if syn.kind == "delta":
+    a = syn.sign * jnp.asarray(amplitude, q.dtype)
+    d = d.at[J.joint_index(syn.lead)].set(a)
+    mask[J.joint_index(syn.lead)] = True
+    for name, alpha in syn.couplings:
+      d = d.at[J.joint_index(name)].set(alpha * a)
+      mask[J.joint_index(name)] = True
+  elif syn.kind == "pose":
+    for name, deg in syn.pose:
+      i = J.joint_index(name)
+      d = d.at[i].set(jnp.deg2rad(deg) - q[i])
+      mask[i] = True
+  else:
+    raise ValueError(f"synergy {syn.name}: kind={syn.kind!r} must be delta or pose")
+  return d, mask
+
+
+# --------------------------------------------------------------------------- banks
+@struct.dataclass
+class BankSet:
+  """A trained bank and, per diver joint, the index of the bank joint that runs it."""
+  bank: BK.Bank
+  spec: BK.BankSpec = struct.field(pytree_node=False)
+  joint_map: tuple[int, ...] = struct.field(pytree_node=False)   # (nj,) -1 = no controller
+
+
+def mirror(name: str) -> str:
+  if name.startswith("l_"):
+    return "r_" + name[2:]
+  if name.startswith("r_"):
+    return "l_" + name[2:]
+  return name
+
+
+def make_bankset(bank: BK.Bank, spec: BK.BankSpec) -> BankSet:
+  jm = []
+  for n in J.JOINT_NAMES:
+    if n in spec.joints:
+      jm.append(spec.joints.index(n))
+    elif mirror(n) in spec.joints:
+      jm.append(spec.joints.index(mirror(n)))
+    else:
+      jm.append(-1)
+  return BankSet(bank=bank, spec=spec, joint_map=tuple(jm))
+
+
+def check_bankset(bs: BankSet, synergies) -> None:
+  for s in synergies:
+    for j in s.joints:
+      if bs.joint_map[J.joint_index(j)] < 0:
+        raise ValueError(f"synergy {s.name}: the bank has no controller for {j} or its mirror "
+                         f"(bank joints: {', '.join(bs.spec.joints)})")
+
+
+def external_torque(q, qd, target, law: P.TorqueLaw):
+  """Estimate of the external torque on each joint: minus the PD hold torque."""
+  return -P.hold_torque(q, qd, target, law)
+
+
+def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
+  """Scaled controls (3,) and mode for one diver joint's movement (Δθ_d, 0, T_d)."""
+  spec = bs.spec
+  bj = bs.joint_map[joint]
+  mode = BK.select_mode(spec, T_d)
+  idx, _ = BK.interp_weights(spec, bj, mode, thetadot0, tau)
+  lo, hi = bs.bank.vlo[idx[0]], bs.bank.vhi[idx[0]]
+  v = jnp.stack([dtheta, jnp.zeros_like(dtheta), jnp.asarray(T_d, dtheta.dtype)])
+  v = jnp.clip(v, lo, hi)[None]
+  c, _ = BK.interp_controls(bs.bank, spec, bj, mode, jnp.stack([thetadot0, tau]), v)
+  return c[0], mode
+
+
+def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, target,
+                   law: P.TorqueLaw):
+  """Pulses (nj) starting at t0, the involved mask (nj,) and the movement end time.
+
+  Joints outside the synergy get zero pulses (mask False)."""
+  dth, mask = coupled_deltas(syn, amplitude, q)
+  tau = external_torque(q, qd, target, law)
+  z = jnp.zeros(J.NJ, jnp.float32)
+  w1, h1, w2, h2 = z, z, z, z
+  for j in np.nonzero(mask)[0]:
+    c, mode = joint_controls(bs, int(j), dth[j], T_d, qd[j], tau[j])
+    p = dec.controls_to_pulses(c, mode)
+    w1, h1, w2, h2 = w1.at[j].set(p.w1), h1.at[j].set(p.h1), w2.at[j].set(p.w2), h2.at[j].set(p.h2)
+  pulses = dec.Pulses(t0=jnp.full(J.NJ, t0, jnp.float32), w1=w1, h1=h1, w2=w2, h2=h2)
+  m = jnp.asarray(mask)
+  t_end = jnp.max(jnp.where(m, dec.end_time(pulses, 0.0), t0))
+  return pulses, m, t_end

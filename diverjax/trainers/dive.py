@@ -1,0 +1,310 @@
+"""The coordinating controller: Q-learning over synergies, trained on parallel dive episodes.
+
+``train(cfg, workdir)`` runs iterations of: a batch of episodes for every dive
+(vmapped, jitted; the first episode of each dive is greedy, the rest explore
+with softmax + eps-uniform on a schedule), TD transitions, one block RLS
+update of the Q function. Iteration i uses the key fold_in(seed, i) and the Q
+state is checkpointed with Orbax, so a killed run resumes to the same result.
+Iteration 0 explores uniformly; its visited states place the RBF centres.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from diverjax.run import checkpoint as CK
+from diverjax.run.compile_time import CompileTimer
+from diverjax.run.run_clock import RunClock
+from diverjax.configs import dive as DC
+from diverjax.dive import dives as DV
+from diverjax.dive import episode as E
+from diverjax.dive import qfunction as Q
+from diverjax import sharding as SH
+from diverjax.dive import synergies as SY
+from diverjax.configs.bank import ConfigError
+
+
+
+def policy(qs: Q.QState, y, y_d, key, k, explore):
+  return Q.select(qs, y, y_d, key, explore[0], explore[1], explore[2], explore[3])
+
+
+def schedule(cfg, it: int) -> tuple[float, float, float]:
+  """(temperature, eps, local) of iteration it: geometric temperature, linear eps and local."""
+  t = cfg.train
+  n = max(int(t.iterations) - 1, 1)
+  f = min(it / n, 1.0)
+  return (float(t.temp0 * (t.temp1 / t.temp0) ** f), float(t.eps0 + (t.eps1 - t.eps0) * f),
+          float(t.local0 + (t.local1 - t.local0) * f))
+
+
+class Trainer:
+  """Everything static about a dive run: episode spec, banks, runner, take-offs."""
+
+  def __init__(self, cfg, bankset: SY.BankSet | None = None):
+    DC.validate(cfg)
+    self.cfg = cfg
+    self.codes = DC.dive_codes(cfg)
+    self.spec = DC.episode_spec(cfg)
+    if bankset is None:
+      try:
+        bankset = CK.load_bankset(cfg.bank)
+      except (FileNotFoundError, ValueError) as e:
+        raise ConfigError(f"config.bank={cfg.bank!r}: {e}") from None
+    try:
+      SY.check_bankset(bankset, [SY.get(n) for n in self.spec.synergies[1:]])
+    except ValueError as e:
+      raise ConfigError(f"config.bank={cfg.bank!r}: {e}") from None
+    self.bs = bankset
+    self.runner = E.Runner(self.spec, bankset, policy)
+    n = int(cfg.train.episodes_per_dive)
+    self.to, self.which = E.takeoffs(self.codes, n)
+    self.greedy_rows = np.arange(len(self.codes)) * n
+    self.to1, _ = E.takeoffs(self.codes, 1)
+    # episodes split over a 1-D mesh of the local devices (sharding.py); the
+    # Q function is replicated and its block-RLS update reduces across them.
+    # A batch the device count does not divide stays whole (one device: a 1-mesh)
+    try:
+      self.mesh = SH.batch_mesh(SH.local_devices(int(cfg.devices)))
+    except ValueError as e:
+      raise ConfigError(str(e)) from None
+    self.to = SH.put(self.to, self.mesh, SH.BATCH)
+    mc = bool(cfg.q.mc_bound)
+    self._td = jax.jit(lambda qs, tr: Q.td_update(qs, tr, float(cfg.q.gamma), float(cfg.q.lam), mc))
+    self._mse = jax.jit(lambda qs, tr: Q.mean_sq_td(qs, tr, float(cfg.q.gamma), mc))
+
+  def blank(self) -> Q.QState:
+    M = int(self.cfg.q.n_centres)
+    return self._qinit(np.zeros((M, Q.NZ), np.float32))
+
+  def _qinit(self, centres) -> Q.QState:
+    q = self.cfg.q
+    sigma = float(q.sigma) if q.sigma > 0 else Q.auto_sigma(centres, float(q.sigma_scale))
+    wmax = max(a[2] for a in self.spec.actions)
+    n = max(2, int(round(wmax / q.wait_spacing)) + 1)
+    return Q.init(self.spec.actions, centres, sigma, float(q.ridge), float(q.q_init),
+                  wait_centres=np.linspace(0.0, max(wmax, 1e-3), n), wait_sigma=float(q.wait_sigma))
+
+  def explore(self, it: int):
+    temp, eps, local = schedule(self.cfg, it)
+    if it == 0:
+      temp, eps, local = 1.0, 1.0, 0.0    # uniform exploration before the Q function exists
+    ex = np.tile(np.array([[temp, eps, local, float(self.cfg.train.local_radius)]], np.float32),
+                 (len(self.which), 1))
+    ex[self.greedy_rows] = 0.0
+    return jnp.asarray(ex)
+
+  def batch(self, qs: Q.QState, it: int) -> E.Episodes:
+    key = jax.random.fold_in(jax.random.PRNGKey(int(self.cfg.seed)), it)
+    keys = jax.random.split(key, len(self.which))
+    return self.runner.run(SH.replicate(qs, self.mesh), self.to, self._put(self.explore(it)),
+                           self._put(keys))
+
+  def _put(self, x):
+    return SH.put(x, self.mesh, SH.BATCH)
+
+  def transitions(self, ep: E.Episodes):
+    return E.transitions(ep, self.to.y_d, self.spec.max_decisions)
+
+  def place_centres(self, ep: E.Episodes) -> Q.QState:
+    K = self.spec.max_decisions
+    k = np.arange(K + 1)[None, :]
+    ok = (k <= np.asarray(ep.n_dec)[:, None]) & np.asarray(ep.finite)[:, None]
+    yd = np.broadcast_to(np.asarray(self.to.y_d)[:, None, :], ok.shape + (2,))
+    z = np.asarray(Q.z_of(jnp.asarray(ep.ys), jnp.asarray(yd)))[ok]
+    cen = Q.farthest_points(z, int(self.cfg.q.n_centres), int(self.cfg.seed))
+    return self._qinit(cen)
+
+  def greedy(self, qs: Q.QState) -> E.Episodes:
+    """Greedy episodes, row k = dive k (runs the training batch shape: no extra compile)."""
+    ex = self._put(jnp.zeros((len(self.which), 4)))
+    ep = self.runner.run(SH.replicate(qs, self.mesh), self.to, ex,
+                         self._put(jax.random.split(jax.random.PRNGKey(0), len(self.which))))
+    return jax.tree.map(lambda x: x[self.greedy_rows], ep)
+
+
+# --------------------------------------------------------------------------- metrics
+def dive_metrics(ep: E.Episodes, i: int, spec: E.EpisodeSpec, code: str) -> dict:
+  g = lambda x: float(np.asarray(x)[i])
+  m = dict(somersault_rev=g(ep.y_p[:, 0]), twist_rev=g(ep.y_p[:, 1]),
+           tilt_deg_at_entry=math.degrees(g(ep.tilt)),
+           entry_from_vertical_deg=math.degrees(g(ep.y_p[:, 2])),
+           hip_error_deg=math.degrees(g(ep.y_p[:, 3])), arm_error_deg=math.degrees(g(ep.y_p[:, 4])),
+           energy_J=g(ep.energy), flight_s=g(ep.flight), reward=g(ep.reward),
+           entered=bool(np.asarray(ep.entered)[i]), finite=bool(np.asarray(ep.finite)[i]))
+  n = int(np.asarray(ep.n_dec)[i])
+  m["actions"] = [dict(t=round(float(np.asarray(ep.dec_t)[i, k]), 3),
+                       action=spec.action_name(int(np.asarray(ep.acts)[i, k]))) for k in range(n)]
+  met = DV.targets_met(m, code)
+  m["targets_met"] = met
+  m["all_targets_met"] = bool(all(met.values()))
+  return m
+
+
+def iteration_row(it, ep: E.Episodes, trainer: Trainer, td_mse, wall) -> dict:
+  R = np.asarray(ep.reward)
+  fin = np.asarray(ep.finite)
+  row = dict(iteration=it, wall_s=wall, episodes=int(len(R)), nonfinite=int((~fin).sum()),
+             td_mse=float(td_mse), temp=schedule(trainer.cfg, it)[0], eps=schedule(trainer.cfg, it)[1],
+             local=schedule(trainer.cfg, it)[2],
+             dives={})
+  for k, code in enumerate(trainer.codes):
+    sel = trainer.which == k
+    g = dive_metrics(ep, int(trainer.greedy_rows[k]), trainer.spec, code)
+    row["dives"][code] = dict(mean_reward=float(R[sel].mean()), best_reward=float(R[sel].max()),
+                              greedy_reward=g["reward"], greedy_somersault_rev=g["somersault_rev"],
+                              greedy_twist_rev=g["twist_rev"],
+                              greedy_from_vertical_deg=g["entry_from_vertical_deg"],
+                              greedy_hip_error_deg=g["hip_error_deg"], greedy_arm_error_deg=g["arm_error_deg"],
+                              greedy_targets_met=g["all_targets_met"])
+  return row
+
+
+# --------------------------------------------------------------------------- loop
+def _read_jsonl(path):
+  if not os.path.exists(path):
+    return []
+  with open(path) as f:
+    return [json.loads(l) for l in f if l.strip()]
+
+
+def _meta(cfg, trainer: Trainer, it: int):
+  return dict(kind="dives", iteration=it, config=json.loads(cfg.to_json_best_effort()),
+              codes=list(trainer.codes), n_actions=trainer.spec.n_actions)
+
+
+def save(mngr, trainer: Trainer, qs: Q.QState, it: int):
+  CK.save(mngr, it, {"q": serialization.to_state_dict(qs)}, _meta(trainer.cfg, trainer, it))
+
+
+def ship(workdir: str, directory: str) -> str:
+  """Copy a run's latest Q state into a small checkpoint for evaluation only:
+  the RLS information matrices (the bulk) become size-1 placeholders, and
+  training cannot resume from it."""
+  state, meta, step = CK.restore(CK.resolve(workdir))
+  q = dict(state["q"])
+  n = np.asarray(q["G"]).shape[0]
+  q["G"] = np.zeros((n, 1, 1), np.float32)
+  q["b"] = np.zeros((n, 1), np.float32)
+  meta = dict(meta, stripped=True)
+  mngr = CK.manager(directory, 1)
+  CK.save(mngr, step, {"q": q}, meta)
+  return directory
+
+
+def q_from_state(trainer: Trainer, state) -> Q.QState:
+  return jax.tree.map(jnp.asarray, serialization.from_state_dict(trainer.blank(), state["q"]))
+
+
+def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = None,
+          trainer: Trainer | None = None):
+  """Train into workdir (resumes from its latest checkpoint). Returns the final
+  metrics dict, or None when stopped early by stop_after (simulated kill); its
+  ``compile_s`` is the part of this call's wall time spent compiling."""
+  with CompileTimer() as timer, RunClock(workdir, timer) as clock:
+    return _train(cfg, workdir, progress, stop_after, trainer, timer, clock)
+
+
+def _train(cfg, workdir, progress, stop_after, trainer, timer, clock=None):
+  from tqdm.auto import tqdm
+  t_start = time.time()
+  trainer = trainer or Trainer(cfg)
+  os.makedirs(workdir, exist_ok=True)
+  with open(os.path.join(workdir, "config.json"), "w") as f:
+    f.write(cfg.to_json_best_effort(indent=2))
+  ckdir = os.path.join(workdir, "checkpoints")
+  mngr = CK.manager(ckdir, int(cfg.train.max_to_keep))
+  mpath = os.path.join(workdir, "metrics.jsonl")
+  last = CK.latest_step(ckdir)
+  if last is not None:
+    state, meta, last = CK.restore(ckdir, last)
+    if meta.get("stripped"):
+      raise ConfigError(f"{ckdir}: a shipped (stripped) checkpoint cannot be resumed; use a new --out")
+    if meta.get("kind") != "dives" or meta.get("n_actions") != trainer.spec.n_actions:
+      raise ConfigError(f"{ckdir}: the checkpoint does not match this config (action set or kind "
+                        "differ); use a new --out directory")
+    qs = q_from_state(trainer, state)
+    rows = [r for r in _read_jsonl(mpath) if r["iteration"] < last]
+    start = last
+    if progress:
+      print(f"resuming {workdir} at iteration {start}", flush=True)
+  else:
+    qs, rows, start = trainer.blank(), [], 0
+  with open(mpath, "w") as f:
+    for r in rows:
+      f.write(json.dumps(r) + "\n")
+  I = int(cfg.train.iterations)
+  bar = tqdm(total=I, initial=start, desc=f"train_dive[{cfg.preset}]", unit="it",
+             disable=not progress, dynamic_ncols=True)
+  done_here = 0
+  for it in range(start, I):
+    t0 = time.time()
+    ep = trainer.batch(qs, it)
+    if it == 0:
+      qs = trainer.place_centres(ep)
+    tr = trainer.transitions(ep)
+    # replicated over the mesh as _td returns it: the first Q state (host-made)
+    # would otherwise compile both calls again at the second iteration
+    qs = SH.replicate(qs, trainer.mesh)
+    mse = trainer._mse(qs, tr)
+    qs = trainer._td(qs, tr)
+    jax.block_until_ready(qs)
+    row = iteration_row(it, ep, trainer, mse, time.time() - t0)
+    rows.append(row)
+    with open(mpath, "a") as f:
+      f.write(json.dumps(row) + "\n")
+    bar.update(1)
+    bar.set_postfix({c: f"{d['greedy_reward']:.2f}" for c, d in row["dives"].items()})
+    if (it + 1) % int(cfg.train.ckpt_every) == 0 or it + 1 == I:
+      save(mngr, trainer, qs, it + 1)
+    done_here += 1
+    if stop_after is not None and done_here >= stop_after and it + 1 < I:
+      bar.close()
+      return None
+  bar.close()
+  return finish(trainer, qs, rows, workdir, time.time() - t_start, timer, clock)
+
+
+def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
+  ep = trainer.greedy(qs)
+  return {c: dive_metrics(ep, k, trainer.spec, c) for k, c in enumerate(trainer.codes)}
+
+
+def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) -> dict:
+  """Greedy evaluation, metrics.json and the learning curve; ``timer`` (a
+  CompileTimer over the call) gives ``compile_s`` for the same span as ``wall``;
+  ``clock`` (a RunClock) gives ``calls``, every call on this run directory."""
+  from diverjax.run import plots_dive
+  compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
+  dives = evaluate(trainer, qs)
+  d = jax.devices()[0]
+  res = dict(dives=dives, iterations=len(rows), episodes=int(sum(r["episodes"] for r in rows)),
+             nonfinite=int(sum(r["nonfinite"] for r in rows)), wall_s=float(wall),
+             device=f"{d.platform}:{getattr(d, 'device_kind', '')}", n_actions=trainer.spec.n_actions,
+             **compiled)
+  os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
+  plots_dive.learning_curve(rows, os.path.join(workdir, "plots", "learning_curve.png"))
+  if clock is not None:
+    res["calls"] = clock.totals()
+  with open(os.path.join(workdir, "metrics.json"), "w") as f:
+    json.dump(res, f, indent=2)
+  return res
+
+
+def load(checkpoint: str, bank: str | None = None):
+  """(Trainer, QState, meta) from a dive run dir or checkpoint dir."""
+  state, meta, step = CK.restore_latest(checkpoint, kind="dives", kind_name="dive checkpoint")
+  cfg = DC.from_saved(meta["config"])
+  if bank is not None:
+    cfg.bank = bank
+  cfg.train.episodes_per_dive = 2      # evaluation runs greedy episodes only
+  trainer = Trainer(cfg)
+  meta["step"] = step
+  return trainer, q_from_state(trainer, state), meta
