@@ -5,12 +5,13 @@ STAMP  := $(VENV)/.installed
 PRESET ?= default
 OUT    ?= runs/train_grid_$(PRESET)
 
-.PHONY: setup train test demo bench clean
+.PHONY: setup lock train test demo bench clean
 
-$(STAMP): pyproject.toml
+# constraints.txt pins every package to the versions the tests ran on; `make lock` rewrites it.
+$(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q -U pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
 	@# offscreen rendering (dive filmstrips/videos) needs OSMesa on CPU machines
 	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
 	  if [ "$$(id -u)" = 0 ]; then (apt-get update -qq && apt-get install -y -qq libosmesa6) >/dev/null 2>&1 \
@@ -19,6 +20,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# Regenerate the pins from what .venv has now (keeps the comment lines at the top).
+lock:
+	{ grep '^#' constraints.txt; $(PY) -m pip freeze --exclude-editable | grep -iv '^diverjax'; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	touch $(STAMP)
 
 train: setup
 	$(PY) -m experiments.train_grid --preset $(PRESET) --out $(OUT)

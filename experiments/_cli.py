@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import ast
 import contextlib
+import re
 import sys
 
 
@@ -67,11 +68,34 @@ def fail(msg: str, code: int = 2):
   sys.exit(code)
 
 
+_NEGATIVE = re.compile(r"-\.?\d")
+
+
+def parse_args(ap: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
+  """ap.parse_args(argv), where a flag's value may start with a negative number
+  (`--vs -1.1,0` as well as `--vs=-1.1,0`): argparse reads any token that starts
+  with '-' and is not a plain number as an option, so a comma list such as
+  -1.1,0 is joined to its flag here before argparse sees it."""
+  argv = sys.argv[1:] if argv is None else list(argv)
+  out, i = [], 0
+  while i < len(argv):
+    act = ap._option_string_actions.get(argv[i])   # noqa: SLF001 (argparse's flag table)
+    if (act is not None and act.nargs is None and i + 1 < len(argv)
+        and _NEGATIVE.match(argv[i + 1])):
+      out.append(f"{argv[i]}={argv[i + 1]}")
+      i += 2
+    else:
+      out.append(argv[i])
+      i += 1
+  return ap.parse_args(out)
+
+
 def parse(ap: argparse.ArgumentParser, argv=None):
-  """(namespace, overrides): argv (default sys.argv[1:]) less its --config.x=y, parsed by ap."""
+  """(namespace, overrides): argv (default sys.argv[1:]) less its --config.x=y, parsed
+  by ap (see parse_args: flag values may start with a negative number)."""
   argv = sys.argv[1:] if argv is None else list(argv)
   rest, over = split_overrides(argv)
-  return ap.parse_args(rest), over
+  return parse_args(ap, rest), over
 
 
 @contextlib.contextmanager

@@ -21,6 +21,8 @@ import sys
 
 import numpy as np
 
+from experiments import _cli
+
 VARIANTS = ((1, False), (4, False), (1, True), (4, True), (8, True))
 
 
@@ -71,7 +73,7 @@ def main(argv=None):
   ap.add_argument("--joint", default="r_shoulder_abd")
   ap.add_argument("--thetadot0", default="0,2")
   ap.add_argument("--out", default="runs/quadrature.json")
-  a = ap.parse_args(argv)
+  a = _cli.parse_args(ap, argv)      # --thetadot0 -2,0 as well as --thetadot0=-2,0
   if not 1 <= a.batch <= 1 << 20:
     _fail(f"--batch={a.batch} must be in [1, 1048576]")
   from diverjax.physics import joints as J

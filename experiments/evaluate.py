@@ -36,7 +36,7 @@ def load(checkpoint: str, over=()):
   try:
     state, meta, step = CK.restore_latest(checkpoint, f"--checkpoint {checkpoint}", kind="bank",
                                           kind_name="single-DOF bank checkpoint")
-  except (FileNotFoundError, ValueError) as e:
+  except CK.CheckpointError as e:      # missing, unreadable or another kind: one line
     _cli.fail(str(e))
   cfg = CF.from_saved(meta["config"])
   _cli.apply_overrides(cfg, [(k, v) for k, v in over if k.startswith("eval.")])

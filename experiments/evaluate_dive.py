@@ -42,8 +42,11 @@ def main(argv=None):
   from diverjax.dive import dives as DV
   from diverjax.dive import episode as E
   from diverjax.configs.bank import ConfigError
+  from diverjax.run.checkpoint import CheckpointError
   try:
-    trainer, qs, meta = CO.load(a.checkpoint, a.bank)
+    trainer, qs, meta = CO.load(a.checkpoint, a.bank, label=f"--checkpoint {a.checkpoint}")
+  except CheckpointError as e:
+    _cli.fail(str(e))
   except (FileNotFoundError, ValueError, ConfigError) as e:
     _cli.fail(f"--checkpoint {a.checkpoint}: {e}")
   codes = trainer.codes

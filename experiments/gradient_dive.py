@@ -41,8 +41,11 @@ def main(argv=None):
   from diverjax.dive import dives as DV
   from diverjax.dive import episode as E
   from diverjax.configs.bank import ConfigError
+  from diverjax.run.checkpoint import CheckpointError
   try:
-    trainer, qs, meta = CO.load(a.checkpoint)
+    trainer, qs, meta = CO.load(a.checkpoint, label=f"--checkpoint {a.checkpoint}")
+  except CheckpointError as e:
+    _cli.fail(str(e))
   except (FileNotFoundError, ValueError, ConfigError) as e:
     _cli.fail(f"--checkpoint {a.checkpoint}: {e}")
   codes = trainer.codes if a.dives is None else DV.parse_codes(a.dives)

@@ -58,26 +58,16 @@ def report(res) -> str:
                  f"{h['dtheta_err_median']:.4g} rad ({b['dtheta_err_median'] / max(h['dtheta_err_median'], 1e-12):.2f}x), "
                  f"|Δθ̇| median {b['dthetadot_err_median']:.4g} -> {h['dthetadot_err_median']:.4g} rad/s "
                  f"({b['dthetadot_err_median'] / max(h['dthetadot_err_median'], 1e-12):.2f}x)")
-    if "dtheta_err_rms" in b and "dtheta_err_rms" in h:      # (RLS-stage files before 2026-12-22 lack it)
+    if "dtheta_err_rms" in b and "dtheta_err_rms" in h:      # (an RLS-stage record without it prints the medians alone)
       lines.append(f"  root mean square: |Δθ| {b['dtheta_err_rms']:.4g} -> {h['dtheta_err_rms']:.4g} rad "
                    f"({b['dtheta_err_rms'] / max(h['dtheta_err_rms'], 1e-12):.2f}x), |Δθ̇| "
                    f"{b['dthetadot_err_rms']:.4g} -> {h['dthetadot_err_rms']:.4g} rad/s "
                    f"({b['dthetadot_err_rms'] / max(h['dthetadot_err_rms'], 1e-12):.2f}x)")
-  sc = res.get("grad", {}).get("subset_compare")
-  if sc:
-    n = sc["controllers"]
-    lines.append(f"the {n} refined controller{'s' if n != 1 else ''}, median of their medians: |Δθ| "
-                 f"{sc['dtheta_before']:.4g} -> {sc['dtheta_after']:.4g} rad ({sc['dtheta_ratio']:.2f}x), "
-                 f"|Δθ̇| {sc['dthetadot_before']:.4g} -> {sc['dthetadot_after']:.4g} rad/s "
-                 f"({sc['dthetadot_ratio']:.2f}x)")
-  ci, rc = res.get("checkpoint_init"), res.get("recompute")
+  ci = res.get("checkpoint_init")
   if ci:
     w = f", {ci['wall_s']:.0f} s" if ci.get("wall_s") is not None else ""
     lines.append(f"started from {res['from_checkpoint']}: its initial dataset ({ci['trials']} trials{w}) "
                  "was not simulated again and is not counted below")
-  if rc:
-    lines.append(f"initial data of the {rc['controllers']} refined controllers simulated again: "
-                 f"{rc['trials']} trials in {rc['wall_s']:.1f} s")
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
                + RC.time_clause(res))
   return "\n".join(lines)

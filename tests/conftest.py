@@ -17,7 +17,8 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 << 30))
 import numpy as np
 import pytest
 
-ONE_DOF_BATCH = 256       # the batch size at which the constrained model once hung
+ONE_DOF_BATCH = 256       # a batch at which MJX hangs on the CPU with limit constraints on
+                          #   (the plant has none: docs/design.md, "Constraint-free")
 ONE_DOF_TMAX = 0.6
 
 

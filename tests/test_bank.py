@@ -64,7 +64,7 @@ def test_interpolation_exact_at_grid_points_and_bilinear_between():
 def test_midpoint_blend_of_many_rows_in_batches_equals_each_row_alone():
   """evaluation.midpoint_set blends its cells' corners through blend_rows_clipped
   (jitted, a few cells at a time: the eager vmap over the full bank's 320 cells
-  ran out of memory on an H100). Every cell equals blend_u_clipped of that cell
+  needs more than an 80 GB GPU). Every cell equals blend_u_clipped of that cell
   alone, for a batch that leaves a remainder, and lies inside the u clip."""
   from diverjax.bank import evaluate as EV
   spec = _spec()
@@ -268,8 +268,8 @@ def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
   for k in ("per_controller", "trials", "dropped", "nonfinite", "wall_s", "device"):
     assert k in m
   assert m["trials"] == 512 + 3 * 2 * 64 and m["nonfinite"] == 0
-  assert m["mass_matrix"] == "sparse"      # the one-joint plant's layout (plant.resolve_jacobian)
-  assert m["mass_factor"] == P.resolve_factor("auto", "jax", "sparse")   # mjx on the CPU
+  assert m["mass_matrix"] == "sparse"      # the plants' layout (plant.JACOBIAN)
+  assert m["mass_factor"] == P.mass_factor()   # mjx on the CPU
   # the trained controller reaches its targets far better than chance
   assert m["heldout"]["dtheta_err_median"] < 0.2
 
@@ -371,11 +371,12 @@ def test_chunked_simulation_shares_one_compiled_block_across_trial_counts(smoke_
 def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
   """--mode round on the smoke bank: end-to-end round time, its breakdown,
   block-RLS FLOP/s and the steps/s-vs-batch plot (100 trials shares the
-  evaluation's compiled rollout when the smoke bank ran in this session). Here,
+  evaluation's compiled rollout when the smoke bank ran in this pytest process). Here,
   beside smoke_run, rather than in test_bench.py: the benchmark's smoke config is
   smoke_run's, so it reuses that Setup's compiled round (pytest-xdist runs a file
   on one worker)."""
-  from experiments import bench, bench_round
+  from experiments import bench
+  from experiments.bench import rls as bench_rls
   out = tmp_path / "round" / "round.json"
   r = bench.main(["--mode", "round", "--preset", "smoke", "--rounds", "1", "--repeats", "1",
                   "--round-batches", "100", "--out", str(out)])
@@ -389,7 +390,7 @@ def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
   assert r["rls"]["tflops"] > 0 and r["rls"]["precision"] == "highest"
   # FLOPs count every feature: the centres and the smoke preset's quadratic tail (10 terms)
   assert r["bank"]["features"] == r["bank"]["centres_padded"] + 10
-  assert r["rls"]["flops_per_block"] == pytest.approx(bench_round.rls_flops(1, 64, r["bank"]["features"]))
+  assert r["rls"]["flops_per_block"] == pytest.approx(bench_rls.rls_flops(1, 64, r["bank"]["features"]))
   (row,) = r["batches"]
   assert row["batch"] == 100 and row["steps_per_s"] > 0
   assert r["round_metrics"]["kept"] > 0
@@ -456,8 +457,9 @@ def test_evaluate_cli_bad_arguments_one_line(args, msg, capsys, tmp_path):
     (["--config.modes=phm,phml"], "config.modes"),
     (["--config.rbf.tail=cubic"], "config.rbf.tail"),
     (["--config.modes=phm,pwm", "--config.exact_width=True"], "config.exact_width"),
-    (["--config.grad.targets=held"], "config.grad.targets"),
-    (["--config.grad.fresh_draws=0"], "config.grad.fresh_draws"),
+    (["--config.method=grad"], "config.method"),
+    (["--config.method=rls+grad"], "config.train.rounds"),
+    (["--config.grad.sobolev_h=-1"], "config.grad.sobolev_h"),
     (["--config.nosuchfield=1"], "nosuchfield"),
     (["--preset", "nosuch"], "preset"),
 ])
@@ -505,8 +507,8 @@ def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick
   the picks and scores land in metrics.json, and the pick also does better on
   the held-out set than the prior it passed over (the smoke bank's one controller).
   The pick rolls out through the evaluation's chunked block programs only: the
-  run is made with the unchunked simulator refused (an unchunked pick ran an H100
-  out of memory on the `full` bank, 2026-12-23)."""
+  run is made with the unchunked simulator refused (an unchunked pick of the
+  `full` bank needs more than an 80 GB GPU)."""
   from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
   cands = (1.0, 10000.0)

@@ -7,12 +7,12 @@ from diverjax.configs import bank as CF
 
 def test_saved_config_without_new_fields_loads_with_defaults():
   saved = json.loads(CF.get("fig7").to_json_best_effort())
-  del saved["grad"]                       # a checkpoint written before the refinement stage
+  del saved["grad"]                       # a saved config without the refinement section
   saved["sigma"] = 0.08
   c = CF.from_saved(saved)
   CF.validate(c)
   assert c.sigma == 0.08 and c.preset == "fig7"
-  assert c.grad.steps == CF.base().grad.steps
+  assert c.grad.sobolev_h == CF.base().grad.sobolev_h
 
 
 def test_shipped_fig7_bank_config_validates():
@@ -22,24 +22,43 @@ def test_shipped_fig7_bank_config_validates():
   assert c.joints == "r_shoulder_abd" and c.sigma == 0.06
 
 
-def test_full_preset_by_least_squares_alone_validates_and_grad_alone_with_a_subset_does_not():
-  """--config.method=rls on the full preset needs no --config.grad.subset=0 (it
-  refines nothing; on 2026-12-22 a GPU call was refused for it); grad alone has no
-  RLS stage to rank, so a subset is refused there, naming the field."""
+def test_shipped_full_bank_config_of_version_1_migrates_and_validates():
+  """The shipped full bank's config is of version 1: Gauss-Newton refinement of a
+  subset (method rls+grad, grad.optimizer=gn), fields version 2 removed. migrate
+  drops them and reads the removed refinement as least squares (the checkpoint is
+  its least-squares bank); the result validates and keeps the bank's own values."""
+  _, meta, _ = CK.restore("checkpoints/bank_full")
+  saved = meta["config"]
+  assert "version" not in saved and saved["grad"]["optimizer"] == "gn" and saved["method"] == "rls+grad"
+  d = CF.migrate(saved)
+  assert d["version"] == CF.CONFIG_VERSION and d["method"] == "rls"
+  assert set(d["grad"]) <= set(CF.base().grad) and "select_by" not in d["rls"]
+  assert saved["grad"]["optimizer"] == "gn"                 # the checkpoint's dict is left as it was
+  c = CF.from_saved(saved)
+  CF.validate(c)
+  assert c.rls.p0 == 100.0 and c.init.n_trials == 8192 and c.joints == CF.ALL_JOINTS
+  assert CF.migrate(d) == d                                 # CONFIG_VERSION passes through
+  # a sobolev run of version 1 stays rls+grad; a removed method (grad) reads as rls
+  assert CF.migrate({**saved, "grad": {"optimizer": "sobolev"}})["method"] == "rls+grad"
+  assert CF.migrate({**saved, "method": "grad"})["method"] == "rls"
+
+
+def test_removed_variants_and_unknown_versions_refused_in_one_line():
+  """method grad (refinement from zero weights) and a config version this code does
+  not know stop in one line naming the field."""
   import pytest
   c = CF.get("full")
-  c.grad.optimizer, c.grad.subset = "gn", 64       # the preset's refinement before sobolev
-  c.method = "rls"
+  c.method = "rls"                  # least squares alone: the preset's stage off
   CF.validate(c)
   c.method = "grad"
-  with pytest.raises(CF.ConfigError, match=r"config.grad.subset=\d+ needs config.method=rls\+grad"):
+  with pytest.raises(CF.ConfigError, match=r"config.method='grad' must be rls or rls\+grad"):
     CF.validate(c)
-  # the preset itself (sobolev) validates, and refuses a subset in one line
-  c = CF.get("full")
-  CF.validate(c)
-  c.grad.subset = 64
-  with pytest.raises(CF.ConfigError, match=r"config.grad.subset=64: config.grad.optimizer=sobolev"):
+  c = CF.get("smoke")
+  c.version = 1
+  with pytest.raises(CF.ConfigError, match="config.version=1"):
     CF.validate(c)
+  with pytest.raises(CF.ConfigError, match="version 3"):
+    CF.migrate({**c.to_dict(), "version": 3})
 
 
 def test_p0_select_refused_unless_distinct_positive_priors():

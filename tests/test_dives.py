@@ -191,7 +191,7 @@ def test_episode_ends_at_the_water(scripted):
   r, to, ep = scripted
   spec = r.spec
   # the dive plant uses the step quadrature the bank was trained on (the shipped
-  # bank predates substeps: 1 point, the mid-step sample)
+  # bank's spec names no substeps: 1 point, the mid-step sample)
   assert r.plant.substeps == r.bs.spec.substeps == 1
   assert ep.entered.all() and ep.finite.all()
   # ~1.76 s to hand entry from a 3 m/s take-off (reference table 2.2)
@@ -276,9 +276,9 @@ def test_shipped_checkpoint_meets_103B_targets():
   assert m["entered"] and m["finite"]
 
 
-def test_saved_dive_config_from_before_a_field_existed_loads():
-  """Checkpoints written before ``devices`` existed (checkpoints/dives) load
-  over today's defaults."""
+def test_saved_dive_config_without_a_field_loads():
+  """A saved dive config without ``devices`` (as in checkpoints/dives) loads over
+  the defaults."""
   import json
   from diverjax.configs import dive as DC
   d = json.loads(DC.get("smoke").to_json())

@@ -1,11 +1,15 @@
 """Least squares with the rollout Jacobians (diverjax.bank.jacls): the derivative
 rows are the features' true derivatives, the moments are those of the stacked
 rows, h = 0 is plain least squares, the derivative rows recover a known inverse
-map from fewer samples, and the training stage (grad.optimizer=sobolev) on the
-smoke bank lowers the held-out error and resumes to the same bank."""
+map from fewer samples, the rollout Jacobians match central differences, and the
+training stage (method rls+grad) on the smoke bank lowers the held-out error and
+resumes to the same bank."""
 import json
 import os
 import shutil
+import subprocess
+import sys
+import textwrap
 
 import jax
 import jax.numpy as jnp
@@ -109,16 +113,68 @@ def test_jacobians_in_chunks_equal_one_block():
   np.testing.assert_array_equal(np.asarray(ok), np.asarray(ok0))
 
 
+# float64 rollout on the single-DOF model in a subprocess (x64 must be set
+# before JAX starts and would change this pytest process's float32 arrays). The
+# plant's float32 constants are made float64 there by a module shim.
+_FD_SCRIPT = textwrap.dedent("""
+    import json, jax, jax.numpy as jnp, numpy as np
+    assert jax.config.jax_enable_x64
+    from diverjax.physics import plant as P
+    from diverjax.bank import controllers as BK
+    class _F64:
+      def __getattr__(self, k):
+        return jnp.float64 if k == "float32" else getattr(jnp, k)
+    P.jnp = _F64()
+    pl = P.SingleDofPlant(["r_shoulder_abd"])
+    n = pl.n_steps(0.075)
+    def f(c, mode, v0):
+      o = pl.trial(jnp.int32(0), c, mode, v0, jnp.asarray(0.4), n)
+      return BK.outcome_vector(o, False)
+    # PHM (ph1, ph2, pw) and PWM (pw1, pw2, ph): widths off the 2 ms step grid
+    c = jnp.asarray([[20.0, -15.0, 0.0313], [0.0213, -0.0191, 3.0]])
+    mode = jnp.asarray([0, 1])
+    v0 = jnp.asarray([0.3, -0.5])
+    fwd = jax.jit(jax.vmap(jax.jacfwd(f)))(c, mode, v0)                # the sobolev stage's path
+    fv = jax.jit(jax.vmap(f))
+    h = 1e-6
+    fd = np.stack([(np.asarray(fv(c.at[:, i].add(h), mode, v0)) - np.asarray(fv(c.at[:, i].add(-h), mode, v0)))
+                   / (2 * h) for i in range(3)], -1)
+    fin = bool(np.all(np.asarray(jax.vmap(lambda c, m, v: pl.trial(jnp.int32(0), c, m, v, jnp.asarray(0.4), n).finite)(c, mode, v0))))
+    print("RESULT " + json.dumps(dict(fd=fd.tolist(), fwd=np.asarray(fwd).tolist(), dtype=str(fwd.dtype),
+                                      finite=fin)), flush=True)
+""")
+
+
+def test_rollout_jacobian_matches_central_differences_float64():
+  """The forward-mode Jacobian of a rollout's outcome in its controls (what the
+  sobolev stage's derivative rows are made of), in float64, against central
+  differences: PHM and PWM trials with widths off the step grid."""
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  env = dict(os.environ, JAX_ENABLE_X64="1", JAX_PLATFORMS="cpu")
+  p = subprocess.run([sys.executable, "-c", _FD_SCRIPT], cwd=root, env=env, capture_output=True, text=True,
+                     timeout=900)
+  lines = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+  assert p.returncode == 0 and len(lines) == 1, p.stderr[-3000:]
+  r = json.loads(lines[0][len("RESULT "):])
+  assert r["dtype"] == "float64" and r["finite"]
+  fd, fwd = (np.asarray(r[k]) for k in ("fd", "fwd"))
+  # entries that are exactly zero (T does not depend on heights) are compared
+  # against the scale of their output row
+  scale = np.maximum(np.abs(fd), 1e-3 * np.abs(fd).max(-1, keepdims=True))
+  assert np.abs(fd[:, :2, :]).max() > 1e-3
+  rel = np.abs(fwd - fd) / scale
+  assert rel.max() < 1e-4, (rel.max(), fwd, fd)
+
+
 def _smoke(**over):
   from diverjax.configs import bank as CF
   c = CF.get("smoke")
   c.method = "rls+grad"
   c.train.rounds = 0
-  c.grad.optimizer = "sobolev"
   c.modes = "phml"                 # the full preset's coordinates
   # the smoke bank's wide bumps (sigma 0.2) take a heavier weight than the full
-  # preset's 0.01 at sigma 0.06: on this controller h = 0.1 lowered the held-out
-  # medians 2.8x and 1.9x in a probe (docs/results/hermite_2026-12-23)
+  # preset's 0.01 at sigma 0.06: on this controller h = 0.1 lowers the held-out
+  # medians 2.8x and 1.9x (docs/results.md, §3.1)
   c.grad.sobolev_h = 0.1
   c.update_from_flattened_dict(over)
   return c
@@ -158,6 +214,43 @@ def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
   # counted: the initial trials, then those simulated again and the kept ones differentiated
   assert res["trials"] == 2 * 512 * len(res["per_controller"]) + res["grad"]["trials"]
   assert 0 < res["grad"]["trials"] <= 512 * len(res["per_controller"])
+  # no online rounds follow least squares: no checkpoint holds the covariances
+  # (a (C, 1, 1) placeholder for P; the full bank's is ~12 GB), the data pool stays
+  from diverjax.run import checkpoint as CK
+  C = len(res["per_controller"])
+  for step in (0, 1):
+    st, _, _ = CK.restore(os.path.join(d, "checkpoints"), step)
+    assert st["bank"]["rls"]["P"].shape == (C, 1, 1) and set(st) == {"bank"}
+    assert st["bank"]["pool"].shape[1] > 1
+
+
+def test_final_evaluation_reuses_the_rls_stage_fresh_draws_exactly(sobolev_run):
+  """The final evaluation of an rls+grad run takes the held-out set's fresh
+  outcomes from the RLS-stage evaluation (they depend on the ranges, not the
+  weights) and reports what a from-scratch evaluation of the bank does; saved
+  draws for other ranges are not reused."""
+  from diverjax.run import checkpoint as CK
+  from diverjax.bank import evaluate as EV
+  from diverjax.trainers import bank as training
+  d, res = sobolev_run
+  assert res["eval_reused_fresh"] and os.path.exists(os.path.join(d, training.FRESH))
+  setup = training.get_setup(_smoke())
+  state, _, step = CK.restore(os.path.join(d, "checkpoints"))
+  assert step == 1
+  bank = setup.place(training.bank_from_state(setup, state["bank"]))
+  memo = training._load_fresh(setup, bank, d)
+  assert "fresh" in memo
+  scratch = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False)
+  for k in ("heldout", "paper_set"):
+    assert scratch[k] == pytest.approx(res[k], rel=1e-6, nan_ok=True), k
+  assert set(scratch["per_controller"]) == set(res["per_controller"])
+  for name, row in scratch["per_controller"].items():
+    assert row == pytest.approx(res["per_controller"][name], rel=1e-6, nan_ok=True), name
+  v, keep = (np.asarray(x) for x in EV.reachable_sets(setup.sim, bank, setup.table, setup.cfg, setup.spec,
+                                                       EV.eval_keys(setup.cfg)[0]))
+  np.testing.assert_array_equal(memo["fresh"][0][keep], v[keep])
+  np.testing.assert_array_equal(memo["fresh"][1], keep)
+  assert training._load_fresh(setup, bank.replace(vhi=bank.vhi + 0.1), d) == {}
 
 
 def test_sobolev_stage_resumed_from_checkpoint_0_equals_uninterrupted(sobolev_run, tmp_path):
@@ -229,8 +322,7 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
 
 def test_sobolev_config_errors_name_the_field():
   from diverjax.configs import bank as CF
-  for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"grad.subset": 3}, "config.grad.subset"),
-                      ({"method": "grad"}, "config.grad.optimizer=sobolev"),
+  for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"method": "grad"}, "config.method"),
                       ({"grad.sobolev_h": -1.0}, "config.grad.sobolev_h"),
                       ({"grad.sobolev_p0": -1.0}, "config.grad.sobolev_p0"),
                       ({"grad.sobolev_targets": -1}, "config.grad.sobolev_targets"),

@@ -12,12 +12,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "diverjax"
 FLOORS = {"sharding": 0, "physics": 1, "bank": 2, "dive": 3, "configs": 4, "run": 5,
           "trainers": 6}
 # calls and modules that reach the filesystem
-FILE_CALLS = {"open", "savez", "savez_compressed", "save", "load", "loadtxt", "savefig",
+FILE_CALLS = {"open", "dump", "savez", "savez_compressed", "save", "load", "loadtxt", "savefig",
               "makedirs", "mkdir", "listdir", "remove", "rmtree", "exists", "isdir", "isfile",
               "scandir", "unlink", "rmdir", "walk",
               "write_text", "read_text", "imwrite", "glob"}
 FILE_MODULES = {"pathlib", "shutil", "glob", "tempfile", "orbax", "orbax.checkpoint",
-                "json", "pickle", "imageio"}
+                "pickle", "imageio"}
 
 
 def _modules():
@@ -119,6 +119,6 @@ def test_only_run_and_trainers_touch_files(name):
 
 def test_the_scan_sees_a_violation():
   """The checks above are live: a lower floor importing a higher one is caught."""
-  tree = ast.parse("from diverjax.run import checkpoint\nimport json\nopen('x')\n")
+  tree = ast.parse("from diverjax.run import checkpoint\nimport shutil\nopen('x')\n")
   assert "diverjax.run.checkpoint" in _imports(tree, "diverjax.bank.x")
-  assert _file_access(tree) == ["json", "open()"]
+  assert _file_access(tree) == ["shutil", "open()"]

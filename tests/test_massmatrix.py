@@ -1,6 +1,9 @@
 """The unrolled sparse mass-matrix factorisation (diverjax.physics.massmatrix) against MJX's own."""
+import copy
+
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
@@ -26,8 +29,7 @@ def _batch(mj, rng, B=8):
 def test_unrolled_factor_and_solve_equal_mjx_and_solve_the_system(rng, which):
   """The same L'DL factor as MJX's sparse code in the same fields and shapes, the same
   solution x of M x = b (and M x reproduces b), and the same gradient of x in b."""
-  mj = (M.single_dof_model("r_elbow", jacobian="sparse") if which == "one_joint"
-        else M.diver_model(jacobian="sparse"))
+  mj = M.single_dof_model("r_elbow") if which == "one_joint" else M.diver_model()
   mx, d = _batch(mj, rng)
   assert MM.applies(mx)
   B = d.qpos.shape[0]
@@ -63,7 +65,7 @@ def test_unrolled_context_swaps_mjx_factorisation_in_while_open_and_back_after()
     return jax.jit(f).lower(jnp.asarray(d0.qpos)).as_text()
 
   import contextlib
-  sparse = M.diver_model(jacobian="sparse")
+  sparse = M.diver_model()                 # the plants' layout
   own, unr = lowered(sparse, contextlib.nullcontext), lowered(sparse, MM.unrolled)
   n_scatter = lambda t: t.count("stablehlo.scatter") + t.count("stablehlo.gather")
   # MJX's sparse code: a gather and a scatter-add per tree level, three passes
@@ -78,6 +80,7 @@ def test_unrolled_context_swaps_mjx_factorisation_in_while_open_and_back_after()
     with MM.unrolled():
       raise RuntimeError("inside")
   assert S.factor_m is MM._MJX_FACTOR_M and S.solve_m is MM._MJX_SOLVE_M
-  dense = M.diver_model(jacobian="dense")
+  dense = copy.deepcopy(sparse)            # the cached model stays as it is
+  dense.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
   assert not MM.applies(mjx.put_model(dense))
   assert lowered(dense, MM.unrolled) == lowered(dense, contextlib.nullcontext)

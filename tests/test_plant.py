@@ -1,6 +1,7 @@
 """Plant physics: momentum conservation, PD hold, joint limits, single-DOF structure."""
 from __future__ import annotations
 
+import contextlib
 import math
 
 import mujoco
@@ -173,56 +174,28 @@ def test_plant_demo_cli(tmp_path, capsys, demo):
   assert "--seconds" in capsys.readouterr().err
 
 
-def test_unrolled_scan_gives_the_same_rollout(one_dof, rng):
-  """unroll (time steps per lax.scan iteration, a GPU speed knob) changes
-  nothing but the compiled program."""
+@pytest.mark.parametrize("route", ["several_joints", "unrolled_factorisation"])
+def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, route):
+  """The one-joint plant takes its one model whole into the program; a plant of
+  several joints gathers each trial's model from the stacked ones. On the CPU a step
+  factorises the mass matrix with MJX's own code; on a GPU with the unrolled scalar
+  code (diverjax.physics.massmatrix), here traced inside MM.unrolled(). Either way
+  the rollouts agree to float32 round-off."""
+  from diverjax.physics import massmatrix as MM
   from diverjax.physics import plant as P
   pl, ro = one_dof
-  B = ONE_DOF_BATCH                   # the fixture's compiled shape
-  c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
-  v0 = rng.uniform(-2, 2, B)
-  args = (np.zeros(B, int), c, np.zeros(B, int), v0, np.zeros(B))
-  out, _ = ro(*args)
-  pl3 = P.SingleDofPlant(["r_shoulder_abd"], unroll=3)
-  out3, _ = P.make_single_dof_rollout(pl3, ONE_DOF_TMAX, record=True)(*args)
-  for f in ("dtheta", "dthetadot", "T", "overshoot"):
-    np.testing.assert_allclose(np.asarray(getattr(out3, f)), np.asarray(getattr(out, f)),
-                               rtol=1e-5, atol=1e-6)
-  for bad in (0, -1, 1.5, True):
-    with pytest.raises(ValueError, match="unroll"):
-      P.SingleDofPlant(["r_shoulder_abd"], unroll=bad)
-
-
-@pytest.mark.parametrize("knob", ["per_trial_model", "dense_mass_matrix", "other_factorisation"])
-def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof, rng, knob):
-  """Three speed knobs of the one-joint plant, each against the default: the one model
-  taken whole into the program (share_model) instead of a copy gathered per trial; the
-  sparse mass matrix (no batched Cholesky / triangular-solve library calls) instead of
-  the dense one; and the sparse factorisation unrolled into scalar updates
-  (diverjax.physics.massmatrix) against MJX's level-by-level gathers and scatters (the default
-  is one on a GPU and the other on the CPU; the per-trial model takes the other one as
-  well). The rollouts agree to float32 round-off."""
-  from diverjax.physics import plant as P
-  pl, ro = one_dof
-  assert pl.model(0) is pl._mx_one
-  assert pl.jacobian == "sparse" and pl.factor == P.resolve_factor("auto", "jax", "sparse")
-  flip = "mjx" if pl.factor == "unrolled" else "unrolled"
-  other = dict(per_trial_model=dict(share_model=False, factor=flip),
-               dense_mass_matrix=dict(jacobian="dense"), other_factorisation=dict(factor=flip))[knob]
-  assert pl.mj_models[0].opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
   args = (np.zeros(B, int), c, np.zeros(B, int), rng.uniform(-2, 2, B), rng.uniform(-20, 20, B))
   out, tr = ro(*args)
-  po = P.SingleDofPlant(["r_shoulder_abd"], **other)
-  if "share_model" in other:
-    assert po._mx_one is None and po.jacobian == "sparse" and po.factor == flip
-  elif "jacobian" in other:
-    assert po._mx_one is not None and po.factor == "mjx"
-    assert po.mj_models[0].opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE
+  if route == "several_joints":
+    po = P.SingleDofPlant(["r_elbow", "r_shoulder_abd"])
+    args_o = (np.ones(B, int),) + args[1:]
+    swap = contextlib.nullcontext()
   else:
-    assert po.jacobian == "sparse" and po.factor == flip
-  out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args)
+    po, args_o, swap = P.SingleDofPlant(["r_shoulder_abd"]), args, MM.unrolled()
+  with swap:                       # the rollout is traced at its first call
+    out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args_o)
   assert np.asarray(out.finite).all() and np.abs(np.asarray(out.dtheta)).max() > 0.05
   np.testing.assert_array_equal(np.asarray(out.finite), np.asarray(out_o.finite))
   for f, tol in (("dtheta", 1e-5), ("dthetadot", 1e-4), ("T", 1e-7), ("overshoot", 1e-5)):
@@ -232,9 +205,11 @@ def test_default_one_joint_plant_gives_the_rollout_of_its_other_layouts(one_dof,
 
 
 def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(rng):
-  """The whole diver's forward dynamics in both layouts, batched as the plants run
-  them: the same accelerations, and the sparse program calls no batched Cholesky or
-  triangular solve (the dense one makes a factorisation and two solves)."""
+  """The whole diver's forward dynamics in the plants' sparse layout and in MuJoCo's
+  dense one, batched as the plants run them: the same accelerations, and the sparse
+  program calls no batched Cholesky or triangular solve (the dense one makes a
+  factorisation and two solves)."""
+  import copy
   import re
 
   import jax
@@ -248,9 +223,11 @@ def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(r
   qd = rng.uniform(-3, 3, (B, 16)).astype(np.float32)
   ctrl = rng.uniform(-1, 1, (B, 10)).astype(np.float32)
   acc, calls = {}, {}
-  for jac in M.JACOBIANS:
-    m = M.diver_model(jacobian=jac)
-    assert m.opt.jacobian == M.JACOBIANS[jac]
+  sparse = M.diver_model()
+  assert sparse.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+  dense = copy.deepcopy(sparse)                 # the cached model stays as it is
+  dense.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
+  for jac, m in (("sparse", sparse), ("dense", dense)):
     mx, d0 = mjx.put_model(m), mjx.make_data(m)
     f = jax.jit(jax.vmap(lambda q, v, u: mjx.forward(mx, d0.replace(qpos=q, qvel=v, ctrl=u)).qacc))
     hlo = f.lower(q, qd, ctrl).compile().as_text()
@@ -263,70 +240,17 @@ def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(r
                              atol=1e-4 * np.abs(acc["dense"]).max())
 
 
-def test_jacobian_auto_is_the_better_layout_per_plant_and_bad_ones_are_refused():
-  """auto: sparse under jax for both plants, factorised by the unrolled code on a GPU
-  and by MJX's own on the CPU; with MJX's own named, the whole diver is dense on a GPU
-  (README "Plant"); dense under warp; explicit layouts as given. Bad layouts and
-  factorisations, and the unrolled one where it cannot apply, are refused."""
-  from diverjax.physics import plant as P
-  assert P.resolve_jacobian("auto", "jax", "single_dof") == "sparse"
-  for platform in ("gpu", "cpu"):
-    assert P.resolve_jacobian("auto", "jax", "dive", platform=platform) == "sparse"
-  assert P.resolve_jacobian("auto", "jax", "dive", platform="gpu", factor="mjx") == "dense"
-  assert P.resolve_jacobian("auto", "jax", "dive", platform="cpu", factor="mjx") == "sparse"
-  assert P.resolve_jacobian("auto", "warp", "single_dof") == "dense"
-  assert P.resolve_jacobian("auto", "warp", "dive", platform="gpu") == "dense"
-  assert P.resolve_jacobian("dense", "jax", "single_dof") == "dense"
-  assert P.resolve_factor("auto", "jax", "sparse", platform="gpu") == "unrolled"
-  assert P.resolve_factor("auto", "jax", "sparse", platform="cpu") == "mjx"
-  assert P.resolve_factor("auto", "jax", "dense", platform="gpu") == "mjx"
-  assert P.resolve_factor("auto", "warp", "dense", platform="gpu") == "mjx"
-  assert P.resolve_factor("mjx", "jax", "sparse", platform="gpu") == "mjx"
-  assert P.resolve_factor("unrolled", "jax", "sparse", platform="cpu") == "unrolled"
+def test_both_plants_are_sparse_and_factorise_per_platform(one_dof):
+  """Both plants' models store the mass matrix sparse; it is factorised by the
+  unrolled code on a GPU and by MJX's own elsewhere (plant.mass_factor)."""
   import jax
-  dp = P.DivePlant()
-  assert dp.jacobian == "sparse"
-  assert dp.factor == ("unrolled" if jax.default_backend() == "gpu" else "mjx")
-  assert P.DivePlant(factor="unrolled").factor == "unrolled"
-  assert dp.mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
-  assert P.DivePlant(jacobian="dense").mj_model.opt.jacobian == mujoco.mjtJacobian.mjJAC_DENSE
-  for make in (lambda: P.SingleDofPlant(["r_elbow"], jacobian="banded"),
-               lambda: P.DivePlant(jacobian="banded"), lambda: M.diver_model(jacobian="auto")):
-    with pytest.raises(ValueError, match="jacobian='banded'|jacobian='auto'"):
-      make()
-  for make, msg in ((lambda: P.SingleDofPlant(["r_elbow"], factor="cholesky"), "factor='cholesky'"),
-                    (lambda: P.DivePlant(jacobian="dense", factor="unrolled"),
-                     "factor='unrolled' needs impl='jax' and jacobian='sparse'")):
-    with pytest.raises(ValueError, match=msg):
-      make()
-
-
-def test_state_carry_gives_the_same_rollout_bit_for_bit(rng):
-  """carry='state' (qpos and qvel alone through the scan, each step's mjx.Data
-  rebuilt from the zero data) is a speed knob: outcomes and trajectories equal
-  the whole-Data carry's exactly, on the training plant's quadrature."""
-  from diverjax.physics import decoders as dec
   from diverjax.physics import plant as P
-  B = 64
-  js = J.JOINTS[J.joint_index("r_shoulder_abd")]
-  lo, hi = dec.control_bounds(dec.PHM, js.torque_max, js.inertia, pw_min=0.02, pw_max_phm=0.125,
-                              pw_max_pwm=0.4, height_frac=0.5)
-  c = lo + (hi - lo) * rng.random((B, 3))
-  args = (np.zeros(B, int), c, np.zeros(B, int), rng.uniform(-2, 2, B), rng.uniform(-20, 20, B))
-  outs = {}
-  for carry in P.CARRIES:
-    pl = P.SingleDofPlant(["r_shoulder_abd"], substeps=4, exact_end=True, carry=carry)
-    assert pl.carry == carry
-    outs[carry] = P.make_single_dof_rollout(pl, ONE_DOF_TMAX, record=True)(*args)
-  (o_d, tr_d), (o_s, tr_s) = outs["data"], outs["state"]
-  assert np.asarray(o_d.finite).all()
-  for f in ("dtheta", "dthetadot", "T", "overshoot", "virt_dtheta", "virt_dthetadot", "finite"):
-    np.testing.assert_array_equal(np.asarray(getattr(o_s, f)), np.asarray(getattr(o_d, f)), f)
-  for f in ("t", "theta", "thetadot", "tau"):
-    np.testing.assert_array_equal(np.asarray(getattr(tr_s, f)), np.asarray(getattr(tr_d, f)), f)
-  assert np.abs(np.asarray(o_d.dtheta)).max() > 0.05          # the joint really moved
-  with pytest.raises(ValueError, match="carry"):
-    P.SingleDofPlant(["r_shoulder_abd"], carry="qpos")
+  assert P.mass_factor("gpu") == "unrolled" and P.mass_factor("cpu") == "mjx"
+  pl, _ = one_dof
+  dp = P.default_dive_plant()
+  for plant, m in ((pl, pl.mj_models[0]), (dp, dp.mj_model)):
+    assert plant.jacobian == "sparse" and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+    assert plant.factor == P.mass_factor(jax.default_backend())
 
 
 def _phm_shoulder_args(rng, B):
@@ -346,13 +270,15 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   of the widths (period dt) that no smooth network can fit; averaging the law over
   4 points per step and cutting the last step to end at T remove most of it
   (reference: a 4x finer time step)."""
+  from diverjax.bank import controllers as BK
+  from diverjax.configs import bank as CF
   from diverjax.physics import plant as P
-  pl, ro = one_dof                                  # the old quadrature (substeps=1)
+  pl, ro = one_dof                                  # the default: the training quadrature
   B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
-  new = P.SingleDofPlant(["r_shoulder_abd"], substeps=4, exact_end=True)
+  old = P.SingleDofPlant(["r_shoulder_abd"], substeps=1, exact_end=False)
   ref = P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, substeps=4, exact_end=True)
-  o_old = ro(*args)[0]
-  o_new = P.make_single_dof_rollout(new, ONE_DOF_TMAX)(*args)
+  o_new = ro(*args)[0]
+  o_old = P.make_single_dof_rollout(old, ONE_DOF_TMAX)(*args)
   o_ref = P.make_single_dof_rollout(ref, ONE_DOF_TMAX)(*args)
   ok = (np.asarray(o_ref.finite) & np.asarray(o_old.finite) & np.asarray(o_new.finite)
         & (np.asarray(o_ref.overshoot) == 0))        # no joint-limit hits (the stiff PD is its own story)
@@ -362,8 +288,13 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   assert new_v < 0.2 * old_v, (new_v, old_v)
   assert new_v < 2e-3, new_v
   assert err(o_new, "dtheta") < 0.5 * err(o_old, "dtheta")
-  # the defaults are the old quadrature, bit for bit (shipped banks were trained on it)
-  assert pl.substeps == 1 and not pl.exact_end
+  # one set of defaults: the plants', the bank spec's and the bank config's
+  assert pl.substeps == P.SUBSTEPS == 4 and pl.exact_end is P.EXACT_END is True
+  assert P.default_dive_plant().substeps == P.SUBSTEPS
+  c = CF.base()
+  for f in ("substeps", "exact_end", "hold_while_moving", "exact_width"):
+    assert c[f] == BK.BankSpec.default(f), f
+  assert (c.substeps, c.exact_end, c.hold_while_moving) == (P.SUBSTEPS, P.EXACT_END, P.HOLD_WHILE_MOVING)
   for bad in (0, 17, 2.0, True):
     with pytest.raises(ValueError, match="substeps"):
       P.SingleDofPlant(["r_shoulder_abd"], substeps=bad)
@@ -395,7 +326,7 @@ def test_step_torque_integrates_the_pulses_better_per_step(rng):
   ref = impulse(64)
   e1, e4 = (np.median(np.abs(impulse(k) - ref)) for k in (1, 4))
   assert e4 < 0.1 * e1, (e4, e1)
-  # 1 point is joint_torque at mid-step, as the plants used before substeps existed
+  # 1 point is joint_torque at mid-step
   a = P.step_torque(0.01, dt, 1, z, z, p, one, z, z, law, rise)[0]
   b = P.joint_torque(0.01 + 0.5 * dt, z, z, p, one, z, z, law, rise)[0]
   np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -437,7 +368,7 @@ def test_hold_off_while_moving_leaves_only_the_pulses(rng):
     want = np.asarray(dec.moving(t, p, rise) * dec.torque(t, p, rise)) + 2.0
     np.testing.assert_allclose(tau[inside], want[inside], rtol=1e-5, atol=1e-4)
     blended = np.asarray(P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0])
-    if t < 0.01 + rise:                                           # the old law damps in an edge
+    if t < 0.01 + rise:                                           # the blended hold damps in an edge
       assert np.abs(blended - tau)[inside].min() > 0
   for t in (0.005, float(T.max()) + 0.01):                       # before t0, after T: the hold
     a = P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0]
@@ -464,6 +395,6 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
     assert ok.sum() > B // 2
     errs[hold] = [np.median(np.abs(np.asarray(getattr(o, f)) - np.asarray(getattr(r, f)))[ok])
                   for f in ("dthetadot", "dtheta")]
-  # measured (2026-12-23, 248 trials): velocity 7.3e-4 -> 3.5e-5 rad/s, position 2.5e-5 -> 2.4e-6 rad
+  # measured on 248 trials: velocity 7.3e-4 -> 3.5e-5 rad/s, position 2.5e-5 -> 2.4e-6 rad
   assert errs[False][0] < 0.1 * errs[True][0], errs
   assert errs[False][1] < 0.25 * errs[True][1], errs

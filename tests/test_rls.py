@@ -299,7 +299,7 @@ def test_float32_least_squares_solves_its_normal_equations():
   assert r1 < 0.5 * r0, (r1, r0)
   # the covariance is still A^-1, to float32 accuracy at this conditioning: a
   # computed inverse's relative forward error is bounded by about cond(A) x eps
-  # (here 6e5 x 1.2e-7 = 0.08; measured 0.012 on the 2-core CPU, 2026-12-17)
+  # (here 6e5 x 1.2e-7 = 0.08; 0.012 on the 2-core CPU)
   P64 = np.linalg.inv(a64)
   bound = np.linalg.cond(a64) * np.finfo(np.float32).eps
   assert 1e-3 < bound < 0.5
@@ -320,7 +320,7 @@ def _bank_ls_problem(seed, C, K, keep_frac, centres):
 
 def test_bank_least_squares_solved_a_few_controllers_at_a_time_equals_all_at_once():
   """bank.ls_init solves its controllers' normal equations solve_batch at a time
-  (lax.map; the full bank's 500 at once ran out of memory on an 80 GB H100): a
+  (lax.map; the full bank's 500 at once need more than an 80 GB GPU): a
   batch that divides C, one that leaves a remainder, and all at once give the
   same states, each the closed-form least squares of that controller alone."""
   from diverjax.bank import controllers as BK
@@ -329,48 +329,35 @@ def test_bank_least_squares_solved_a_few_controllers_at_a_time_equals_all_at_onc
   fit = jax.jit(lambda sb: BK.ls_init(cen, z, u, keep, SIGMA, 100.0, chunk=128, weight=wt,
                                       tail="linear", refine=1, solve_batch=sb), static_argnums=0)
   ref = fit(C)
+  phi = np.asarray(BK.features(cen, z, SIGMA, "linear"), np.float64) * np.asarray(wt)[..., None]
+  A = np.stack([np.eye(phi.shape[-1]) / 100.0 + phi[c, m].T @ phi[c, m]
+                for c, m in enumerate(np.asarray(keep))])
+  # A batch of another size is another float32 program (XLA batches the Cholesky
+  # and triangular solves differently, and differently on each CPU), so the
+  # states agree to the solve's forward error, not bit for bit: a backward-stable
+  # SPD solve or inverse is off by about cond(A) * eps32 relative to the largest
+  # entry (cond(A) ~ 3.5e4 here, so ~4e-3). Entry by entry the comparison is
+  # ill-posed: P's smallest entries are ~1e-7 of its largest, pure rounding.
+  # A controller solved with another's moments would be off by O(1).
+  tol = np.linalg.cond(A) * np.finfo(np.float32).eps                      # (C,)
   for sb in (1, 2):
     got = fit(sb)
-    for name in ("w", "P", "count"):
-      np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-7,
-                                 err_msg=f"solve_batch={sb} {name}")
-  phi = np.asarray(BK.features(cen, z, SIGMA, "linear"), np.float64) * np.asarray(wt)[..., None]
+    for name in ("w", "P"):
+      g, r = np.asarray(getattr(got, name), np.float64), np.asarray(getattr(ref, name), np.float64)
+      err = np.abs(g - r).reshape(C, -1).max(1) / np.abs(r).reshape(C, -1).max(1)
+      assert np.all(err <= tol), (sb, name, err, tol)
+    np.testing.assert_array_equal(got.count, ref.count)
   for c in range(C):
     m = np.asarray(keep[c])
-    A = np.eye(phi.shape[-1]) / 100.0 + phi[c, m].T @ phi[c, m]
-    w = np.linalg.solve(A, phi[c, m].T @ (np.asarray(u[c], np.float64)[m] * np.asarray(wt[c])[m, None]))
+    w = np.linalg.solve(A[c], phi[c, m].T @ (np.asarray(u[c], np.float64)[m] * np.asarray(wt[c])[m, None]))
     assert _rel(ref.w[c], w) < 1e-3, c
     assert int(ref.count[c]) == int(m.sum())
 
 
-def test_leave_one_out_error_equals_refitting_without_each_trial():
-  """bank.loo_error's PRESS shortcut e_i / (1 - h_i) is the error of each kept
-  trial under the ridge fit of all the other kept trials, refitted one by one
-  here in float64 (weighted rows, some trials not kept, two priors)."""
-  from diverjax.bank import controllers as BK
-  C, K = 2, 60
-  z, u, keep, wt, cen = _bank_ls_problem(11, C, K, 0.85, CENTRES[:12])
-  phi = np.asarray(BK.features(cen, z, SIGMA, "linear"), np.float64) * np.asarray(wt)[..., None]
-  y = np.asarray(u, np.float64) * np.asarray(wt)[..., None]
-  for p0 in (1.0, 100.0):
-    st = BK.ls_init(cen, z, u, keep, SIGMA, p0, chunk=16, weight=wt, tail="linear", refine=1)
-    got = np.asarray(BK.loo_error(cen, z, u, keep, SIGMA, st, chunk=16, weight=wt, tail="linear"))
-    for c in range(C):
-      idx = np.flatnonzero(np.asarray(keep[c]))
-      sse = 0.0
-      for i in idx:
-        rest = idx[idx != i]
-        A = np.eye(phi.shape[-1]) / p0 + phi[c, rest].T @ phi[c, rest]
-        w = np.linalg.solve(A, phi[c, rest].T @ y[c, rest])
-        sse += float(np.sum((y[c, i] - phi[c, i] @ w) ** 2))
-      assert abs(got[c] - sse / len(idx)) < 1e-3 * sse / len(idx), (p0, c, got[c], sse / len(idx))
-
-
-def test_least_squares_picks_each_rows_prior_by_leave_one_out_error():
-  """ls_init_select: a row whose targets are a smooth function of z picks a weak
-  ridge (large p0), a row of pure noise a strong one (small p0); each row's pick
-  is the argmin of its own leave-one-out errors and its state is ls_init's at
-  that prior."""
+def test_least_squares_takes_a_prior_per_row():
+  """ls_init with one p0 per row (what the per-controller ridge pick solves at):
+  each row's state is its own fit at its scalar prior, rows of very different
+  priors (a smooth target at a weak ridge, noise at a strong one) in one program."""
   from diverjax.bank import controllers as BK
   rng = np.random.default_rng(5)
   C, K = 2, 400
@@ -380,20 +367,11 @@ def test_least_squares_picks_each_rows_prior_by_leave_one_out_error():
   u = jnp.asarray(np.stack([smooth, noise]), jnp.float32)
   keep = jnp.ones((C, K), bool)
   cen = jnp.broadcast_to(jnp.asarray(CENTRES), (C,) + CENTRES.shape)
-  cands = (0.01, 1.0, 100.0, 10000.0)
-  st, pick, err = jax.jit(lambda: BK.ls_init_select(cen, z, u, keep, SIGMA, cands, chunk=128,
-                                                    tail="linear", refine=1))()
-  pick, err = np.asarray(pick), np.asarray(err)
-  assert err.shape == (C, len(cands)) and np.all(np.isfinite(err))
-  np.testing.assert_array_equal(pick, np.asarray(cands, np.float32)[np.argmin(err, axis=1)])
-  assert pick[0] >= 100.0 and pick[1] <= 1.0, pick
-  # the state is the plain fit at each row's pick (the same program: a per-row p0)
+  pick = np.asarray([10000.0, 1.0], np.float32)
   ref = jax.jit(lambda p: BK.ls_init(cen, z, u, keep, SIGMA, p, chunk=128, tail="linear", refine=1))(
       jnp.asarray(pick))
-  np.testing.assert_allclose(np.asarray(st.w), np.asarray(ref.w), rtol=1e-5, atol=1e-6)
-  np.testing.assert_allclose(np.asarray(st.P), np.asarray(ref.P), rtol=1e-5, atol=1e-6)
-  # and a per-row p0 is each row's own scalar fit, to the float32 rounding of a
-  # solve compiled apart (which grows with p0: the weaker ridge, the worse conditioned)
+  # each row's own scalar fit, to the float32 rounding of a solve compiled apart
+  # (which grows with p0: the weaker ridge, the worse conditioned)
   for c in range(C):
     one = BK.ls_init(cen, z, u, keep, SIGMA, float(pick[c]), chunk=128, tail="linear", refine=1)
     assert _rel(ref.w[c], np.asarray(one.w[c], np.float64)) < 5e-3, c   # 4.8e-4 at p0 = 1e4 (CPU)

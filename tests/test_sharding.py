@@ -1,6 +1,6 @@
 """Multi-device layout: 4 simulated CPU devices give the 1-device results (same
 seed) on the smoke bank; the mesh helpers split what divides and keep the rest
-whole; backend=warp on CPU is refused in one line."""
+whole."""
 from __future__ import annotations
 
 import json
@@ -76,7 +76,7 @@ def test_four_devices_equal_one_device(four_devices):
   for ra, rb in zip(one["rows"], four["rows"]):
     assert ra["kept"] == rb["kept"] and ra["dropped"] == rb["dropped"]
     # per-round mean squared errors: small differences of float32 sums, as close as w and P
-    # (u_sq was 1.1e-3 apart in a fresh-clone CI run on 2026-12-16, MuJoCo 4.1.0)
+    # (u_sq can differ by 1.1e-3 between MuJoCo versions on a fresh clone)
     np.testing.assert_allclose(ra["u_sq"], rb["u_sq"], rtol=2e-3)
     np.testing.assert_allclose(ra["vp_sq"], rb["vp_sq"], rtol=2e-3)
 
@@ -97,26 +97,6 @@ def test_spec_for_on_one_device():
   assert dict(m.shape) == {"ctrl": 1, "trial": 1}
   assert SH.spec_for((6, 64, 3), m, SH.CTRL, SH.TRIAL) == SH.P()
   assert SH.constrain(np.ones(3), m, SH.CTRL) is not None
-
-
-def test_backend_warp_refused_on_cpu(tmp_path, capsys):
-  from experiments import train_grid
-  with pytest.raises(SystemExit) as e:
-    train_grid.main(["--preset", "smoke", "--out", str(tmp_path / "x"), "--no-progress",
-                     "--config.backend=warp"])
-  assert e.value.code == 2
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "config.backend=warp" in err[0] and "GPU" in err[0], err
-  assert "config.exact_end=False" in err[0], err     # warp cannot cut the last step short
-  assert not (tmp_path / "x").exists()
-  # with the step cut switched off, what is left is the missing GPU
-  with pytest.raises(SystemExit) as e:
-    train_grid.main(["--preset", "smoke", "--out", str(tmp_path / "x"), "--no-progress",
-                     "--config.backend=warp", "--config.exact_end=False"])
-  assert e.value.code == 2
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "config.backend=warp needs a CUDA GPU" in err[0], err
-  assert not (tmp_path / "x").exists()
 
 
 def test_devices_beyond_local_refused(tmp_path, capsys):

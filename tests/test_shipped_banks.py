@@ -1,4 +1,4 @@
-"""The shipped full bank (trained on one H200, see README) loads on the CPU, gives
+"""The shipped full bank (trained on one GPU, docs/results.md §2.9) loads on the CPU, gives
 the Fig. 7 query result that its GPU run recorded, its two hardest controllers
 meet the per-controller bound on held-out movements drawn here, and two v_s
 midpoint cells beside them stay within twice their corners' error."""
@@ -34,18 +34,18 @@ def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu(full_bank):
   assert abs(r["dtheta_err"] - gpu["dtheta_err"]) < 1e-4
   assert abs(r["dthetadot_err"] - gpu["dthetadot_err"]) < 1e-3
   assert abs(r["T_err"] - gpu["T_err"]) < 1e-4
-  # and meets the single-DOF issue's Fig. 7 targets (paper: 0.098 rad, 0.132 rad/s)
+  # and meets the Fig. 7 targets of docs/results.md §2.9 (paper: 0.098 rad, 0.132 rad/s)
   assert r["mode"] == "phml"
   assert r["dtheta_err"] <= 0.005 and r["dthetadot_err"] <= 0.02 and r["T_err"] <= 0.002
 
 
-# the GPU run's worst controller, and the one that was worst in the bank this replaced
+# the GPU run's worst controller, and a hard slow-mode shoulder flexion at the grid's edge
 HARD = ("r_hip/pwml/td-2.00/tau-10.00", "l_shoulder_flex/pwml/td+2.00/tau+2.25")
 
 
 def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_bank):
   """Two slow-mode controllers, on held-out movements drawn afresh on the CPU (not
-  the GPU run's set): each median |Δθ error| is under the issue's 0.01 rad bound and
+  the GPU run's set): each median |Δθ error| is under the 0.01 rad per-controller bound and
   near what the GPU evaluation recorded for it."""
   setup, bank, _ = full_bank
   spec = setup.spec

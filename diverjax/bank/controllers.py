@@ -46,6 +46,12 @@ class Bank:
   pool_n: jax.Array        # (C,) valid rows of pool
 
 
+# Spec fields that a saved spec may lack, at the plant and predictor that a bank
+# without them is trained with: the mid-step torque sample, the end interpolated
+# across the step, the hold blended over the pulse edges, a learned width output.
+SAVED_WITHOUT = dict(substeps=1, exact_end=False, hold_while_moving=True, exact_width=False)
+
+
 @dataclasses.dataclass(frozen=True)
 class BankSpec:
   """Static description of a bank: which controllers, grids and constants."""
@@ -59,9 +65,9 @@ class BankSpec:
   pose: str = "neutral"
   dt: float = 0.002
   rise: float = 0.004
-  substeps: int = 1           # torque-law points per step (plant.SingleDofPlant); 1 before 2026-12-16
-  exact_end: bool = False     # last step cut to end at T (plant.SingleDofPlant)
-  hold_while_moving: bool = True  # hold PD blended over the pulse edges (plant.joint_torque)
+  substeps: int = P.SUBSTEPS  # torque-law points per step (plant.SingleDofPlant)
+  exact_end: bool = P.EXACT_END   # last step cut to end at T (plant.SingleDofPlant)
+  hold_while_moving: bool = P.HOLD_WHILE_MOVING  # hold PD blended over the pulse edges (plant.joint_torque)
   u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
   tail: str = "none"          # polynomial tail of the RBF features (rbf.TAILS)
   exact_width: bool = False   # the width output is the decoder's inverse of T_d, not the network's
@@ -87,8 +93,15 @@ class BankSpec:
     return dataclasses.asdict(self)
 
   @classmethod
+  def default(cls, name: str):
+    """The default of field name (the bank config takes its defaults from here)."""
+    return cls.__dataclass_fields__[name].default
+
+  @classmethod
   def from_dict(cls, d) -> "BankSpec":
-    d = dict(d)
+    """A saved spec; a field it lacks takes the value that a spec without the field
+    is trained with (SAVED_WITHOUT), not the field's default."""
+    d = {**SAVED_WITHOUT, **dict(d)}
     for k in ("joints", "modes", "thetadot0", "tau_accel"):
       d[k] = tuple(d[k])
     return cls(**d)
@@ -345,8 +358,8 @@ def ls_solve(G, B, cnt, p0, refine: int = 0, solve_batch: int = 50) -> rls.RLSSt
   """The least-squares states from the moments, ``solve_batch`` controllers at a
   time (``lax.map``): the solve's working copies (scaled A, its Cholesky factor,
   the inverse factor) are each as large as all the moments G, so solving the
-  `full` bank's 500 controllers at once needed ~57 GB beside G and P and ran out
-  of memory on an 80 GB H100 (2026-12-22). ``p0`` is one prior for all rows or
+  `full` bank's 500 controllers at once needs ~57 GB beside G and P, more than an
+  80 GB GPU holds. ``p0`` is one prior for all rows or
   one per row (C,)."""
   C = G.shape[0]
   p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
@@ -358,8 +371,8 @@ def ls_solve_weights(G, B, p0, refine: int = 0, solve_batch: int = 50):
   """The weights of ls_solve alone, (C, N, n_out): ``solve_batch`` controllers
   at a time (at most; a divisor of C), each chunk sliced from G in place, so the
   working memory beside G is two chunk-sized copies and no covariance is formed.
-  The sobolev refinement's solve of the `full` bank through ls_solve ran out of
-  memory on an 80 GB H100 (2026-12-23, a 17 GiB buffer beside the moments)."""
+  The sobolev refinement's solve of the `full` bank through ls_solve needs a
+  17 GiB buffer beside the moments, more than an 80 GB GPU has left."""
   C = G.shape[0]
   b = max(d for d in range(1, max(1, min(int(solve_batch), C)) + 1) if C % d == 0)
   p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
@@ -372,55 +385,12 @@ def ls_solve_weights(G, B, p0, refine: int = 0, solve_batch: int = 50):
   return w.reshape((C,) + w.shape[2:])
 
 
-def loo_error(centres, z, u, keep, sigma: float, state: rls.RLSState, chunk: int = 1024, weight=None,
-              tail: str = "none"):
-  """Leave-one-out (PRESS) mean squared error of each row's least-squares fit, (C,).
-
-  For ridge regression the residual of trial i with i left out of the fit is
-  e_i / (1 - h_i), with e_i its residual in the full fit and h_i = phi_i^T P phi_i
-  (P = (I / p0 + Phi^T Phi)^-1, the state's covariance): exact, so no refit is
-  needed. Summed over the three outputs, in the rows' weighted units, over the
-  kept trials."""
-  nch, chunk_at = _padded_chunks(z, u, keep, weight, chunk)
-
-  def body(acc, i):
-    phi, uc = chunk_at(i, centres, sigma, tail)
-    e = uc - jnp.einsum("ckn,cno->cko", phi, state.w, precision=_HI)
-    h = jnp.einsum("ckn,cnm,ckm->ck", phi, state.P, phi, precision=_HI)
-    r = e / jnp.maximum(1.0 - h, 1e-6)[..., None]
-    return acc + jnp.sum(r * r, axis=(1, 2)), None
-
-  sse, _ = jax.lax.scan(body, jnp.zeros(z.shape[0], jnp.float32), jnp.arange(nch))
-  return sse / jnp.maximum(jnp.sum(keep, axis=1), 1)
-
-
 def ls_init(centres, z, u, keep, sigma: float, p0, chunk: int = 1024, weight=None,
             tail: str = "none", refine: int = 0, solve_batch: int = 50):
   """Least-squares initial RLS states from the kept initial data, per controller
   (``ls_moments`` then ``ls_solve``); ``p0`` is a scalar or one per row (C,)."""
   G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
   return ls_solve(G, B, cnt, p0, refine, solve_batch)
-
-
-def ls_init_select(centres, z, u, keep, sigma: float, candidates, chunk: int = 1024, weight=None,
-                   tail: str = "none", refine: int = 0, solve_batch: int = 50):
-  """Least squares with each row's prior p0 picked from ``candidates`` by its
-  leave-one-out error on its own initial data (``loo_error``): no data is held
-  back and nothing is simulated again. One moment pass; then a solve and a
-  PRESS pass per candidate (a ``lax.scan``, so one candidate's covariances are
-  alive at a time); then the final solve at each row's pick.
-  Returns (state, p0 per row (C,), LOO errors (C, n_candidates))."""
-  cand = jnp.asarray(candidates, jnp.float32)
-  G, B, cnt = ls_moments(centres, z, u, keep, sigma, chunk, weight, tail)
-
-  def score(_, p):
-    st = ls_solve(G, B, cnt, p, refine, solve_batch)
-    return None, loo_error(centres, z, u, keep, sigma, st, chunk, weight, tail)
-
-  _, err = jax.lax.scan(score, None, cand)                     # (n_candidates, C)
-  err = jnp.where(jnp.isfinite(err), err, jnp.inf).T
-  pick = cand[jnp.argmin(err, axis=1)]
-  return ls_solve(G, B, cnt, pick, refine, solve_batch), pick, err
 
 
 # --------------------------------------------------------------------------- online RLS
@@ -571,8 +541,8 @@ def blend_u_clipped(bank: Bank, idx, w, v, spec: "BankSpec"):
 def blend_rows_clipped(bank: Bank, idx, w, v, spec: "BankSpec", batch: int = 8):
   """blend_u_clipped for many rows: idx, w (R, 4), v (R, K, 3) -> u (R, K, 3),
   jitted and ``batch`` rows at a time (lax.map). An eager vmap over the `full`
-  bank's 320 v_s-midpoint cells held each (cells, 4, K, N) feature array whole
-  (11 GB at K = 1000) and ran out of memory on an 80 GB H100 (2026-12-22)."""
+  bank's 320 v_s-midpoint cells holds each (cells, 4, K, N) feature array whole
+  (11 GB at K = 1000) and runs out of memory on an 80 GB GPU."""
   return jax.lax.map(lambda a: blend_u_clipped(bank, *a, spec), (idx, w, v),
                      batch_size=max(1, min(int(batch), int(idx.shape[0]))))
 

@@ -166,7 +166,7 @@ def _spd_solve(A, B, refine: int = 0):
   (x += A^-1 (B - A x), through the same Cholesky factor) then cut the solve's
   rounding error: in float32, with N in the thousands and condition numbers of
   1e6, the plain Cholesky solution's error sets the controllers' accuracy
-  floor (README, "least squares in float32")."""
+  floor (docs/results.md, §2.6)."""
   x, L, d = _spd_core(A, B, refine)
   eye = jnp.eye(A.shape[-1], dtype=A.dtype)
   Linv = solve_triangular(L, eye, lower=True)

@@ -6,6 +6,7 @@ one-line message naming the field and its allowed range.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 
@@ -22,27 +23,37 @@ class ConfigError(ValueError):
   """A config field is out of range (one-line message naming the field)."""
 
 
+# The layout of the config's fields. A saved config (a checkpoint's meta["config"],
+# a run's config.json) of an older version is brought to this one by ``migrate``.
+CONFIG_VERSION = 2
+
+
 def base() -> ml_collections.ConfigDict:
   c = ml_collections.ConfigDict()
   c.preset = "base"
+  c.version = CONFIG_VERSION       # the layout of these fields (saved configs: ``migrate``)
   c.seed = 0
-  c.method = "rls"                 # rls | rls+grad | grad (gradient refinement: issue 4)
+  c.method = "rls"                 # rls: least squares (and the online RLS rounds) | rls+grad: least
+                                   #   squares, then the sobolev stage (config.grad)
   c.joints = "r_shoulder_abd"      # comma-separated joint names
   c.modes = "phm"                  # comma-separated: a fast mode phm | phml and a slow mode pwm | pwmp
                                    #   (PWM in polar form) | pwml; phml, pwml: linear-plant coordinates
   c.pose = "neutral"               # pose of the locked joints
   c.dt = 0.002
   c.rise = 0.004                   # decoder edge rise time (s)
-  c.substeps = 4                   # points the torque law is averaged at over each step (1: mid-step)
-  c.exact_end = True               # the step crossing the movement's end T is cut to end at T
-  c.hold_while_moving = True       # the hold PD blended over the pulse edges (False: off from t0 to T)
+  # the plant's step quadrature and the width output default to BankSpec's (one set of defaults)
+  c.substeps = BK.BankSpec.default("substeps")  # points the torque law is averaged at over each
+                                   #   step (1: mid-step)
+  c.exact_end = BK.BankSpec.default("exact_end")  # the step crossing the movement's end T is cut
+                                   #   to end at T
+  c.hold_while_moving = BK.BankSpec.default("hold_while_moving")  # the hold PD blended over the
+                                   #   pulse edges (False: off from t0 to T)
   c.t_crit = 0.25                  # PHM below, PWM above (s)
   c.sigma = 0.06                   # RBF spread on the normalised input cube
   c.beta = 0.8                     # squashing slope
-  c.exact_width = False            # True: a controller's width output is the decoder's inverse of the
-                                   #   desired T (T = 2 pw + rise or W + rise), not learned: no T error
+  c.exact_width = BK.BankSpec.default("exact_width")  # True: a controller's width output is the
+                                   #   decoder's inverse of the desired T (T = 2 pw + rise or W + rise), not learned: no T error
                                    #   (not for pwm, whose T is |pw1| + |pw2|)
-  c.backend = "jax"                # MJX implementation of the rollouts: jax | warp (CUDA GPU only)
   c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
   c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
 
@@ -84,15 +95,15 @@ def base() -> ml_collections.ConfigDict:
   c.rls = ml_collections.ConfigDict()
   c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
   c.rls.p0_select = ""             # e.g. "100,1000,3000,10000": each controller's least squares takes
-                                   #   the p0 of these that scores best (select_by); rls.p0 is then
-                                   #   unused (README, "Picking the ridge per controller")
-  c.rls.select_by = "plant"        # plant: error of rollouts on validation movements drawn apart from
-                                   #   the held-out set; loo: leave-one-out error of u on the initial data
-  c.rls.select_fresh = 4000        # plant: fresh random controls per controller for the validation set
-  c.rls.select_n = 1000            # plant: validation movements per controller (reachable, first n);
+                                   #   the p0 of these whose rollouts score best on validation movements
+                                   #   drawn apart from the held-out set; rls.p0 is then unused
+                                   #   (docs/results.md, §2.8)
+  c.rls.select_fresh = 4000        # fresh random controls per controller for the validation set
+  c.rls.select_n = 1000            # validation movements per controller (reachable, first n);
                                    #   both as eval's, so the evaluation reuses the rollout programs
   c.rls.ls_refine = 1              # iterative-refinement steps of the least-squares solve (0: none;
-                                   #   both solve through the Cholesky factor, not an explicit inverse: README)
+                                   #   both solve through the Cholesky factor, not an explicit inverse:
+                                   #   docs/results.md, §2.6)
   c.rls.lam = 1.0                  # forgetting factor
   c.rls.block = 256                # trials per block update (per controller)
   c.rls.reset_every = 0            # covariance reset every n rounds (0 = never)
@@ -117,52 +128,21 @@ def base() -> ml_collections.ConfigDict:
   c.eval.seed = 12345
   c.eval.midpoints = False         # also evaluate at v_s midway between grid points
 
-  # gradient refinement (method rls+grad: after the RLS rounds; grad: instead of them)
+  # method rls+grad: after least squares, the sobolev stage (diverjax.bank.jacls): one more
+  # least-squares solve of the initial data with each kept trial's rollout Jacobian as three
+  # derivative rows beside its value row
   c.grad = ml_collections.ConfigDict()
-  c.grad.steps = 200               # optimiser steps over the whole bank
-  c.grad.optimizer = "adam"        # adam (on the loss gradient) | gn (Gauss-Newton: SGD on the
-                                   #   RLS-covariance-preconditioned gradient of a GN surrogate) |
-                                   #   sobolev (one least-squares solve of the initial data with each
-                                   #   trial's rollout Jacobian as derivative rows: diverjax.bank.jacls)
-  c.grad.sobolev_h = 0.01          # sobolev: weight of the derivative rows against the value rows
-  c.grad.sobolev_p0 = 0.0          # sobolev: the solve's prior (0: each controller's least-squares p0)
-  c.grad.sobolev_targets = 0       # sobolev: n > 0 asks desired movements (a controller's kept outcomes,
+  c.grad.sobolev_h = 0.01          # weight of the derivative rows against the value rows
+  c.grad.sobolev_p0 = 0.0          # the solve's prior (0: each controller's least-squares p0)
+  c.grad.sobolev_targets = 0       # n > 0 asks desired movements (a controller's kept outcomes,
                                    #   jittered) of the least-squares controller; each rollout, kept if it
                                    #   lands in range, adds its value and Jacobian rows. They fill each
                                    #   controller's rows after its kept trials up to the most any kept + n
-  c.grad.sobolev_jitter = 0.02     # sobolev: those targets' jitter (share of the span, x N(0, 1))
-  c.grad.sobolev_h_select = ""     # sobolev: e.g. "0,0.003,0.01": one solve per h, and each controller's
+  c.grad.sobolev_jitter = 0.02     # those targets' jitter (share of the span, x N(0, 1))
+  c.grad.sobolev_h_select = ""     # e.g. "0,0.003,0.01": one solve per h, and each controller's
                                    #   A column takes the h of the lowest validation median |Δθ|, its B
                                    #   column that of |Δθ̇| (rls.select_fresh / select_n movements)
-  c.grad.jac_chunk = 256           # sobolev: trials per controller per Jacobian / moment block
-  c.grad.lr = 2e-3                 # peak learning rate (adam: on the weights; gn: 1 = full GN step)
-  c.grad.damping = 0.01            # gn: Levenberg-Marquardt damping (share of the mean eigenvalue)
-  c.grad.ridge = 1.0               # gn: ridge on the feature metric (x its mean eigenvalue)
-  c.grad.eps = 1e-8                # adam: epsilon
-  c.grad.du_max = 1.0              # gn: per-movement output correction bound (units of u)
-  c.grad.huber = 0.0               # gn: 0 = squared loss; h > 0 = Huber IRLS weights, movements whose
-                                   #   error is over h x the batch median count as delta / |error|
-  c.grad.schedule = "cosine"       # constant | cosine | linear (decay to final_frac x lr)
-  c.grad.warmup = 10               # linear warm-up steps
-  c.grad.final_frac = 0.05
-  c.grad.batch = 256               # desired movements per controller per step
-  c.grad.chunk = 256               # trials per controller per rematerialised chunk (divides batch)
-  c.grad.mode = "fwd"              # rollout derivative: fwd (3x3 Jacobian per trial by forward mode) | rev
-  c.grad.remat = True              # rev: recompute each chunk's rollout in the backward pass
-  c.grad.targets = "pool"          # pool: v_d = a kept initial outcome + jitter x span x N(0, 1);
-                                   #   fresh: outcomes of new random controls that pass the pruning
-                                   #   (the held-out distribution)
-  c.grad.fresh_draws = 4           # fresh: controls rolled out (forward only) per target, the first
-                                   #   batch kept ones used (fewer kept: pool rows fill the rest)
-  c.grad.jitter = 0.01             # v_d = pool outcome + jitter x span x N(0, 1)
-  c.grad.w_dtheta = 1.0            # loss weights per component (errors divided by the range span)
-  c.grad.w_dthetadot = 1.0
-  c.grad.w_T = 1.0
-  c.grad.steps_per_call = 10       # Adam steps per jitted call (one metrics row each)
-  c.grad.ckpt_every = 50           # steps between checkpoints (a multiple of steps_per_call)
-  c.grad.init = "zero"             # method grad only: start from zero | ls (least-squares) weights
-  c.grad.subset = 0                # rls+grad: refine only the n controllers with the largest held-out
-                                   #   median |Δθ error| after the RLS stage (0 = all)
+  c.grad.jac_chunk = 256           # trials per controller per Jacobian / moment block
   return c
 
 
@@ -193,9 +173,9 @@ def fig7():
   c.train.blocks_per_round = 4
   c.train.ckpt_every = 4
   c.hold_while_moving = False      # only the pulses act from t0 to T: half the velocity saw-tooth,
-                                   #   and the sobolev rows then halve |Δθ̇| too (README, CPU)
+                                   #   and the sobolev rows then halve |Δθ̇| too (CPU; docs/results.md, §3.1)
   c.exact_width = True             # the width output is the decoder's inverse of T_d: at θ̇0 = ±2 rad/s
-                                   #   the learned width's T error was most of |Δθ| (README, CPU)
+                                   #   the learned width's T error is most of |Δθ| (CPU; docs/results.md)
   return c
 
 
@@ -203,7 +183,8 @@ def default():
   c = base()
   c.preset = "default"
   c.joints = "r_shoulder_abd,r_elbow,r_hip"
-  c.modes = "phml,pwml"            # linear-plant coordinates (README: ~10x lower errors than phm,pwmp)
+  c.modes = "phml,pwml"            # linear-plant coordinates (~10x lower errors than phm,pwmp:
+                                   #   docs/results.md, §2.4)
   c.sigma = 0.12
   c.rbf.tail = "quadratic"
   c.init.n_trials = 2048
@@ -221,42 +202,30 @@ def full():
   c = base()
   c.preset = "full"
   c.joints = ALL_JOINTS
-  c.modes = "phml,pwml"            # linear-plant coordinates: the inverse map is near-linear (README)
-  c.method = "rls+grad"            # least squares, then the refinement by rollout gradients (issue 4)
+  c.modes = "phml,pwml"            # linear-plant coordinates: the inverse map is near-linear (§2.4)
+  c.method = "rls+grad"            # least squares, then the sobolev stage: least squares again with
+                                   #   each trial's rollout Jacobian as rows: fig7 controller 3.3x lower
+                                   #   median |Δθ|, 2.3x |Δθ̇| with the hold off while moving (2.9x, 1.3x
+                                   #   blended; CPU, docs/results.md §3.1)
   c.sigma = 0.06
-  c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: README)
-  c.hold_while_moving = False      # as fig7: only the pulses act while a movement runs (README)
-  c.exact_width = True             # as fig7: no learned T error (README)
-  c.grad.optimizer = "sobolev"     # least squares again with each trial's rollout Jacobian as rows:
-                                   #   fig7 controller 3.3x lower median |Δθ|, 2.3x |Δθ̇| with the hold
-                                   #   off while moving (2.9x, 1.3x blended; CPU, README);
-                                   #   Gauss-Newton (gn, the settings below) moved the bank 1.00x
+  c.rbf.tail = "quadratic"         # 1, z and z_i z_j next to the bumps (cut T error ~3x on CPU: §2.5)
+  c.hold_while_moving = False      # as fig7: only the pulses act while a movement runs
+  c.exact_width = True             # as fig7: no learned T error
   c.grad.sobolev_h = 0.01          # the derivative rows' weight (best |Δθ̇| of 0.003-0.1 on fig7, CPU)
   c.grad.sobolev_h_select = "0,0.003,0.01,0.03"   # h per controller and output by validation: the
-                                   #   shoulder flexion's B column was best without the rows (README, CPU)
-  c.grad.sobolev_targets = 1024    # targets fill the rows a controller would pad, + 1024 (README)
-  c.grad.lr = 0.5                  # gn: x batch/N-scaled, ridge-damped metric: stable on fig7 (CPU)
-  c.grad.schedule = "cosine"
-  c.grad.warmup = 0
-  c.grad.final_frac = 0.2
-  c.grad.steps = 20                # 20 steps halved the slow-mode shoulder errors (README, H200)
-  c.grad.subset = 0                # sobolev refits all; with gn use 64 (the 64 worst after least
-                                   #   squares): a gn step over all 500 costs ~6x one over 50 (H200)
-  c.grad.batch = 256
-  c.grad.chunk = 256
-  c.grad.steps_per_call = 10
-  c.grad.ckpt_every = 10           # small saves: only the refined rows' covariances are kept
+                                   #   shoulder flexion's B column is best without the rows (CPU, §3.1)
+  c.grad.sobolev_targets = 1024    # targets fill the rows a controller would pad, + 1024 (§3.1)
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
   c.init.n_trials = 8192           # with the Cholesky solve and 4-point quadrature, 8192 put all 80
                                    #   corner controllers 6.7x under the per-controller bound (CPU,
-                                   #   README); a quarter of the 32768 the 2026-12-16 bank took
+                                   #   docs/results.md §2.9)
   c.init.piece_trials = 2048       # 4 saved pieces: a GPU call cut mid-collection loses at most one
   c.rls.block = 256
   c.rls.p0 = 1000.0                # a weaker ridge than base's 100: every controller's held-out median
-                                   #   fell (1.45x pooled), H100 2026-12-22 (README, "The ridge was too strong")
+                                   #   falls (1.45x pooled, one GPU; docs/results.md §2.7)
   c.train.rounds = 0               # least squares on the random data only: the online rounds
-                                   #   raised the held-out error of the fig7 controller (README)
+                                   #   raise the held-out error of the fig7 controller (§2.5)
   c.train.blocks_per_round = 8
   c.train.ckpt_every = 2
   c.eval.midpoints = True
@@ -276,17 +245,52 @@ def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.Conf
   return defaults
 
 
+# Version 1 fields that version 2 removed, none of them in a preset: the gradient
+# refinements (Adam and Gauss-Newton, config.grad.optimizer adam | gn), the
+# leave-one-out ridge pick (config.rls.select_by=loo) and the MJX backend choice.
+_REMOVED_IN_2 = ("rls.select_by", "backend") + tuple("grad." + k for k in (
+    "optimizer", "steps", "lr", "damping", "ridge", "eps", "du_max", "huber", "schedule", "warmup",
+    "final_frac", "batch", "chunk", "mode", "remat", "targets", "fresh_draws", "jitter", "w_dtheta",
+    "w_dthetadot", "w_T", "steps_per_call", "ckpt_every", "init", "subset"))
+
+
+def migrate(d: dict) -> dict:
+  """A saved bank config brought to CONFIG_VERSION (a new dict; fields it lacks
+  are left to the defaults, ``from_saved``). Version 1 (no ``version``):
+
+  - the plant it was trained on where it names none (``BK.SAVED_WITHOUT``):
+    mid-step torque, the last step not cut at T, the hold blended over the
+    pulse edges, a learned width output;
+  - the fields version 2 lacks dropped (``_REMOVED_IN_2``), and a refinement
+    method this code does not have (method ``grad``, or ``rls+grad`` with an
+    optimizer other than sobolev) read as method ``rls``: the checkpoint's
+    weights are what that refinement left, and no stage here continues it."""
+  d = json.loads(json.dumps(dict(d)))             # a deep copy of plain JSON values
+  v = d.get("version", 1)
+  if not isinstance(v, int) or not 1 <= v <= CONFIG_VERSION:
+    raise ConfigError(f"a saved config of version {v!r}: this code reads versions 1 to {CONFIG_VERSION}")
+  if v < 2:
+    for k, x in BK.SAVED_WITHOUT.items():
+      d.setdefault(k, x)
+    grad = d.get("grad") or {}
+    if d.get("method") == "grad" or (d.get("method") == "rls+grad" and grad.get("optimizer", "adam") != "sobolev"):
+      d["method"] = "rls"
+    for path in _REMOVED_IN_2:
+      *blocks, key = path.split(".")
+      node = d
+      for b in blocks:
+        node = node.get(b) if isinstance(node, dict) else None
+      if isinstance(node, dict):
+        node.pop(key, None)
+  d["version"] = CONFIG_VERSION
+  return d
+
+
 def from_saved(d: dict) -> ml_collections.ConfigDict:
-  """A bank config read back from a checkpoint, laid over today's defaults, so a
-  checkpoint written before a field existed (e.g. ``grad``) still loads. The plant's
-  step quadrature is the exception: a checkpoint without ``substeps`` / ``exact_end``
-  was trained on the plant as it was then (mid-step torque, interpolated end)."""
-  d = dict(d)
-  d.setdefault("substeps", 1)
-  d.setdefault("exact_end", False)
-  d.setdefault("hold_while_moving", True)
-  d.setdefault("exact_width", False)
-  return overlay(base(), d)
+  """A bank config read back from a checkpoint: brought to CONFIG_VERSION
+  (``migrate``) and laid over the defaults, so a checkpoint that lacks a field
+  loads with the field's default."""
+  return overlay(base(), migrate(d))
 
 
 PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
@@ -345,12 +349,12 @@ def _candidates(text, field: str, zero_ok: bool, example: str) -> tuple[float, .
 
 def sobolev_h_candidates(c) -> tuple[float, ...]:
   """config.grad.sobolev_h_select as a tuple of weights (empty: the fixed config.grad.sobolev_h)."""
-  return _candidates(c.grad.get("sobolev_h_select", ""), "grad.sobolev_h_select", True, "0,0.003,0.01")
+  return _candidates(c.grad.sobolev_h_select, "grad.sobolev_h_select", True, "0,0.003,0.01")
 
 
 def p0_candidates(c) -> tuple[float, ...]:
   """config.rls.p0_select as a tuple of priors (empty: the fixed config.rls.p0)."""
-  return _candidates(c.rls.get("p0_select", ""), "rls.p0_select", False, "100,1000,10000")
+  return _candidates(c.rls.p0_select, "rls.p0_select", False, "100,1000,10000")
 
 
 def _req(cond, msg):
@@ -362,7 +366,9 @@ def validate(c) -> None:
   """Check every field; the first problem raises ConfigError naming it."""
   joint_list(c)
   mode_list(c)
-  _req(c.method in ("rls", "rls+grad", "grad"), f"config.method={c.method!r} must be rls, rls+grad or grad")
+  _req(c.version == CONFIG_VERSION, f"config.version={c.version!r} must be {CONFIG_VERSION} (saved configs "
+       "of older versions load through configs.bank.from_saved)")
+  _req(c.method in ("rls", "rls+grad"), f"config.method={c.method!r} must be rls or rls+grad")
   _req(c.pose in J.POSES_DEG, f"config.pose={c.pose!r} must be one of {', '.join(J.POSES_DEG)}")
   _req(0 < c.dt <= 0.005, f"config.dt={c.dt} must be in (0, 0.005] s")
   _req(0 < c.rise <= 0.05, f"config.rise={c.rise} must be in (0, 0.05] s")
@@ -375,13 +381,9 @@ def validate(c) -> None:
   _req(not (c.exact_width and 1 in mode_list(c)),
        f"config.exact_width=True needs modes without pwm (its T = |pw1| + |pw2| has no width "
        f"inverse; use pwmp or pwml): config.modes={c.modes!r}")
-  _req(not c.exact_end or c.get("backend", "jax") == "jax",
-       "config.backend=warp needs config.exact_end=False (MuJoCo Warp's model is not batched "
-       "per trial, so the last step cannot be cut short) and a CUDA GPU")
   _req(c.sigma > 0 and math.isfinite(c.sigma), f"config.sigma={c.sigma} must be > 0")
   _req(c.sigma <= 1.0, f"config.sigma={c.sigma} must be in (0, 1]")
   _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")
-  _req(c.get("backend", "jax") in ("jax", "warp"), f"config.backend={c.get('backend')!r} must be jax or warp")
   _req(c.get("devices", 0) >= 0, f"config.devices={c.get('devices')} must be >= 0 (0 = all local devices)")
   _req(0 < c.t_crit < 1.0, f"config.t_crit={c.t_crit} must be in (0, 1) s")
   k = c.controls
@@ -412,9 +414,9 @@ def validate(c) -> None:
   _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
   _req(isinstance(i.piece_trials, int) and not isinstance(i.piece_trials, bool) and i.piece_trials >= 0,
        f"config.init.piece_trials={i.piece_trials!r} must be an integer >= 0 (0 = one piece, nothing saved)")
-  src, stage = str(i.get("from_checkpoint", "")), str(i.get("rls_stage", ""))
+  src, stage = str(i.from_checkpoint), str(i.rls_stage)
   _req(not src or c.method == "rls+grad",
-       f"config.init.from_checkpoint needs config.method=rls+grad (got {c.method!r}): it starts the refinement "
+       f"config.init.from_checkpoint needs config.method=rls+grad (got {c.method!r}): it starts the sobolev stage "
        "from a finished least-squares bank")
   _req(not src or os.path.isdir(src), f"config.init.from_checkpoint={src!r} is not a directory")
   _req(not stage or src, "config.init.rls_stage needs config.init.from_checkpoint (the bank it evaluates)")
@@ -425,10 +427,8 @@ def validate(c) -> None:
   r = c.rls
   _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
   p0_candidates(c)
-  _req(r.get("select_by", "plant") in ("plant", "loo"),
-       f"config.rls.select_by={r.get('select_by')!r} must be plant or loo")
   for f, lo, hi in (("select_fresh", 16, 1 << 20), ("select_n", 8, 1 << 20)):
-    x = r.get(f, lo)
+    x = r[f]
     _req(isinstance(x, int) and not isinstance(x, bool) and lo <= x <= hi,
          f"config.rls.{f}={x!r} must be an integer in [{lo}, {hi}]")
   _req(0 < r.lam <= 1, f"config.rls.lam={r.lam} must be in (0, 1]")
@@ -449,60 +449,22 @@ def validate(c) -> None:
   _req(e.n_paper >= 1, "config.eval.n_paper must be >= 1")
   _req(e.reach_tol > 0, "config.eval.reach_tol must be > 0")
   g = c.grad
-  _req(g.steps >= 1, f"config.grad.steps={g.steps} must be >= 1")
-  _req(g.lr > 0 and math.isfinite(g.lr), f"config.grad.lr={g.lr} must be > 0")
-  _req(g.schedule in ("constant", "cosine", "linear"),
-       f"config.grad.schedule={g.schedule!r} must be constant, cosine or linear")
-  _req(0 <= g.warmup < g.steps, f"config.grad.warmup={g.warmup} must be in [0, grad.steps)")
-  _req(0 <= g.final_frac <= 1, f"config.grad.final_frac={g.final_frac} must be in [0, 1]")
-  _req(g.batch >= 1 and 1 <= g.chunk, f"config.grad.batch={g.batch}, chunk={g.chunk} must be >= 1")
-  _req(g.batch % min(g.chunk, g.batch) == 0,
-       f"config.grad.chunk={g.chunk} must divide config.grad.batch={g.batch}")
-  _req(0 <= g.jitter <= 0.5, f"config.grad.jitter={g.jitter} must be in [0, 0.5]")
-  _req(min(g.w_dtheta, g.w_dthetadot, g.w_T) >= 0 and g.w_dtheta + g.w_dthetadot + g.w_T > 0,
-       "config.grad.w_dtheta, w_dthetadot, w_T must be >= 0 and not all 0")
-  _req(g.steps_per_call >= 1 and g.steps % g.steps_per_call == 0,
-       f"config.grad.steps_per_call={g.steps_per_call} must be >= 1 and divide grad.steps={g.steps}")
-  _req(g.ckpt_every >= 1 and g.ckpt_every % g.steps_per_call == 0,
-       f"config.grad.ckpt_every={g.ckpt_every} must be a positive multiple of grad.steps_per_call={g.steps_per_call}")
-  _req(g.optimizer in ("adam", "gn", "sobolev"),
-       f"config.grad.optimizer={g.optimizer!r} must be adam, gn or sobolev")
-  if g.optimizer == "sobolev" and c.method != "rls":
-    _req(c.method == "rls+grad", "config.grad.optimizer=sobolev needs config.method=rls+grad "
-         "(it refits the least-squares stage's data)")
-    _req(c.train.rounds == 0, f"config.train.rounds={c.train.rounds}: config.grad.optimizer=sobolev "
-         "refits the initial data only and needs config.train.rounds=0")
-    _req(g.subset == 0, f"config.grad.subset={g.subset}: config.grad.optimizer=sobolev refits every "
-         "controller; set config.grad.subset=0")
+  _req(c.method != "rls+grad" or c.train.rounds == 0,
+       f"config.train.rounds={c.train.rounds}: config.method=rls+grad (the sobolev stage) refits the "
+       "initial data only and needs config.train.rounds=0")
   sobolev_h_candidates(c)
-  st = g.get("sobolev_targets", 0)
+  st = g.sobolev_targets
   _req(isinstance(st, int) and not isinstance(st, bool) and 0 <= st <= 65536,
        f"config.grad.sobolev_targets={st!r} must be an integer in [0, 65536] (0: the initial data alone)")
-  sj = g.get("sobolev_jitter", 0.0)
+  sj = g.sobolev_jitter
   _req(isinstance(sj, (int, float)) and 0 <= sj <= 0.5,
        f"config.grad.sobolev_jitter={sj!r} must be in [0, 0.5]")
   _req(g.sobolev_h >= 0 and math.isfinite(g.sobolev_h),
        f"config.grad.sobolev_h={g.sobolev_h} must be >= 0 and finite")
-  _req(g.get("sobolev_p0", 0.0) >= 0 and math.isfinite(g.get("sobolev_p0", 0.0)),
-       f"config.grad.sobolev_p0={g.get('sobolev_p0')} must be >= 0 and finite (0: the least-squares p0)")
+  _req(g.sobolev_p0 >= 0 and math.isfinite(g.sobolev_p0),
+       f"config.grad.sobolev_p0={g.sobolev_p0} must be >= 0 and finite (0: the least-squares p0)")
   _req(isinstance(g.jac_chunk, int) and g.jac_chunk >= 1,
        f"config.grad.jac_chunk={g.jac_chunk} must be an integer >= 1")
-  _req(g.damping >= 0 and g.du_max > 0, "config.grad.damping must be >= 0 and grad.du_max > 0")
-  _req(g.ridge >= 0 and g.eps > 0, "config.grad.ridge must be >= 0 and grad.eps > 0")
-  _req(g.huber >= 0 and math.isfinite(g.huber), f"config.grad.huber={g.huber} must be >= 0 (0 = off)")
-  _req(g.huber == 0 or g.optimizer == "gn", f"config.grad.huber={g.huber} needs config.grad.optimizer=gn")
-  _req(isinstance(g.fresh_draws, int) and 1 <= g.fresh_draws <= 64,
-       f"config.grad.fresh_draws={g.fresh_draws} must be an integer in [1, 64]")
-  _req(g.targets in ("pool", "fresh"), f"config.grad.targets={g.targets!r} must be pool or fresh")
-  _req(g.mode in ("fwd", "rev"), f"config.grad.mode={g.mode!r} must be fwd or rev")
-  _req(g.init in ("zero", "ls"), f"config.grad.init={g.init!r} must be zero or ls")
-  _req(isinstance(g.subset, int) and g.subset >= 0,
-       f"config.grad.subset={g.subset} must be an integer >= 0 (0 = all controllers)")
-  # (method=rls refines nothing, so the full preset's subset is inert there)
-  _req(g.subset == 0 or c.method != "grad",
-       f"config.grad.subset={g.subset} needs config.method=rls+grad (it ranks the RLS-stage controllers)")
-  _req(c.method == "rls" or c.get("backend", "jax") == "jax",
-       f"config.method={c.method!r} needs config.backend=jax (gradients through the jax MJX rollout)")
   from diverjax.bank import features as rbf
   try:
     n = rbf.count_centres(c.sigma)
@@ -520,7 +482,6 @@ def sweep_smoke() -> ml_collections.ConfigDict:
   s.sigmas = "0.2,0.3"             # comma lists; every (sigma, beta, seed) is one point
   s.betas = "0.5,0.8"
   s.seeds = "0"
-  s.stack = "auto"                 # betas of a job: auto (vmap on 1 device, map on several) | vmap | map (see sweep.py)
   s.launcher = "local"             # local: points one after another here | slurm: submitit job array
   s.distributed = False            # jax.distributed.initialize() in every job (multi-host Slurm)
   s.slurm = ml_collections.ConfigDict()
@@ -564,7 +525,7 @@ def spec_from_config(c) -> BK.BankSpec:
                   thetadot0=tuple(float(x) for x in td), tau_accel=tuple(float(x) for x in tf),
                   sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
                   pose=c.pose, dt=float(c.dt), rise=float(c.rise),
-                  substeps=int(c.get("substeps", 1)), exact_end=bool(c.get("exact_end", False)),
-                  hold_while_moving=bool(c.get("hold_while_moving", True)),
+                  substeps=int(c.substeps), exact_end=bool(c.exact_end),
+                  hold_while_moving=bool(c.hold_while_moving),
                   u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta),
-                  tail=str(c.rbf.tail), exact_width=bool(c.get("exact_width", False)))
+                  tail=str(c.rbf.tail), exact_width=bool(c.exact_width))

@@ -106,8 +106,8 @@ PRESETS = {"smoke": smoke, "default": default, "full": full}
 
 
 def from_saved(d: dict) -> ml_collections.ConfigDict:
-  """A dive config read back from a checkpoint over today's defaults (a
-  checkpoint written before a field existed, e.g. ``devices``, still loads)."""
+  """A dive config read back from a checkpoint over the defaults (a checkpoint
+  that lacks a field, e.g. ``devices``, loads with the field's default)."""
   from diverjax.configs.bank import overlay
   return overlay(base(), d)
 

@@ -32,7 +32,7 @@ class Dive:
   L: float                    # take-off angular momentum about the somersault axis (kg m^2/s)
   v_up: float = 3.0           # CoM vertical take-off velocity (m/s)
   v_fwd: float = 0.5          # CoM horizontal velocity away from the platform (m/s)
-  som_tol: float = 0.03       # target tolerances (the targets)
+  som_tol: float = 0.03       # target tolerances (the targets a dive must meet)
   twist_tol: float = 0.03
   vertical_tol_deg: float = 10.0
   hip_tol_deg: float = 10.0

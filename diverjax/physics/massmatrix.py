@@ -4,8 +4,8 @@ MJX factorises a sparse mass matrix (``option.jacobian = sparse``) level by leve
 the dof tree: at each level a gather of the rows it reads and a scatter-add of the rows
 it updates (``mujoco.mjx._src.smooth.factor_m``), and the same again for each of the
 two triangular solves (``solve_m``). Every one of those is a kernel of its own on a
-GPU: for the one-joint plant (7 dofs in one chain) they were about half of an RK4
-step's GPU time on an H100 (profile in README "Plant"). The index pattern is static
+GPU: for the one-joint plant (7 dofs in one chain) they are about half of an RK4
+step's GPU time (profile in docs/results.md, §1.4). The index pattern is static
 (it is the model's), so the same arithmetic can be written out as scalar updates on
 the entries of one world; under ``vmap`` they are elementwise operations over the
 batch, which XLA fuses into a few kernels with no gather or scatter left.
@@ -18,8 +18,8 @@ so ``mjx.step`` and everything it calls use them; the compiled program keeps the
 A dense-layout model, or one of another implementation, falls through to MJX.
 
 It pays on a GPU (the one-joint rollout 1.54-1.61x, the dive 1.79x MJX's own sparse
-code). On the CPU, where a gather is a cheap indexed load, it ran 0.63x at 1,024
-one-joint trials, so the plants use it on a GPU by default (``plant.resolve_factor``).
+code). On the CPU, where a gather is a cheap indexed load, it runs 0.63x at 1,024
+one-joint trials, so the plants use it on a GPU only (``plant.mass_factor``).
 """
 from __future__ import annotations
 

@@ -13,13 +13,13 @@ ASSET = os.path.join(os.path.dirname(__file__), "assets", "diver.xml")
 WATER_Z = 0.0         # water surface height (m)
 PLATFORM_Z = 10.0     # platform height (m)
 LANDMARK_SITES = ("head_top", "r_hand", "l_hand", "r_toe", "l_toe", "r_elbow", "l_elbow")
-# how the mass matrix is stored and factorised (mjOption.jacobian). "dense" is what
-# MuJoCo's own auto picks below 60 dofs: MJX then factorises with the linear-algebra
-# library's batched Cholesky and triangular solves (LAPACK / cuSOLVER custom calls,
-# three per RK4 stage). "sparse" factorises with MJX's own indexed JAX ops, which XLA
-# fuses with the rest of the step. The dynamics are the same; results agree to
-# float32 round-off (tests/test_plant.py). Timings: README "Plant".
-JACOBIANS = {"dense": mujoco.mjtJacobian.mjJAC_DENSE, "sparse": mujoco.mjtJacobian.mjJAC_SPARSE}
+# How the mass matrix is stored (mjOption.jacobian): sparse, for every model here.
+# MuJoCo's own auto would pick dense below 60 dofs, which MJX factorises with the
+# linear-algebra library's batched Cholesky and triangular solves (three custom calls
+# per RK4 stage); sparse it factorises with indexed JAX ops that XLA fuses with the
+# rest of the step (or, on a GPU, diverjax.physics.massmatrix's unrolled code: see
+# plant.mass_factor). The dynamics are the same to float32 round-off (tests/test_plant.py).
+JACOBIAN = mujoco.mjtJacobian.mjJAC_SPARSE
 
 
 def _check_dt(dt: float) -> None:
@@ -29,23 +29,17 @@ def _check_dt(dt: float) -> None:
     raise ValueError(f"timestep dt={dt} must be in (0, 0.005] s for the stiff joint-limit PD")
 
 
-def check_jacobian(jacobian: str) -> str:
-  if jacobian not in JACOBIANS:
-    raise ValueError(f"jacobian={jacobian!r} must be one of {', '.join(JACOBIANS)}")
-  return jacobian
-
-
 def load_spec() -> mujoco.MjSpec:
   return mujoco.MjSpec.from_file(ASSET)
 
 
 @functools.lru_cache(maxsize=8)
-def diver_model(dt: float = 0.002, jacobian: str = "dense") -> mujoco.MjModel:
+def diver_model(dt: float = 0.002) -> mujoco.MjModel:
   """The whole diver: free base + 10 hinges, gravity on, contact off, RK4."""
   _check_dt(dt)
   spec = load_spec()
   spec.option.timestep = dt
-  spec.option.jacobian = JACOBIANS[check_jacobian(jacobian)]
+  spec.option.jacobian = JACOBIAN
   m = spec.compile()
   _assert_constraint_free(m)
   return m
@@ -64,8 +58,7 @@ def _quat_mul(a, b) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=32)
-def single_dof_model(joint: str, pose: str = "neutral", dt: float = 0.002,
-                     jacobian: str = "dense") -> mujoco.MjModel:
+def single_dof_model(joint: str, pose: str = "neutral", dt: float = 0.002) -> mujoco.MjModel:
   """A plant with one hinge free and every other hinge removed (locked exactly).
 
   Each locked hinge is baked into its body's orientation at the pose angle, then
@@ -82,7 +75,7 @@ def single_dof_model(joint: str, pose: str = "neutral", dt: float = 0.002,
   spec = load_spec()
   spec.option.timestep = dt
   spec.option.gravity = [0.0, 0.0, 0.0]
-  spec.option.jacobian = JACOBIANS[check_jacobian(jacobian)]
+  spec.option.jacobian = JACOBIAN
   for a in list(spec.actuators):
     if a.name != joint:
       spec.delete(a)

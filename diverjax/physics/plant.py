@@ -3,15 +3,17 @@
 Everything here is a pure function of arrays: rollouts are ``lax.scan`` over
 time steps, meant to be ``vmap``-ed over trials and jitted once. The joint
 torque law (pulse / PD hold / joint-limit PD / external torque) is computed in
-JAX each step and fed to the MuJoCo motors (gear 1), held over the RK4 step: the
-mid-step sample, or (``substeps`` > 1) its mean over that many points of the step.
+JAX each step and fed to the MuJoCo motors (gear 1), held over the RK4 step: its
+mean over ``substeps`` points of the step (1: the mid-step sample).
+
+The engine is MJX's JAX implementation. Both plants store the mass matrix sparse and
+factorise it per platform (``mass_factor``).
 """
 from __future__ import annotations
 
 import contextlib
 import functools
 import math
-import os
 from typing import Sequence
 
 import jax
@@ -25,6 +27,16 @@ from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 from diverjax.physics import massmatrix as MM
 from diverjax.physics import model as M
+
+
+# The step quadrature the presets train with, the one set of defaults: the plants',
+# BankSpec's (diverjax.bank.controllers) and so the bank config's. The torque law is
+# averaged over SUBSTEPS points of each step, and the step that crosses a movement's
+# end T is cut short to end at T (EXACT_END), where one mid-step sample and an
+# interpolated end leave a saw-tooth of period dt in the outcomes (tests/test_plant.py).
+SUBSTEPS = 4
+EXACT_END = True
+HOLD_WHILE_MOVING = True      # the hold PD blended over the pulse edges (joint_torque)
 
 
 # --------------------------------------------------------------------------- torque law
@@ -68,7 +80,7 @@ def running(t, pulses: dec.Pulses, active, rise):
 
 
 def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: TorqueLaw, rise,
-                 hold_while_moving: bool = True):
+                 hold_while_moving: bool = HOLD_WHILE_MOVING):
   """Total joint torque and its joint-limit part, at time t (all (..., nj)).
 
   The hold PD is blended out over a movement's first pulse edge and back in over
@@ -76,7 +88,7 @@ def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: Tor
   T instead, so that only the pulses (and the limits and external torque) act
   while a movement runs. Blended in, the hold's damping -kd qd acts during the
   edges at the state held from the step's start: about half of the saw-tooth
-  left in the outcome with the 4-point quadrature (README, "Where it comes from")."""
+  left in the outcome with the 4-point quadrature (docs/results.md, §1.2)."""
   w = dec.moving(t, pulses, rise) * active
   tau_p = dec.torque(t, pulses, rise)
   tau_lim = limit_torque(q, qd, law)
@@ -88,7 +100,7 @@ def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: Tor
 
 
 def step_torque(t, h, substeps: int, q, qd, pulses: dec.Pulses, active, target, tau_ext,
-                law: TorqueLaw, rise, hold_while_moving: bool = True):
+                law: TorqueLaw, rise, hold_while_moving: bool = HOLD_WHILE_MOVING):
   """The torque law averaged over the step [t, t + h] at ``substeps`` evenly spaced
   points, the state held at the step's start (1 point: the mid-step sample).
 
@@ -178,33 +190,6 @@ class OneDofTraj:
   tau: jax.Array
 
 
-IMPLS = ("jax", "warp")
-
-
-def _check_impl(impl: str) -> None:
-  """impl is 'jax' or 'warp'; warp needs a CUDA GPU and mujoco-warp (one-line error)."""
-  if impl not in IMPLS:
-    raise ValueError(f"impl={impl!r} must be one of {', '.join(IMPLS)}")
-  if impl == "warp":
-    platform = jax.devices()[0].platform
-    # Warp also runs its kernels on the CPU (slowly): DIVERJAX_WARP_CPU=1 allows
-    # that, for debugging the warp code paths on a machine without a GPU
-    if platform != "gpu" and os.environ.get("DIVERJAX_WARP_CPU") != "1":
-      raise ValueError(f"impl='warp' needs a CUDA GPU (this process runs on {platform}); use impl='jax'")
-    try:
-      import warp  # noqa: F401
-    except ImportError as e:
-      raise ValueError(f"impl='warp' needs warp-lang ({e}); pip install 'mujoco-mjx[warp]'") from None
-
-
-def _check_unroll(unroll) -> int:
-  """Time steps per iteration of the rollout's lax.scan (XLA fuses across
-  them: fewer, larger GPU kernels; same results). An integer >= 1."""
-  if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or unroll < 1:
-    raise ValueError(f"unroll={unroll!r} must be an integer >= 1")
-  return int(unroll)
-
-
 def _check_bool(x, name: str) -> bool:
   if not isinstance(x, (bool, np.bool_)):
     raise ValueError(f"{name}={x!r} must be True or False")
@@ -218,70 +203,25 @@ def _check_substeps(k) -> int:
   return int(k)
 
 
-# What a single-DOF trial's lax.scan carries from step to step: "data", the whole
-# mjx.Data; "state", qpos and qvel alone, each step's Data rebuilt from the
-# model's zero data (nothing else of it is read: no contacts, constraints, warm
-# starts or activations). The outcomes are the same bit for bit; only the bytes a
-# step moves differ, so the choice is a speed knob (experiments.bench --carry). On
-# an H100 (2026-12-22) the two ran within 0.4 % of each other: "data" stays the default.
-CARRIES = ("data", "state")
-JACOBIANS = ("auto",) + tuple(M.JACOBIANS)
+# --------------------------------------------------------------------------- mass matrix
+# Both plants' models store the mass matrix sparse (diverjax.physics.model): MJX then
+# factorises it with JAX ops that XLA fuses into the step, where the dense layout
+# makes a batched Cholesky and two triangular-solve library calls per RK4 stage. How
+# each stage factorises it is fixed per platform, by measurement (docs/results.md,
+# §1.3-1.4): on a GPU the unrolled scalar code of diverjax.physics.massmatrix, with no
+# gather or scatter left to launch a kernel each (at 131,072 trials, 1.54x MJX's own
+# sparse code and 1.90x the dense layout for the one-joint plant, 1.79x and 1.21x for
+# the whole diver); elsewhere MJX's own level-by-level code, because on the CPU a
+# gather is a cheap indexed load and the unrolled code runs 0.63x at 1,024 one-joint
+# trials (0.75-0.98x for the dive) on 2 cores.
+JACOBIAN = "sparse"
 
 
-def resolve_jacobian(jacobian: str, impl: str, plant: str = "single_dof",
-                     platform: str | None = None, factor: str = "auto") -> str:
-  """The mass-matrix layout a plant's model gets. 'auto' under impl='jax' is 'sparse'
-  for both plants: on a GPU factorised by diverjax.physics.massmatrix's unrolled code (README
-  "Plant", 2026-12-23: on an H200 1.54x MJX's own sparse code and 1.90x dense for the
-  one-joint plant at 131,072 trials, 1.79x and 1.21x for the whole diver); on the CPU
-  by MJX's own code, as fast as dense there for the dive and 1.4x dense for the
-  one-joint plant (and the dense dive program deadlocked at 1,024 CPU worlds). With
-  factor='mjx' named, the whole diver gets 'dense' on a GPU, where MJX's own sparse
-  code ran 0.64x dense. Under 'warp' it is 'dense', the layout
-  warp was timed with. platform defaults to jax's default backend."""
-  if jacobian not in JACOBIANS:
-    raise ValueError(f"jacobian={jacobian!r} must be one of {', '.join(JACOBIANS)}")
-  if plant not in ("single_dof", "dive"):
-    raise ValueError(f"plant={plant!r} must be single_dof or dive")
-  _check_factor(factor)
-  if jacobian != "auto":
-    return jacobian
-  if impl != "jax":
-    return "dense"
-  if plant == "single_dof" or factor != "mjx":
-    return "sparse"
+def mass_factor(platform: str | None = None) -> str:
+  """How the plants factorise the mass matrix on platform (default: jax's default
+  backend): "unrolled" (diverjax.physics.massmatrix) on a GPU, "mjx" elsewhere."""
   platform = jax.default_backend() if platform is None else platform
-  return "dense" if platform == "gpu" else "sparse"
-
-
-# How each RK4 stage factorises and solves a sparse mass matrix: "unrolled", the
-# scalar code of diverjax.physics.massmatrix (the same arithmetic as MJX's, with no gather or
-# scatter left for XLA to launch one kernel each), or "mjx", MJX's own level-by-level
-# code. "auto" is unrolled on a GPU wherever it applies (impl='jax' and a sparse
-# layout): 1.54-1.61x for the one-joint plant, 1.79x for the dive there. On the CPU,
-# where a gather is a cheap indexed load, it is mjx: unrolled ran 0.63x at 1,024
-# one-joint trials and 0.75-0.98x for the dive on the 2-core machine (README "Plant").
-# A dense layout is factorised by the linear-algebra library either way.
-FACTORS = ("auto", "unrolled", "mjx")
-
-
-def _check_factor(factor: str) -> None:
-  if factor not in FACTORS:
-    raise ValueError(f"factor={factor!r} must be one of {', '.join(FACTORS)}")
-
-
-def resolve_factor(factor: str, impl: str, jacobian: str, platform: str | None = None) -> str:
-  """The mass-matrix factorisation a plant uses, given its resolved layout. platform
-  defaults to jax's default backend."""
-  _check_factor(factor)
-  applies = impl == "jax" and jacobian == "sparse"
-  if factor == "auto":
-    platform = jax.default_backend() if platform is None else platform
-    return "unrolled" if applies and platform == "gpu" else "mjx"
-  if factor == "unrolled" and not applies:
-    raise ValueError(f"factor='unrolled' needs impl='jax' and jacobian='sparse' "
-                     f"(got impl={impl!r}, jacobian={jacobian!r})")
-  return factor
+  return "unrolled" if platform == "gpu" else "mjx"
 
 
 def _stepping(factor: str):
@@ -301,46 +241,28 @@ class SingleDofPlant:
   """
 
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
-               rise: float = 0.004, start_deg: Sequence[float] | None = None, impl: str = "jax",
-               unroll: int = 1, substeps: int = 1, exact_end: bool = False, carry: str = "data",
-               share_model: bool = True, jacobian: str = "auto", factor: str = "auto",
-               hold_while_moving: bool = True):
+               rise: float = 0.004, start_deg: Sequence[float] | None = None,
+               substeps: int = SUBSTEPS, exact_end: bool = EXACT_END,
+               hold_while_moving: bool = HOLD_WHILE_MOVING):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
-    _check_impl(impl)
-    self.jacobian = resolve_jacobian(jacobian, impl, "single_dof", factor=factor)
-    self.factor = resolve_factor(factor, impl, self.jacobian)
-    self.unroll = _check_unroll(unroll)
-    if carry not in CARRIES:
-      raise ValueError(f"carry={carry!r} must be one of {', '.join(CARRIES)}")
-    if carry == "state" and impl != "jax":
-      raise ValueError("carry='state' needs impl='jax' (the warp data is not rebuilt per step)")
-    self.carry = carry
+    self.jacobian, self.factor = JACOBIAN, mass_factor()
     self.substeps = _check_substeps(substeps)
-    if exact_end and impl != "jax":
-      raise ValueError("exact_end=True needs impl='jax' (it shortens one step per trial)")
-    self.exact_end = bool(exact_end)
+    self.exact_end = _check_bool(exact_end, "exact_end")
     self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")
-    if impl == "warp" and len(joints) > 1:
-      raise ValueError("impl='warp' runs one joint per SingleDofPlant (per-trial model "
-                       f"selection needs the stacked jax models); got {len(joints)} joints")
-    self.impl = impl
     idx = [J.joint_index(n) for n in joints]
     dec.validate_rise(rise, dt)
     self.joints = tuple(joints)
     self.idx = tuple(idx)
     self.dt, self.rise, self.pose = float(dt), float(rise), pose
-    self.mj_models = [M.single_dof_model(n, pose, dt, self.jacobian) for n in joints]
-    # jax: models stacked over joints (a trial picks its own); warp: the one model as is
-    self.mx = (_stack([mjx.put_model(m) for m in self.mj_models]) if impl == "jax"
-               else mjx.put_model(self.mj_models[0], impl=impl))
+    self.mj_models = [M.single_dof_model(n, pose, dt) for n in joints]
+    # models stacked over joints: a trial picks its own
+    self.mx = _stack([mjx.put_model(m, impl="jax") for m in self.mj_models])
     # one joint: every trial runs the one model, taken whole into the compiled program
-    # instead of gathered per trial. A vmapped gather gives each trial its own copy
-    # of the model; on an H100 the shared model ran 1.08-1.10x faster (2.60-2.63e7 against
-    # 2.40e7 RK4 steps/s at 131,072 trials, the same outcomes; README "Plant")
-    # (share_model=False keeps the per-trial gather, to compare)
-    self._mx_one = (jax.tree.map(lambda x: x[0], self.mx)
-                    if impl == "jax" and len(joints) == 1 and share_model else None)
+    # instead of gathered per trial (a vmapped gather gives each trial its own copy of
+    # the model): 1.08-1.10x the RK4 steps/s on a GPU at 131,072 trials, the same
+    # outcomes (docs/results.md, §1.4)
+    self._mx_one = jax.tree.map(lambda x: x[0], self.mx) if len(joints) == 1 else None
     law = TorqueLaw.from_table(idx)
     self.law = jax.tree.map(lambda x: x[:, None], law)          # (J, 1)
     if start_deg is None:
@@ -355,12 +277,12 @@ class SingleDofPlant:
         raise ValueError(f"start angle of {n} = {math.degrees(s):.1f} deg outside its range "
                          f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}]")
     self.theta_start = jnp.asarray(start, jnp.float32)
-    self.d0 = mjx.make_data(self.mj_models[0], impl=impl)
+    self.d0 = mjx.make_data(self.mj_models[0], impl="jax")
     # base velocity per unit joint velocity (zero total momentum) and the
     # joint's effective inertia in free flight, at the start pose. The free
     # joint's rows of the mass matrix give the whole body's linear momentum and
     # its angular momentum about the base: both zero <=> M[:6, :6] v_b = -M[:6, 6].
-    # (Native MuJoCo in float64: the mjx route ran ~300 small ops eagerly per joint.)
+    # (Native MuJoCo in float64: the mjx route would run ~300 small ops eagerly per joint.)
     gains, ieff = [], []
     for m, s in zip(self.mj_models, start):
       d = mujoco.MjData(m)
@@ -377,8 +299,6 @@ class SingleDofPlant:
     """The MJX model of joint jidx: the stacked models' entry, or the one model
     itself where there is one joint (jidx can then only be 0: make_single_dof_rollout
     refuses others, and a jitted gather would clamp them to 0 as well)."""
-    if self.impl != "jax":
-      return self.mx
     if self._mx_one is not None:
       return self._mx_one
     return jax.tree.map(lambda x: x[jidx], self.mx)
@@ -404,12 +324,8 @@ class SingleDofPlant:
       return step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise,
                          self.hold_while_moving)
 
-    slim = self.carry == "state"
-
     def step(carry, k):
       d, target, found, q_T, qd_T, over, a1, a2, fin, lag = carry
-      if slim:
-        d = self.d0.replace(qpos=d[0], qvel=d[1])
       t = k * dt
       q, qd = d.qpos[7:8], d.qvel[6:7]
       before = t < T
@@ -435,17 +351,15 @@ class SingleDofPlant:
       fin = fin & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
       lag = lag + (dt - h)             # the state's time runs this far behind k dt after the cut
       out = (t + dt - lag, q1, qd1, tau[0]) if record else None
-      d = (d.qpos, d.qvel) if slim else d
       return (d, target, found, q_T, qd_T, over, a1, a2, fin, lag), out
 
     def dec_follow(t, q, target):
       return follow_target(t, q, p, active, target, rise)
 
     z = jnp.zeros((), jnp.float32)
-    init = ((qpos, qvel) if slim else d, qpos[7:8], jnp.array(False), z, z, z, z, z,
-            jnp.array(True), z)
+    init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
     (_, _, found, q_T, qd_T, over, a1, a2, fin, _), rec = jax.lax.scan(
-        step, init, jnp.arange(n_steps, dtype=jnp.float32), unroll=self.unroll)
+        step, init, jnp.arange(n_steps, dtype=jnp.float32))
     ie = self.i_eff[jidx]
     ok = fin & found & jnp.isfinite(q_T) & jnp.isfinite(qd_T)
     safe = lambda x: jnp.where(ok, x, 0.0)
@@ -531,26 +445,18 @@ class DiveTraj:
 class DivePlant:
   """The whole diver in flight (gravity on) with the JAX torque law."""
 
-  def __init__(self, dt: float = 0.002, rise: float = 0.004, impl: str = "jax", unroll: int = 1,
-               substeps: int = 1, jacobian: str = "auto", factor: str = "auto",
-               hold_while_moving: bool = True):
+  def __init__(self, dt: float = 0.002, rise: float = 0.004, substeps: int = SUBSTEPS,
+               hold_while_moving: bool = HOLD_WHILE_MOVING):
     dec.validate_rise(rise, dt)
-    _check_impl(impl)
-    self.jacobian = resolve_jacobian(jacobian, impl, "dive", factor=factor)
-    self.factor = resolve_factor(factor, impl, self.jacobian)
-    self.unroll = _check_unroll(unroll)
+    self.jacobian, self.factor = JACOBIAN, mass_factor()
     self.substeps = _check_substeps(substeps)
     self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")
-    self.impl = impl
     self.dt, self.rise = float(dt), float(rise)
-    self.mj_model = M.diver_model(dt, self.jacobian)
-    self.mx = mjx.put_model(self.mj_model, impl=impl)
+    self.mj_model = M.diver_model(dt)
+    self.mx = mjx.put_model(self.mj_model, impl="jax")
     self.law = TorqueLaw.from_table()
     self.sites = jnp.asarray(M.site_ids(self.mj_model))
-    self.d0 = mjx.make_data(self.mj_model, impl=impl)
-    # setup-time kinematics (take-off momentum solve) always use the jax model
-    self.mx_jax = self.mx if impl == "jax" else mjx.put_model(self.mj_model, impl="jax")
-    self.d0_jax = self.d0 if impl == "jax" else mjx.make_data(self.mj_model, impl="jax")
+    self.d0 = mjx.make_data(self.mj_model, impl="jax")
     self.nj = J.NJ
 
   def takeoff(self, q, qd, v_com, L, com=None, trunk_quat=None) -> DiveState:
@@ -562,20 +468,18 @@ class DivePlant:
     q, qd = jnp.asarray(q, jnp.float32), jnp.asarray(qd, jnp.float32)
     com = jnp.array([0.0, 0.0, M.PLATFORM_Z + TAKEOFF_COM_HEIGHT]) if com is None else com
     quat = jnp.array([1.0, 0, 0, 0]) if trunk_quat is None else jnp.asarray(trunk_quat)
-    qpos = self.d0_jax.qpos.at[3:7].set(quat).at[7:].set(q)
-    d = _positions(self.mx_jax, self.d0_jax.replace(qpos=qpos))
+    qpos = self.d0.qpos.at[3:7].set(quat).at[7:].set(q)
+    d = _positions(self.mx, self.d0.replace(qpos=qpos))
     qpos = qpos.at[:3].add(jnp.asarray(com, jnp.float32) - d.subtree_com[1])
-    d = self.d0_jax.replace(qpos=qpos, qvel=jnp.zeros(self.mj_model.nv).at[6:].set(qd))
-    mass = jnp.sum(self.mx_jax.body_mass)
-    qvel = solve_base_velocity(self.mx_jax, d, mass * jnp.asarray(v_com, jnp.float32),
+    d = self.d0.replace(qpos=qpos, qvel=jnp.zeros(self.mj_model.nv).at[6:].set(qd))
+    mass = jnp.sum(self.mx.body_mass)
+    qvel = solve_base_velocity(self.mx, d, mass * jnp.asarray(v_com, jnp.float32),
                                jnp.asarray(L, jnp.float32))
-    d = _positions(self.mx_jax, d.replace(qvel=qvel))
+    d = _positions(self.mx, d.replace(qvel=qvel))
     R0 = enc.quat_to_mat(qpos[3:7])
     E, s = enc.reference_frame(jnp.asarray(L, jnp.float32), R0)
     ang = jnp.stack(enc.body_angles(R0, E, s))
     z = jnp.zeros((), jnp.float32)
-    if self.impl != "jax":      # hand the solved state to the warp data layout
-      d = self.d0.replace(qpos=d.qpos, qvel=d.qvel, site_xpos=d.site_xpos)
     return DiveState(d=d, t=z, target=q, E=E, s=jnp.asarray(s, jnp.float32),
                      track=enc.track_init(ang), energy=z, entered=jnp.array(False),
                      entry_time=z, entry_angles=ang * 0, entry_q=q * 0, entry_axis=z,
@@ -627,7 +531,7 @@ class DivePlant:
                      lowest_z=z1) if record else None
       return st, out
 
-    st, traj = jax.lax.scan(step, st, None, length=n_steps, unroll=self.unroll)
+    st, traj = jax.lax.scan(step, st, None, length=n_steps)
     return (st, traj) if record else st
 
   def outcome(self, st: DiveState, q_entry) -> enc.DiveOutcome:
@@ -645,9 +549,9 @@ class DivePlant:
 
 
 @functools.lru_cache(maxsize=4)
-def default_dive_plant(dt: float = 0.002, rise: float = 0.004, impl: str = "jax",
-                       substeps: int = 1, hold_while_moving: bool = True) -> DivePlant:
-  return DivePlant(dt, rise, impl, substeps=substeps, hold_while_moving=hold_while_moving)
+def default_dive_plant(dt: float = 0.002, rise: float = 0.004, substeps: int = SUBSTEPS,
+                       hold_while_moving: bool = HOLD_WHILE_MOVING) -> DivePlant:
+  return DivePlant(dt, rise, substeps=substeps, hold_while_moving=hold_while_moving)
 
 
 @functools.lru_cache(maxsize=16)
@@ -668,4 +572,4 @@ def takeoff_fn(plant: DivePlant):
 def angular_momentum_fn(plant: DivePlant):
   """Jitted (T, nq), (T, nv) -> (T, 3): whole-body angular momentum along a trajectory."""
   return jax.jit(jax.vmap(lambda qp, qv: momentum_of(
-      plant.mx_jax, plant.d0_jax.replace(qpos=qp, qvel=qv))[1]))
+      plant.mx, plant.d0.replace(qpos=qp, qvel=qv))[1]))

@@ -1,6 +1,8 @@
 """Orbax checkpoints of banks (and other pytrees) plus JSON metadata."""
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 
 import numpy as np
@@ -9,7 +11,43 @@ import orbax.checkpoint as ocp
 
 from diverjax.bank import controllers as BK
 from diverjax.bank import rls
+from diverjax.configs.bank import ConfigError
 from diverjax.dive import synergies as SY
+
+
+class CheckpointError(ConfigError):
+  """A checkpoint that cannot be used: its items are missing or unreadable, or it
+  is of another kind. The message is one line naming the directory."""
+
+
+class CheckpointNotFound(CheckpointError, FileNotFoundError):
+  """No checkpoint at all under the directory (or no such directory)."""
+
+
+def _reason(e: BaseException) -> str:
+  """One short line for an exception Orbax or TensorStore raised."""
+  msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+  msg = " ".join(str(msg).split())
+  return f"{type(e).__name__}: {msg[:200] + '...' if len(msg) > 200 else msg}"
+
+
+@contextlib.contextmanager
+def _reading(directory: str, label: str):
+  """A manager of directory, closed afterwards, for reading. Any failure to read
+  becomes one CheckpointError naming label; the log lines Orbax writes about files
+  it cannot parse are held back meanwhile, so that the error is said once."""
+  absl = logging.getLogger("absl")
+  level = absl.level
+  absl.setLevel(logging.CRITICAL)
+  try:
+    with manager(directory) as mngr:
+      yield mngr
+  except CheckpointError:
+    raise
+  except Exception as e:                                        # noqa: BLE001 (any unreadable item)
+    raise CheckpointError(f"{label}: not a readable checkpoint ({_reason(e)})") from None
+  finally:
+    absl.setLevel(level)
 
 
 def manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
@@ -27,25 +65,35 @@ def save(mngr: ocp.CheckpointManager, step: int, state, meta: dict) -> None:
   mngr.wait_until_finished()
 
 
-def restore(directory: str, step: int | None = None):
-  """(state as nested dicts of numpy arrays, meta dict, step) of the latest or given step."""
+def restore(directory: str, step: int | None = None, label: str | None = None):
+  """(state as nested dicts of numpy arrays, meta dict, step) of the latest or given step.
+
+  Raises CheckpointNotFound when there is no checkpoint, and CheckpointError when its
+  items are missing or unreadable; both messages start with label (default: directory).
+  """
   directory = os.path.abspath(directory)
+  label = directory if label is None else label
   if not os.path.isdir(directory):
-    raise FileNotFoundError(f"checkpoint directory {directory} does not exist")
-  mngr = manager(directory)
-  step = mngr.latest_step() if step is None else step
-  if step is None:
-    raise FileNotFoundError(f"no checkpoint found in {directory}")
-  out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
-                                                   meta=ocp.args.JsonRestore()))
-  state = _to_numpy(out.state)
-  return state, dict(out.meta), step
+    raise CheckpointNotFound(f"{label}: no checkpoint found (no such directory)")
+  with _reading(directory, label) as mngr:
+    step = mngr.latest_step() if step is None else step
+    if step is None:
+      raise CheckpointNotFound(f"{label}: no checkpoint found")
+    out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
+                                                     meta=ocp.args.JsonRestore()))
+    state, meta = _to_numpy(out.state), out.meta
+  if not isinstance(state, dict) or not isinstance(meta, dict):
+    raise CheckpointError(f"{label}: step {step} is not a diverjax checkpoint (no state and meta items)")
+  return state, dict(meta), step
 
 
-def latest_step(directory: str):
+def latest_step(directory: str, label: str | None = None):
+  """The latest step under directory, None when there is none (a CheckpointError
+  when the directory cannot be read as a checkpoint directory)."""
   if not os.path.isdir(directory):
     return None
-  return manager(directory).latest_step()
+  with _reading(directory, directory if label is None else label) as mngr:
+    return mngr.latest_step()
 
 
 def resolve(path: str) -> str:
@@ -59,18 +107,15 @@ def restore_latest(path: str, label: str | None = None, kind: str | None = None,
                    kind_name: str | None = None):
   """(state, meta, step) of the latest checkpoint under path (see resolve).
 
-  Raises FileNotFoundError("{label}: no checkpoint found") when there is none and,
-  when kind is given, ValueError("{label}: not a {kind_name} (kind=...)") when
-  meta["kind"] differs; label defaults to path, kind_name to "{kind} checkpoint".
+  Raises CheckpointNotFound("{label}: no checkpoint found") when there is none,
+  CheckpointError when its items are missing or unreadable and, when kind is given,
+  CheckpointError("{label}: not a {kind_name} (kind=...)") when meta["kind"] differs;
+  label defaults to path, kind_name to "{kind} checkpoint".
   """
   label = path if label is None else label
-  d = resolve(path)
-  step = latest_step(d)
-  if step is None:
-    raise FileNotFoundError(f"{label}: no checkpoint found")
-  state, meta, step = restore(d, step)
+  state, meta, step = restore(resolve(path), label=label)
   if kind is not None and meta.get("kind") != kind:
-    raise ValueError(f"{label}: not a {kind_name or kind + ' checkpoint'} (kind={meta.get('kind')!r})")
+    raise CheckpointError(f"{label}: not a {kind_name or kind + ' checkpoint'} (kind={meta.get('kind')!r})")
   return state, meta, step
 
 
@@ -79,10 +124,11 @@ def _to_numpy(tree):
   return jax.tree.map(lambda x: np.asarray(x), tree)
 
 
-def load_bankset(directory: str) -> SY.BankSet:
-  """A BankSet from a bank checkpoint (a run dir or its checkpoints/ dir)."""
-  state, meta, _ = restore_latest(directory, f"bank checkpoint {directory}", kind="bank",
-                                     kind_name="single-DOF bank")
+def load_bankset(directory: str, label: str | None = None) -> SY.BankSet:
+  """A BankSet from a bank checkpoint (a run dir or its checkpoints/ dir); a bad
+  checkpoint raises CheckpointError, its message starting with label."""
+  label = f"bank checkpoint {directory}" if label is None else label
+  state, meta, _ = restore_latest(directory, label, kind="bank", kind_name="single-DOF bank checkpoint")
   b = state["bank"]
   r = b["rls"]
   f = lambda x: jnp.asarray(x)

@@ -72,23 +72,3 @@ def fig7(traj, info, path):
   fig.tight_layout()
   fig.savefig(path, dpi=110)
   plt.close(fig)
-
-
-def refine_curve(rows, path, what="whole bank"):
-  """Refinement learning curve: the loss and the squared v_p errors per call;
-  ``what`` names the optimiser and the controllers refined, for the x label."""
-  x = [r["grad_step"] for r in rows]
-  fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-  ax[0].plot(x, [r["loss"] for r in rows], "-o", ms=3)
-  ax[0].set_ylabel("loss (weighted, normalised)")
-  vp = np.asarray([r["vp_sq"] for r in rows], np.float64)
-  for k, ((lab, sc), ls) in enumerate(zip(VP_LABELS, ("-", "--", "-."))):
-    ax[1].plot(x, sc * vp[:, k], ls, label=lab)
-  ax[1].set_ylabel("mean squared v_p error")
-  ax[1].set_xlabel(f"refinement steps ({what})")
-  for a in ax:
-    a.set_yscale("log")
-  ax[1].legend(fontsize=8)
-  fig.tight_layout()
-  fig.savefig(path, dpi=100)
-  plt.close(fig)

@@ -96,7 +96,7 @@ def get_setup(cfg) -> Setup:
   """Setup cached per resolved config, so repeated runs in one process (tests,
   resumes, sweeps) reuse the compiled functions."""
   key = cfg.to_json_best_effort(sort_keys=True)
-  if str(cfg.init.get("from_checkpoint", "")) or str(cfg.init.get("rls_stage", "")):
+  if str(cfg.init.from_checkpoint) or str(cfg.init.rls_stage):
     # where a run starts from changes nothing compiled: share the setup
     plain = cfg.copy_and_resolve_references()
     with plain.unlocked():
@@ -118,16 +118,14 @@ def _plant_side(cfg, spec, table) -> dict:
                         hold_while_moving=spec.hold_while_moving,
                         grid=[spec.thetadot0, spec.tau_accel],
                         controls=json.loads(cfg.controls.to_json_best_effort()),
-                        backend=str(cfg.get("backend", "jax")), devices=int(cfg.get("devices", 0))),
+                        devices=int(cfg.get("devices", 0))),
                    sort_keys=True)
   if key in _PLANT_SIDE:
     return _PLANT_SIDE[key]
-  backend = str(cfg.get("backend", "jax"))
-  check_backend(backend)
   mode = np.asarray(table["mode"])
   mesh = SH.bank_mesh(spec.n, [int(np.sum(mode == m)) for m in spec.modes],
                       SH.local_devices(int(cfg.get("devices", 0))))
-  plant = P.SingleDofPlant(spec.joints, spec.pose, spec.dt, spec.rise, impl=backend,
+  plant = P.SingleDofPlant(spec.joints, spec.pose, spec.dt, spec.rise,
                            substeps=spec.substeps, exact_end=spec.exact_end,
                            hold_while_moving=spec.hold_while_moving)
   simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
@@ -135,8 +133,8 @@ def _plant_side(cfg, spec, table) -> dict:
   # one compiled program per row layout (joints, modes, v_s of the rows) and
   # block size: the initial dataset (whole or in pieces), the fresh draws of the
   # evaluation and its held-out set all run blocks of `chunk` trials, so one
-  # compile serves them, where a jit over the whole (R, K) compiled once per K (on an H200 the
-  # full bank's first initial piece took 60 s, the next ones 10 s). The loop
+  # compile serves them, where a jit over the whole (R, K) would compile once per K (on a
+  # GPU the full bank's first initial piece takes 60 s with its compile, the next ones 10 s). The loop
   # over blocks only dispatches (no host sync).
   block = jax.jit(lambda c, joint, mode, vs: simulate(c, joint, np.asarray(mode), vs), static_argnums=2)
   take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
@@ -156,7 +154,7 @@ def _plant_side(cfg, spec, table) -> dict:
     else blocks of `chunk` trials (padded with the final control, the pad dropped).
     The half block serves every small K, so an evaluation's fresh draws, its
     held-out and paper sets share one compiled program (tracing and compiling a
-    block took about 50 s for the smoke bank on a 2-core CPU)."""
+    block takes about 50 s for the smoke bank on a 2-core CPU)."""
     R, K = c.shape[:2]
     if K <= max(chunk // 2, 1):
       half = max(chunk // 2, 1)
@@ -175,21 +173,6 @@ def _plant_side(cfg, spec, table) -> dict:
   out = dict(plant=plant, simulate=simulate, sim=chunked, mesh=mesh)
   _PLANT_SIDE[key] = out
   return out
-
-
-def check_backend(backend: str) -> None:
-  """backend=warp needs MuJoCo Warp on a CUDA GPU: a one-line ConfigError otherwise."""
-  if backend == "jax":
-    return
-  platform = jax.devices()[0].platform
-  if platform != "gpu" and os.environ.get("DIVERJAX_WARP_CPU") != "1":   # see plant._check_impl
-    raise CF.ConfigError(f"config.backend=warp needs a CUDA GPU (this process runs on {platform}); "
-                         "use config.backend=jax here")
-  try:
-    import warp  # noqa: F401
-  except ImportError as e:
-    raise CF.ConfigError(f"config.backend=warp needs warp-lang installed ({e}); "
-                         "pip install 'mujoco-mjx[warp]' (warp-lang==1.18.0) or use config.backend=jax") from None
 
 
 def fig7_controller(spec: BK.BankSpec) -> int:
@@ -250,7 +233,7 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   centres, n_kept = BK.select_centres(lattice, np.asarray(z), np.asarray(keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
   moments, solve = _ls_fitter(setup, centres.shape)
-  cands, by = CF.p0_candidates(cfg), str(cfg.rls.get("select_by", "plant"))
+  cands = CF.p0_candidates(cfg)
   order = jnp.argsort(~keep, axis=1, stable=True)
   pool = jnp.take_along_axis(v, order[..., None], axis=1)
   picks, scores, parts, select_nonfinite = [], [], [], []
@@ -261,31 +244,26 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
     args = (jnp.asarray(centres), z, u, keep, wt)
     p0 = jnp.full(C, float(cfg.rls.p0), jnp.float32)
     ws = []
-    if cands and by == "loo":
-      state, p0, err = setup.jitted(("ls_loo", centres.shape, cands), lambda: lambda *a: BK.ls_init_select(
-          *a[:4], spec.sigma, cands, weight=a[4], tail=spec.tail, refine=int(cfg.rls.ls_refine)))(*args)
+    mom = moments(*args)         # one pass over the data; each prior is one more solve
+    if cands:                    # each candidate's weights, then each row's pick below
+      for p in cands:
+        st = solve(*mom, jnp.full(C, p, jnp.float32))
+        # the pick needs only the weights: no (C, N, N) covariance stays alive beside
+        # the moments while it rolls out (the `full` bank's is 10 GB; with one, the pick
+        # runs out of memory on an 80 GB GPU)
+        state = st.replace(P=jnp.zeros((C, 1, 1), st.P.dtype))
+        ws.append(st.w)
+        del st
     else:
-      mom = moments(*args)       # one pass over the data; each prior is one more solve
-      if cands:                  # plant: each candidate's weights, then each row's pick below
-        for p in cands:
-          st = solve(*mom, jnp.full(C, p, jnp.float32))
-          # the pick needs only the weights: no (C, N, N) covariance stays alive beside
-          # the moments while it rolls out (the `full` bank's is 10 GB; with one, an H100
-          # ran out of memory in the pick, 2026-12-23)
-          state = st.replace(P=jnp.zeros((C, 1, 1), st.P.dtype))
-          ws.append(st.w)
-          del st
-      else:
-        state = solve(*mom, p0)
+      state = solve(*mom, p0)
     b = BK.Bank(rls=state, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi,
                 joint=joint, mode=jnp.asarray(table["mode"]), vs=vs, pool=pool,
                 pool_n=jnp.sum(keep, 1).astype(jnp.int32))
-    if ws:
+    if cands:
       p0, err, comp, bad = _pick_p0_by_plant(setup, b, ws, cands, jax.random.fold_in(key, SELECT_STREAM), beta)
       parts.append(comp.tolist())
       select_nonfinite.append(bad)
       b = b.replace(rls=solve(*mom, p0))
-    if cands:
       picks.append(np.asarray(p0).tolist())
       scores.append(np.asarray(err).tolist())
     return b
@@ -300,11 +278,11 @@ def initial_bank(setup: Setup, key, chunk: int = 1024, betas=None, data_dir: str
   bank = setup.place(bank)
   info = dict(init_trials=int(K * spec.n), init_kept=kept.tolist(), init_nonfinite=int(nonfinite.sum()),
               centres_full=int(len(lattice)), centres_kept=n_kept.tolist(), centres_padded=int(centres.shape[1]))
-  if cands:      # each row's pick and its score per candidate (per beta when stacked)
+  if cands:      # each row's pick, its score and mean |err| / span per component (θ, θ̇, T)
+    #              per candidate (per beta when stacked)
     info["ls_p0"], info["ls_p0_scores"] = (picks[0], scores[0]) if betas is None else (picks, scores)
-    if parts:     # plant: each candidate's mean |err| / span per component (θ, θ̇, T)
-      info["ls_p0_components"] = parts[0] if betas is None else parts
-      info["ls_p0_nonfinite"] = int(sum(select_nonfinite))
+    info["ls_p0_components"] = parts[0] if betas is None else parts
+    info["ls_p0_nonfinite"] = int(sum(select_nonfinite))
   return bank, info
 
 
@@ -337,7 +315,7 @@ def _pick_p0_by_plant(setup: Setup, bank, ws, cands, key, beta):
   candidate's weights ``ws`` and rolled out. The score is the mean over movements
   of |Δθ| / span_θ + |Δθ̇| / span_θ̇ (the two errors the targets name, each over
   the row's range span), so it weighs the tail as well as the median; |T| is left
-  out, since a weaker ridge raises its tail while lowering the others (README).
+  out, since a weaker ridge raises its tail while lowering the others (docs/results.md, §2.8).
   With ``select_fresh`` and ``select_n`` equal to ``eval.n_fresh`` and
   ``eval.n_heldout`` (the defaults) the final evaluation finds its rollout
   programs compiled (fig7 on the CPU: 26 s against 32 s).
@@ -409,7 +387,7 @@ def row_p0(cfg, info, n: int) -> np.ndarray:
 def sobolev_p0(cfg, info, n: int) -> np.ndarray:
   """The sobolev solve's prior per row: config.grad.sobolev_p0, or (0) each row's
   least-squares prior (row_p0)."""
-  p = float(cfg.grad.get("sobolev_p0", 0.0))
+  p = float(cfg.grad.sobolev_p0)
   return np.full(n, p, np.float32) if p > 0 else row_p0(cfg, info, n)
 
 
@@ -442,7 +420,7 @@ def _simulate_in_pieces(setup: Setup, c, key, piece: int, data_dir: str):
   fp = hashlib.sha256()
   fp.update(np.asarray(jax.random.key_data(key)).tobytes())
   fp.update(json.dumps(dict(spec=repr(spec), controls=json.loads(setup.cfg.controls.to_json_best_effort()),
-                            backend=str(setup.cfg.get("backend", "jax")), K=K, piece=piece,
+                            K=K, piece=piece,
                             jacobian=setup.plant.jacobian, factor=setup.plant.factor),
                        sort_keys=True).encode())
   fp = fp.hexdigest()[:16]
@@ -540,42 +518,37 @@ def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock=
   mpath = os.path.join(workdir, "metrics.jsonl")
   base = jax.random.PRNGKey(int(cfg.seed))
   method = str(cfg.method)
-  R = int(cfg.train.rounds) if method != "grad" else 0   # grad: refinement instead of RLS rounds
+  R = int(cfg.train.rounds)
   start = CK.latest_step(ckdir)
-  if start is None and str(cfg.init.get("from_checkpoint", "")):
+  if start is None and str(cfg.init.from_checkpoint):
     start = _start_from(cfg, setup, mngr, workdir)
-  cov = None                           # covariances of the refined rows, when kept apart (_cov_plan)
   if start is not None:
     state, meta, start = CK.restore(ckdir, start)
     check_compatible(meta, spec)
     bank = setup.place(bank_from_state(setup, state["bank"]))
-    cov = state.get("cov")
     if start < R and not _has_full_cov(bank):
       raise CF.ConfigError(f"{ckdir}: checkpoint {start} has no covariances, and "
                            f"config.train.rounds={R} needs them for the rounds after it; use a new --out")
     info = meta["info"]
     rows = [r for r in _read_jsonl(mpath) if r["round"] <= start]
     _write_jsonl(mpath, rows)
-    grad_step, opt_saved = int(meta.get("grad_step", 0)), state.get("opt")
+    grad_step = int(meta.get("grad_step", 0))      # 1: the sobolev stage is done
     if progress:
       print(f"resuming {workdir} from round {meta['round']}"
-            + (f", refinement step {grad_step}" if grad_step else ""), flush=True)
+            + (", after the sobolev stage" if grad_step else ""), flush=True)
   else:
-    grad_step, opt_saved = 0, None
+    grad_step = 0
     t0 = time.time()
     data_dir = os.path.join(workdir, INIT_DATA)
     bank, info = initial_bank(setup, jax.random.fold_in(base, 0), data_dir=data_dir)
     info["init_wall_s"] = time.time() - t0
     if "ls_p0" in info:
-      _log(f"least-squares p0 picked by {cfg.rls.select_by} error (controllers): "
+      _log(f"least-squares p0 picked by validation error (controllers): "
            + ", ".join(f"{k}: {n}" for k, n in p0_counts(info["ls_p0"]).items()))
     start = 0
     rows = []
     _write_jsonl(mpath, rows)
-    # a Gauss-Newton subset is picked after the RLS-stage evaluation: its rows'
-    # covariances are saved then, beside this checkpoint (_covariances)
-    CK.save(mngr, 0, _ckpt_state(bank, _cov_plan(setup, workdir, R, picked=False)),
-            _meta(cfg, spec, info, 0))
+    CK.save(mngr, 0, _ckpt_state(bank, with_cov=R > 0), _meta(cfg, spec, info, 0))
     if os.path.isdir(data_dir):          # checkpoint 0 holds what the pieces were for
       shutil.rmtree(data_dir)
     _log(f"{workdir}: initial dataset and least squares {info['init_wall_s']:.1f} s "
@@ -607,21 +580,12 @@ def _train(cfg, workdir, progress, stop_after, evaluate, callback, timer, clock=
       bar.close()
       return None
   bar.close()
-  if method == "rls+grad" and (evaluate or int(cfg.grad.subset) > 0):
-    _evaluate_rls_stage(setup, bank, workdir)   # grad.subset picks its controllers from it
-  if method != "rls" and str(cfg.grad.optimizer) == "sobolev":
+  if method == "rls+grad":
+    if evaluate:
+      _evaluate_rls_stage(setup, bank, workdir)
     if grad_step == 0:
       bank = _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback)
-    _log("refinement done (least squares with the rollout Jacobians)")
-  elif method != "rls":
-    plan = _cov_plan(setup, workdir, R)
-    bank, cov = _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step, info)
-    bank = _refinement(setup, bank, info, rows, mngr, mpath, base, R, grad_step, opt_saved, progress,
-                       None if stop_after is None else stop_after - done_here, callback,
-                       refine_subset(setup, workdir), plan, cov)
-    if bank is None:
-      return None
-    _log(f"refinement done ({int(cfg.grad.steps)} steps)")
+    _log("sobolev stage done (least squares with the rollout Jacobians)")
   if not evaluate:
     return dict(bank=bank)
   return finish(setup, bank, info, rows, workdir, time.time() - t_start, timer, clock)
@@ -636,90 +600,8 @@ def _log(msg: str) -> None:
   print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-SIDE_COV = "subset_cov"
-
-
 def _has_full_cov(bank) -> bool:
   return bank.rls.P.shape[-1] == bank.rls.w.shape[-2]
-
-
-def _covariances(setup, ckdir, bank, cov, plan, workdir, base, R, grad_step, info=None):
-  """(bank, cov) holding the covariances the refinement under ``plan`` needs,
-  and the data pool its targets come from.
-
-  A bank in memory after least squares or rounds has them all; a fresh run
-  with a Gauss-Newton subset saves the subset's (Orbax, ``workdir/subset_cov``,
-  with their pool rows) so that a resume skips the initial dataset. Restored
-  checkpoints may lack them: checkpoint 0 of a subset run (saved before the rows
-  were known) reads them back from ``subset_cov``, and any checkpoint after
-  least squares alone (R = 0; say an rls run resumed as rls+grad, or a shipped
-  bank, which has no pool either: ``config.init.from_checkpoint``) recomputes
-  them, the initial dataset being a pure function of the seed; for a subset,
-  those rows alone (``recompute_rows``). A refinement checkpoint always holds
-  what its plan needed, so a mismatch there means the config changed."""
-  idx = plan if isinstance(plan, np.ndarray) else None
-  d = os.path.join(workdir, SIDE_COV)
-  key = jax.random.fold_in(base, 0)
-  if plan is None:
-    if not _has_pool(bank):            # Adam after a shipped bank: the targets' pool, every row
-      _log("data pool not in the checkpoint: recomputing the initial dataset (a function of the seed)")
-      t0 = time.time()
-      fresh, _ = initial_bank(setup, key)
-      _note_recompute(setup, workdir, t0, len(setup.table["joint"]))
-      bank = setup.place(bank.replace(pool=fresh.pool, pool_n=fresh.pool_n))
-    return bank, None
-  if _has_full_cov(bank):
-    if idx is not None:
-      _save_side_cov(d, dict(cov=bank.rls.P[idx], pool=bank.pool[idx], pool_n=bank.pool_n[idx]), idx)
-    return bank, None
-  if idx is not None and cov is not None and len(cov) == len(idx):
-    return bank, cov
-  if grad_step == 0 and idx is not None and CK.latest_step(d) is not None:
-    st, _, _ = CK.restore(d)
-    if np.array_equal(np.asarray(st["idx"]), idx):
-      return _with_pool(setup, bank, idx, st), st["cov"]
-  if grad_step > 0 or R > 0:
-    raise CF.ConfigError(
-        f"{ckdir}: the checkpoint lacks the covariances this run needs (config.train.rounds, "
-        "config.method, config.grad.optimizer or config.grad.subset changed since it was written); "
-        "use a new --out")
-  if idx is None:
-    _log("covariances not in the checkpoint: recomputing the initial dataset (a function of the seed)")
-    t0 = time.time()
-    fresh, _ = initial_bank(setup, key)
-    _note_recompute(setup, workdir, t0, len(setup.table["joint"]))
-    bank = bank.replace(rls=bank.rls.replace(P=fresh.rls.P))
-    if not _has_pool(bank):
-      bank = bank.replace(pool=fresh.pool, pool_n=fresh.pool_n)
-    return setup.place(bank), None
-  t0 = time.time()
-  rows = recompute_rows(setup, bank, idx, key, info)
-  dev = rows.pop("range_dev")
-  rec = _note_recompute(setup, workdir, t0, len(idx))
-  _log(f"covariances not in the checkpoint: the initial dataset of the {len(idx)} refined controllers "
-       f"recomputed from the seed in {rec['wall_s']:.1f} s (its ranges within {dev:.1e} of their "
-       "spans of the checkpoint's)")
-  _save_side_cov(d, rows, idx)
-  return _with_pool(setup, bank, idx, rows), np.asarray(rows["cov"])
-
-
-def _has_pool(bank) -> bool:
-  """False for a bank shipped without its data pool (a (C, 1, 3) placeholder)."""
-  return np.shape(bank.pool)[-2] > 1
-
-
-def _with_pool(setup, bank, idx, rows):
-  """The bank with the pool rows of controllers idx filled in, where it has none
-  (the other rows stay empty: nothing reads them)."""
-  if _has_pool(bank):
-    return bank
-  pool = np.asarray(rows["pool"])
-  C = bank.vlo.shape[0]
-  full = np.zeros((C,) + pool.shape[1:], pool.dtype)
-  full[idx] = pool
-  n = np.zeros(C, np.int32)
-  n[idx] = np.asarray(rows["pool_n"])
-  return setup.place(bank.replace(pool=jnp.asarray(full), pool_n=jnp.asarray(n)))
 
 
 RANGE_TOL = 1e-3      # recomputed ranges further than this share of their span from the checkpoint's: refused
@@ -762,61 +644,11 @@ def initial_rows(setup: Setup, bank, idx: np.ndarray, key) -> dict:
   return dict(u=u[idx], v=v, keep=keep, z=z, range_dev=dev)
 
 
-def recompute_rows(setup: Setup, bank, idx: np.ndarray, key, info: dict | None = None) -> dict:
-  """The least-squares covariances P, data pool and pool size of controllers
-  ``idx`` as ``initial_bank`` makes them (``initial_rows``); features and
-  targets on the bank's own ranges and centres, so P belongs to its weights."""
-  cfg, spec, table = setup.cfg, setup.spec, setup.table
-  idx = np.asarray(idx)
-  d = initial_rows(setup, bank, idx, key)
-  v, keep, z = d["v"], d["keep"], d["z"]
-  # initial_bank's compiled fit over all C rows, the others empty (nothing kept):
-  # a row's result does not depend on the rest, so these rows' P are the ones it made
-  C = len(table["joint"])
-  zf = jnp.zeros((C,) + z.shape[1:], z.dtype).at[idx].set(z)
-  kf = jnp.zeros((C,) + keep.shape[1:], bool).at[idx].set(keep)
-  uf = jnp.zeros((C,) + d["u"].shape[1:], d["u"].dtype).at[idx].set(d["u"])
-  centres = np.asarray(bank.centres)
-  wt = BK.sample_weight(uf, spec.beta, cfg.rls.weighting)
-  moments, solve = _ls_fitter(setup, centres.shape)
-  st = solve(*moments(jnp.asarray(centres), zf, uf, kf, wt), jnp.asarray(row_p0(cfg, info or {}, C)))
-  order = jnp.argsort(~keep, axis=1, stable=True)
-  pool = jnp.take_along_axis(v, order[..., None], axis=1)
-  return dict(cov=st.P[idx], pool=pool, pool_n=jnp.sum(keep, 1).astype(jnp.int32), range_dev=d["range_dev"])
-
-
-RECOMPUTE = "recompute.json"
-
-
-def _note_recompute(setup: Setup, workdir: str, t0: float, controllers: int) -> dict:
-  """Record (``workdir/recompute.json``, for finish: metrics.json ``recompute``)
-  that this run simulated the initial data of ``controllers`` rows again, a
-  restored checkpoint lacking them: the wall time since t0 and the trials. Once
-  a run has what it needs in its checkpoints it does not recompute again, so
-  the file holds the one recompute the run needed."""
-  rec = dict(wall_s=time.time() - t0, trials=int(controllers) * int(setup.cfg.init.n_trials),
-             controllers=int(controllers))
-  os.makedirs(workdir, exist_ok=True)
-  with open(os.path.join(workdir, RECOMPUTE), "w") as f:
-    json.dump(rec, f)
-  return rec
-
-
-def _save_side_cov(d: str, rows: dict, idx: np.ndarray) -> None:
-  """The subset rows' covariances (and pool rows) beside checkpoint 0 (once per run)."""
-  if CK.latest_step(d) is not None:
-    return
-  t0 = time.time()
-  CK.save(CK.manager(d, 1), 0, {"cov": rows["cov"], "pool": rows["pool"], "pool_n": rows["pool_n"], "idx": idx},
-          {"rows": idx.tolist()})
-  _log(f"covariances of the {len(idx)} refined controllers saved ({time.time() - t0:.1f} s)")
-
-
 # fields that decide a least-squares bank's data; a start from a checkpoint needs them unchanged
 DATA_FIELDS = ("seed", "init.n_trials", "init.vel_prune", "init.vel_max", "init.range_pct", "init.t_margin",
-               "controls", "rls.p0", "rls.p0_select", "rls.select_by", "rls.select_fresh", "rls.select_n",
+               "controls", "rls.p0", "rls.p0_select", "rls.select_fresh", "rls.select_n",
                "rls.ls_refine", "rls.weighting", "rbf.prune_centres",
-               "rbf.prune_radius", "backend")
+               "rbf.prune_radius")
 
 
 def _start_from(cfg, setup: Setup, mngr, workdir: str) -> int:
@@ -826,32 +658,30 @@ def _start_from(cfg, setup: Setup, mngr, workdir: str) -> int:
   evaluation, becomes its rls_stage.json. Refused (one line) unless the bank is
   least squares alone, of the same grid and plant, from the same data."""
   src = str(cfg.init.from_checkpoint)
-  try:
-    state, meta, step = CK.restore(src)
-  except Exception as e:                                        # noqa: BLE001 (any unreadable dir)
-    raise CF.ConfigError(f"config.init.from_checkpoint={src!r}: no readable checkpoint ({e})") from None
-  if meta.get("kind", "bank") != "bank" or int(meta.get("round", -1)) != 0 or int(meta.get("grad_step", 0)):
+  state, meta, step = CK.restore(src, label=f"config.init.from_checkpoint={src!r}")   # CheckpointError: one line
+  if meta.get("kind", "bank") != "bank":
+    raise CK.CheckpointError(f"config.init.from_checkpoint={src!r}: not a single-DOF bank checkpoint "
+                             f"(kind={meta.get('kind')!r})")
+  if int(meta.get("round", -1)) != 0 or int(meta.get("grad_step", 0)):
     raise CF.ConfigError(f"config.init.from_checkpoint={src!r}: step {step} is not a least-squares bank "
                          "(round 0, no refinement)")
   check_compatible(meta, setup.spec)
-  old = meta.get("config", {})
+  old = json.loads(CF.from_saved(meta["config"]).to_json_best_effort())
   now = json.loads(cfg.to_json_best_effort())
   for f in DATA_FIELDS:
     a, b = old, now
     for part in f.split("."):
       a, b = (a or {}).get(part), (b or {}).get(part)
-    if f == "rls.p0_select" and a is None:                 # banks from before the field: fixed p0
-      a = ""
     if f.startswith("rls.select_") and not CF.p0_candidates(cfg):
       continue                                             # only a pick reads them
     if isinstance(a, dict) and isinstance(b, dict):       # fields added since: not the bank's concern
       a, b = ({k: x[k] for k in a if k in b} for x in (a, b))
     if a is not None and a != b:
       raise CF.ConfigError(f"config.{f}={b!r} differs from the checkpoint's {a!r} ({src}); "
-                           "the bank's covariances and data pool are recomputed from its own data")
+                           "the sobolev stage simulates the bank's own initial data again")
   info = dict(meta["info"], from_checkpoint=os.path.abspath(src))
   CK.save(mngr, 0, {"bank": state["bank"]}, _meta(cfg, setup.spec, info, 0))
-  stage = str(cfg.init.get("rls_stage", ""))
+  stage = str(cfg.init.rls_stage)
   if stage:
     with open(stage) as f:
       res = json.load(f)
@@ -867,14 +697,14 @@ def _start_from(cfg, setup: Setup, mngr, workdir: str) -> int:
 
 
 def _evaluate_rls_stage(setup, bank, workdir):
-  """method rls+grad: the same held-out evaluation of the bank after the RLS
-  rounds, before refinement (side by side in metrics.json as ``rls_stage``).
+  """method rls+grad: the same held-out evaluation of the bank after least
+  squares, before the sobolev stage (side by side in metrics.json as ``rls_stage``).
   Written once; a resumed run keeps the file."""
   path = os.path.join(workdir, RLS_STAGE)
   if os.path.exists(path):
     return
   t0 = time.time()
-  # the held-out set and the Fig. 7 query: what the subset and the comparison read
+  # the held-out set and the Fig. 7 query: what the comparison in metrics.json reads
   memo = {}
   res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False,
                     sets=(), memo=memo)
@@ -891,13 +721,13 @@ FRESH = "eval_fresh.npz"
 
 def _fresh_key(setup: Setup, bank) -> dict:
   """What the held-out set's fresh outcomes depend on: the rows and their ranges
-  (not the weights or centres, which refinement changes) and the config fields
+  (not the weights or centres, which the sobolev stage changes) and the config fields
   that draw and prune them."""
   c = setup.cfg
   cfg = dict(n_fresh=int(c.eval.n_fresh), seed=int(c.eval.seed), spec=dataclasses.asdict(setup.spec),
              controls=json.loads(c.controls.to_json_best_effort()),
              init=json.loads(c.init.to_json_best_effort()),
-             backend=str(c.get("backend", "jax")), devices=len(setup.mesh.devices.flat),
+             devices=len(setup.mesh.devices.flat),
              jacobian=setup.plant.jacobian, factor=setup.plant.factor)
   key = {k: np.asarray(getattr(bank, k)) for k in ("joint", "mode", "vs", "ulo", "uhi", "vlo", "vhi")}
   key["cfg"] = np.asarray(json.dumps(cfg, sort_keys=True, default=str))
@@ -923,120 +753,19 @@ def _load_fresh(setup: Setup, bank, workdir: str) -> dict:
     return {"fresh": (z["v"], z["keep"])} if same else {}
 
 
-def _cov_plan(setup: Setup, workdir: str, R: int, picked: bool = True):
-  """Which covariances P the checkpoints must hold for the stages still to run:
-  "all" (online RLS rounds follow, or Gauss-Newton refinement of every
-  controller), None (none: least squares then evaluation or Adam refinement),
-  or the row indices of a Gauss-Newton subset (``refine_subset``), whose P then
-  travel as a separate ``cov`` item. The full bank's P is ~12 GB: writing and
-  reading it back took minutes on the GPU machine, for arrays nothing reads.
-  picked=False (checkpoint 0, before the RLS-stage evaluation has picked a
-  subset): None for a subset, whose rows' covariances are saved once known."""
-  cfg = setup.cfg
-  if R > 0:
-    return "all"
-  if str(cfg.method) == "rls" or str(cfg.grad.optimizer) != "gn":
-    return None
-  if not picked and 0 < int(cfg.grad.subset) < setup.spec.n:
-    return None
-  idx = refine_subset(setup, workdir)
-  return "all" if idx is None else idx
-
-
-def _ckpt_state(bank, plan, cov=None, **extra) -> dict:
-  """The checkpoint pytree of a bank under a covariance plan (``_cov_plan``):
-  P replaced by the (C, 1, 1) placeholder unless plan is "all"; for a subset,
-  ``cov`` (default: the bank's own P at those rows) stored beside it."""
-  if isinstance(plan, str):
-    st = {"bank": serialization.to_state_dict(bank)}
-  else:
-    if plan is not None:
-      cov = bank.rls.P[plan] if cov is None else cov
+def _ckpt_state(bank, with_cov: bool) -> dict:
+  """The checkpoint pytree of a bank: with its covariances P only where online
+  RLS rounds still read them (with_cov), else P replaced by a (C, 1, 1)
+  placeholder. The full bank's P is ~12 GB: writing and reading it back takes
+  minutes on a GPU machine, for arrays nothing after least squares reads."""
+  if not with_cov:
     C = bank.vlo.shape[0]
-    lean = bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 1, 1), bank.rls.w.dtype)))
-    st = {"bank": serialization.to_state_dict(lean)}
-    if plan is not None:
-      st["cov"] = cov
-  st.update({k: serialization.to_state_dict(v) for k, v in extra.items()})
-  return st
-
-
-def _refinement(setup, bank, info, rows, mngr, mpath, base, R, s0, opt_saved, progress, stop_after,
-                callback, idx=None, plan="all", cov=None):
-  """Gradient refinement after the RLS rounds (method rls+grad) or in their
-  place (method grad), resumable: Orbax step R + s holds the bank and the Adam
-  state after s refinement steps; step s draws its targets from
-  fold_in(key, s), so a resumed run repeats an uninterrupted one. ``idx``
-  (``refine_subset``): refine only those rows, the rest untouched. Returns the
-  bank, or None when stopped early (stop_after calls done)."""
-  from tqdm.auto import tqdm
-  from diverjax.bank import refine as RF
-  cfg, spec = setup.cfg, setup.spec
-  g = cfg.grad
-  S, K = int(g.steps), int(g.steps_per_call)
-  if s0 == 0 and cfg.method == "grad" and g.init == "zero":
-    # "no RLS start": the initial dataset only sets ranges, centres and the
-    # target pool; the weights start from zero (u = 0: mid-range controls)
-    bank = bank.replace(rls=bank.rls.replace(w=jnp.zeros_like(bank.rls.w)))
-  full = bank
-  if idx is not None:                  # refine only these rows; the others keep their RLS weights
-    bank = jax.tree.map(lambda x: jnp.asarray(x)[idx], full)
-    if cov is not None:                # their covariances, kept apart in the checkpoint
-      # laid out like the weights, as the jitted call returns them: a host array
-      # here (restored, or recomputed for a shipped bank) made the second call's
-      # inputs differ from the first's, and the refinement compiled twice
-      P = jax.device_put(jnp.asarray(cov, bank.rls.w.dtype), bank.rls.w.sharding)
-      bank = bank.replace(rls=bank.rls.replace(P=P))
-    table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
-  else:
-    table = setup.table
-  n_ctrl = spec.n if idx is None else len(idx)
-
-  def merged(b):
-    if idx is None:
-      return b
-    return setup.place(full.replace(rls=full.rls.replace(w=full.rls.w.at[idx].set(b.rls.w))))
-
-  opt = init_opt(setup, g, bank.rls.w)
-  if s0 > 0:
-    # restored leaves laid out like fresh ones (same shardings: no recompile)
-    opt = jax.tree.map(lambda x, t: jax.device_put(jnp.asarray(x, t.dtype), t.sharding),
-                       serialization.from_state_dict(opt, opt_saved), opt)
-  name = ("refine", g.to_json_best_effort(sort_keys=True)) + (() if idx is None else (tuple(int(i) for i in idx),))
-  run = setup.jitted(name,
-                     lambda: RF.make_refine(setup.plant, spec, table, cfg.controls, g, init_cfg=cfg.init))
-  key = jax.random.fold_in(base, 2 ** 31 - 1)
-  done = 0
-  bar = tqdm(total=S, initial=s0, desc=f"refine[{cfg.preset}]", unit="step", disable=not progress,
-             dynamic_ncols=True)
-  for s in range(s0, S, K):
-    t0 = time.time()
-    bank, opt, stats = run(bank, opt, key, jnp.int32(s))
-    jax.block_until_ready(bank)
-    row = RF.step_metrics(s, stats, time.time() - t0, n_ctrl, int(g.batch), RF.target_draws(g))
-    row["round"] = R + s + K            # the Orbax step this row leads to
-    rows.append(row)
-    with open(mpath, "a") as f:
-      f.write(json.dumps(row) + "\n")
-    bar.update(K)
-    bar.set_postfix(loss=f"{row['loss']:.3e}", dth2=f"{row['vp_sq'][0]:.2e}", dthd2=f"{row['vp_sq'][1]:.2e}",
-                    skip=row["skipped"], lr=f"{row['lr']:.2e}")
-    if callback is not None:
-      callback(row["round"], row)
-    if (s + K) % int(g.ckpt_every) == 0 or s + K == S:
-      CK.save(mngr, R + s + K,
-              _ckpt_state(merged(bank), plan, bank.rls.P if idx is not None else None, opt=opt),
-              _meta(cfg, spec, info, R, grad_step=s + K))
-    done += 1
-    if stop_after is not None and done >= stop_after and s + K < S:
-      bar.close()
-      return None
-  bar.close()
-  return merged(bank)
+    bank = bank.replace(rls=bank.rls.replace(P=jnp.zeros((C, 1, 1), bank.rls.w.dtype)))
+  return {"bank": serialization.to_state_dict(bank)}
 
 
 def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
-  """grad.optimizer=sobolev: the least-squares fit again, on the same initial
+  """method rls+grad: the least-squares fit again, on the same initial
   dataset, with each trial's rollout Jacobian as three derivative rows
   (``diverjax.bank.jacls``). The data are simulated again from the seed (exactly
   initial_bank's trials), their Jacobians taken by forward mode, and every
@@ -1059,7 +788,7 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
   centres_shape = tuple(bank.centres.shape)
   h, jchunk = float(g.sobolev_h), int(g.jac_chunk)
 
-  nt, jit_t = int(g.get("sobolev_targets", 0)), float(g.get("sobolev_jitter", 0.0))
+  nt, jit_t = int(g.sobolev_targets), float(g.sobolev_jitter)
 
   def stage(bank, u, z, keep, v_pool, key):
     ojac = RF.make_outcome_jacobian(setup.plant, spec, table, cfg.controls, no_overshoot=True)
@@ -1088,8 +817,8 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
     return (u, z, jz, keep), r0, n_t, kept_t
 
   # the weights alone (no covariance: nothing after this stage reads one, and
-  # beside the moments the full bank's P is 9 GB more; on an H100 that ran out
-  # of memory); a row whose weights are not finite keeps its old ones. h is
+  # beside the moments the full bank's P is 9 GB more, past an 80 GB GPU's memory);
+  # a row whose weights are not finite keeps its old ones. h is
   # traced: one program for every candidate weight
   def fit(bank, u, z, jz, keep, hh, p0):
     wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
@@ -1154,7 +883,7 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
     f.write(json.dumps(row) + "\n")
   if callback is not None:
     callback(row["round"], row)
-  CK.save(mngr, R + 1, _ckpt_state(bank, None),
+  CK.save(mngr, R + 1, _ckpt_state(bank, False),
           _meta(cfg, spec, info, R, grad_step=1))
   tgt = (f" and {row['target_trials']} targets asked of the least-squares controllers ({row['target_kept']} "
          f"landed in range)"
@@ -1167,34 +896,6 @@ def _sobolev(setup, bank, info, rows, mngr, mpath, base, R, callback=None):
        f"{row['loss_first']:.3g} -> {row['loss']:.3g}; {row['skipped']} controllers kept their RLS weights, "
        f"{row['nonfinite']} kept trials' Jacobians not finite (dropped)")
   return bank
-
-
-def init_opt(setup: Setup, gcfg, w):
-  """The refinement's first optimiser state for weights w, laid out as its jitted
-  call returns it (moments like the weights, scalars replicated over the mesh):
-  jit keys its cache on input shardings, and a host-laid first state compiled
-  the refinement twice (the second call's inputs are the first call's outputs)."""
-  from diverjax.bank import refine as RF
-  return jax.tree.map(lambda x: jax.device_put(x, w.sharding) if x.shape == w.shape
-                      else SH.put(x, setup.mesh), RF.init_state(gcfg, w))
-
-
-def refine_subset(setup: Setup, workdir: str):
-  """grad.subset > 0: the indices (sorted) of the grad.subset controllers with
-  the largest held-out median |Δθ error| after the RLS stage (rls_stage.json,
-  written before refinement and kept on resume, so a resumed run picks the same
-  rows); None for all controllers."""
-  k = int(setup.cfg.grad.subset)
-  if k <= 0 or k >= setup.spec.n:
-    return None
-  path = os.path.join(workdir, RLS_STAGE)
-  with open(path) as f:
-    per = json.load(f)["per_controller"]
-  names = EV.controller_names(setup.spec, setup.table)
-  err = np.array([per[n]["dtheta_err_median"] for n in names], np.float64)
-  err = np.where(np.isfinite(err), err, np.inf)        # no held-out movements: refine it too
-  order = np.argsort(-err, kind="stable")
-  return np.sort(order[:k])
 
 
 def _meta(cfg, spec, info, r, grad_step: int = 0):
@@ -1233,19 +934,13 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
        f"{res['heldout']['dtheta_err_median']:.4g} rad")
   # (a sobolev row's data_trials: the initial dataset simulated again for its rows)
   online_trials = sum(r["trials"] + r.get("data_trials", 0) for r in rows)
-  # a run started from a finished bank (config.init.from_checkpoint) did not
+  # a run started from a finished bank (config.init.from_checkpoint) does not
   # simulate that bank's initial dataset: its trials, non-finite count and wall
-  # time are the checkpoint's (``checkpoint_init``), not counted as this run's;
-  # the rows whose data it simulated again are (``recompute``)
+  # time are the checkpoint's (``checkpoint_init``), not counted as this run's
+  # (the sobolev stage's simulation of it again is, as its row's data_trials)
   from_ck = "from_checkpoint" in info
-  rp = os.path.join(workdir, RECOMPUTE)
-  recompute = None
-  if os.path.exists(rp):
-    with open(rp) as f:
-      recompute = json.load(f)
   init_wall = None if from_ck else info.get("init_wall_s")
-  res.update(trials=int((0 if from_ck else info["init_trials"]) + (recompute or {}).get("trials", 0)
-                        + online_trials),
+  res.update(trials=int((0 if from_ck else info["init_trials"]) + online_trials),
              dropped=int(sum(r["dropped"] for r in rows)),
              nonfinite=int((0 if from_ck else info["init_nonfinite"]) + sum(r["nonfinite"] for r in rows)),
              wall_s=float(wall), device=device_name(), mass_matrix=setup.plant.jacobian,
@@ -1263,16 +958,13 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
     res["from_checkpoint"] = info["from_checkpoint"]
     res["checkpoint_init"] = dict(trials=int(info["init_trials"]), nonfinite=int(info["init_nonfinite"]),
                                   wall_s=info.get("init_wall_s"))
-  if recompute:
-    res["recompute"] = recompute
   rls_rows = [r for r in rows if r.get("phase") != "grad"]
   grad_rows = [r for r in rows if r.get("phase") == "grad"]
   res["method"] = str(setup.cfg.method)
-  res["phase_wall_s"] = dict(init=init_wall, recompute=(recompute or {}).get("wall_s"),
+  res["phase_wall_s"] = dict(init=init_wall,
                              rls=float(sum(r["wall_s"] for r in rls_rows)),
                              grad=float(sum(r["wall_s"] for r in grad_rows)))
   stage = os.path.join(workdir, RLS_STAGE)
-  before = None
   if os.path.exists(stage) and setup.cfg.method == "rls+grad":
     with open(stage) as f:
       before = json.load(f)
@@ -1280,9 +972,8 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
                         if k in before}
     res["rls_stage"]["per_controller_dtheta_median"] = {
         n: p["dtheta_err_median"] for n, p in before.get("per_controller", {}).items()}
-  sob = [r for r in grad_rows if r.get("optimizer") == "sobolev"]
-  if sob:
-    r = sob[-1]
+  if grad_rows:                          # the sobolev stage's one row
+    r = grad_rows[-1]
     res["grad"] = dict(optimizer="sobolev", h=r["h"], steps=1, trials=r["trials"],
                        target_trials=r.get("target_trials", 0), target_kept=r.get("target_kept", 0),
                        kept=r.get("kept"),
@@ -1292,23 +983,9 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
     for k in ("h_candidates", "h_picks_A", "h_picks_B", "h_select_nonfinite"):
       if k in r:
         res["grad"][k] = r[k]
-  elif grad_rows:
-    from diverjax.bank import refine as RF
-    res["grad"] = RF.summary(grad_rows)
-    idx = refine_subset(setup, workdir)
-    if idx is not None:
-      names = EV.controller_names(setup.spec, setup.table)
-      res["grad"]["subset"] = [names[i] for i in idx]
-      if before is not None:
-        res["grad"]["subset_compare"] = subset_compare(before["per_controller"], res["per_controller"],
-                                                       res["grad"]["subset"])
   traj = res.get("fig7", {}).pop("traj", None) if "fig7" in res else None
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots.fig6(rls_rows, os.path.join(workdir, "plots", "fig6.png"))
-  if grad_rows and not sob:
-    opt = {"adam": "Adam", "gn": "Gauss-Newton"}[setup.cfg.grad.optimizer]
-    n = len(res["grad"].get("subset", ())) or "all"
-    plots.refine_curve(grad_rows, os.path.join(workdir, "plots", "refine.png"), f"{opt}, {n} controllers")
   if traj is not None:
     plots.fig7(traj, res["fig7"], os.path.join(workdir, "plots", "fig7.png"))
   res.update(compiled)
@@ -1317,19 +994,6 @@ def finish(setup: Setup, bank, info, rows, workdir, wall, timer=None, clock=None
   with open(os.path.join(workdir, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
   return res
-
-
-def subset_compare(before: dict, after: dict, names: list) -> dict:
-  """The refined controllers alone, before (RLS stage) and after refinement, on
-  the same held-out sets: the median over them of each controller's median
-  |Δθ error| and |Δθ̇ error|, and before / after (the full bank's pooled median
-  moves little when only a few controllers are refined)."""
-  out = dict(controllers=len(names))
-  for k, key in (("dtheta", "dtheta_err_median"), ("dthetadot", "dthetadot_err_median")):
-    b = float(np.median([before[n][key] for n in names]))
-    a = float(np.median([after[n][key] for n in names]))
-    out.update({f"{k}_before": b, f"{k}_after": a, f"{k}_ratio": b / max(a, 1e-12)})
-  return out
 
 
 def device_name() -> str:

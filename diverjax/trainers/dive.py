@@ -22,6 +22,8 @@ from flax import serialization
 from diverjax.run import checkpoint as CK
 from diverjax.run.compile_time import CompileTimer
 from diverjax.run.run_clock import RunClock
+from diverjax.run.loop import host_loop
+from diverjax.run.metrics import MetricsLog
 from diverjax.configs import dive as DC
 from diverjax.dive import dives as DV
 from diverjax.dive import episode as E
@@ -54,10 +56,7 @@ class Trainer:
     self.codes = DC.dive_codes(cfg)
     self.spec = DC.episode_spec(cfg)
     if bankset is None:
-      try:
-        bankset = CK.load_bankset(cfg.bank)
-      except (FileNotFoundError, ValueError) as e:
-        raise ConfigError(f"config.bank={cfg.bank!r}: {e}") from None
+      bankset = CK.load_bankset(cfg.bank, f"config.bank={cfg.bank!r}")   # CheckpointError: one line
     try:
       SY.check_bankset(bankset, [SY.get(n) for n in self.spec.synergies[1:]])
     except ValueError as e:
@@ -168,13 +167,6 @@ def iteration_row(it, ep: E.Episodes, trainer: Trainer, td_mse, wall) -> dict:
 
 
 # --------------------------------------------------------------------------- loop
-def _read_jsonl(path):
-  if not os.path.exists(path):
-    return []
-  with open(path) as f:
-    return [json.loads(l) for l in f if l.strip()]
-
-
 def _meta(cfg, trainer: Trainer, it: int):
   return dict(kind="dives", iteration=it, config=json.loads(cfg.to_json_best_effort()),
               codes=list(trainer.codes), n_actions=trainer.spec.n_actions)
@@ -204,47 +196,53 @@ def q_from_state(trainer: Trainer, state) -> Q.QState:
 
 
 def train(cfg, workdir: str, progress: bool = True, stop_after: int | None = None,
-          trainer: Trainer | None = None):
-  """Train into workdir (resumes from its latest checkpoint). Returns the final
-  metrics dict, or None when stopped early by stop_after (simulated kill); its
-  ``compile_s`` is the part of this call's wall time spent compiling."""
+          trainer: Trainer | None = None, progress_fn=None):
+  """Train the coordinator into workdir: the stages resume -> learn (Q-learning
+  iterations, a checkpoint every ``train.ckpt_every``) -> evaluate (greedy
+  dives). Resumes from the latest checkpoint. Returns the final metrics dict,
+  or None when stopped early by stop_after (a simulated kill); ``compile_s`` is
+  the part of this call's wall time spent compiling."""
   with CompileTimer() as timer, RunClock(workdir, timer) as clock:
-    return _train(cfg, workdir, progress, stop_after, trainer, timer, clock)
+    t0 = time.time()
+    trainer = trainer or Trainer(cfg)
+    os.makedirs(workdir, exist_ok=True)
+    with open(os.path.join(workdir, "config.json"), "w") as f:
+      f.write(cfg.to_json_best_effort(indent=2))
+    ckdir = os.path.join(workdir, "checkpoints")
+    qs, start = _resume(trainer, ckdir, progress)
+    qs, rows = _learn(trainer, qs, start, ckdir, workdir, progress, progress_fn, stop_after)
+    if qs is None:
+      return None
+    return finish(trainer, qs, rows, workdir, time.time() - t0, timer, clock)
 
 
-def _train(cfg, workdir, progress, stop_after, trainer, timer, clock=None):
-  from tqdm.auto import tqdm
-  t_start = time.time()
-  trainer = trainer or Trainer(cfg)
-  os.makedirs(workdir, exist_ok=True)
-  with open(os.path.join(workdir, "config.json"), "w") as f:
-    f.write(cfg.to_json_best_effort(indent=2))
-  ckdir = os.path.join(workdir, "checkpoints")
-  mngr = CK.manager(ckdir, int(cfg.train.max_to_keep))
-  mpath = os.path.join(workdir, "metrics.jsonl")
+def _resume(trainer: Trainer, ckdir: str, progress: bool):
+  """(Q state, iterations done) from the run's latest checkpoint, or a blank start."""
   last = CK.latest_step(ckdir)
-  if last is not None:
-    state, meta, last = CK.restore(ckdir, last)
-    if meta.get("stripped"):
-      raise ConfigError(f"{ckdir}: a shipped (stripped) checkpoint cannot be resumed; use a new --out")
-    if meta.get("kind") != "dives" or meta.get("n_actions") != trainer.spec.n_actions:
-      raise ConfigError(f"{ckdir}: the checkpoint does not match this config (action set or kind "
-                        "differ); use a new --out directory")
-    qs = q_from_state(trainer, state)
-    rows = [r for r in _read_jsonl(mpath) if r["iteration"] < last]
-    start = last
-    if progress:
-      print(f"resuming {workdir} at iteration {start}", flush=True)
-  else:
-    qs, rows, start = trainer.blank(), [], 0
-  with open(mpath, "w") as f:
-    for r in rows:
-      f.write(json.dumps(r) + "\n")
+  if last is None:
+    return trainer.blank(), 0
+  state, meta, last = CK.restore(ckdir, last)
+  if meta.get("stripped"):
+    raise ConfigError(f"{ckdir}: a shipped (stripped) checkpoint cannot be resumed; use a new --out")
+  if meta.get("kind") != "dives" or meta.get("n_actions") != trainer.spec.n_actions:
+    raise ConfigError(f"{ckdir}: the checkpoint does not match this config (action set or kind "
+                      "differ); use a new --out directory")
+  if progress:
+    print(f"resuming {ckdir} at iteration {last}", flush=True)
+  return q_from_state(trainer, state), last
+
+
+def _learn(trainer: Trainer, qs, start: int, ckdir: str, workdir: str, progress: bool, progress_fn,
+           stop_after):
+  """Iterations start .. train.iterations through the shared host loop; step i
+  runs iteration i - 1 (its batch of episodes, then the TD update). Returns
+  (Q state, rows), the state None when stopped early."""
+  cfg = trainer.cfg
   I = int(cfg.train.iterations)
-  bar = tqdm(total=I, initial=start, desc=f"train_dive[{cfg.preset}]", unit="it",
-             disable=not progress, dynamic_ncols=True)
-  done_here = 0
-  for it in range(start, I):
+  mngr = CK.manager(ckdir, int(cfg.train.max_to_keep))
+
+  def step(qs, i):
+    it = i - 1
     t0 = time.time()
     ep = trainer.batch(qs, it)
     if it == 0:
@@ -256,20 +254,16 @@ def _train(cfg, workdir, progress, stop_after, trainer, timer, clock=None):
     mse = trainer._mse(qs, tr)
     qs = trainer._td(qs, tr)
     jax.block_until_ready(qs)
-    row = iteration_row(it, ep, trainer, mse, time.time() - t0)
-    rows.append(row)
-    with open(mpath, "a") as f:
-      f.write(json.dumps(row) + "\n")
-    bar.update(1)
-    bar.set_postfix({c: f"{d['greedy_reward']:.2f}" for c, d in row["dives"].items()})
-    if (it + 1) % int(cfg.train.ckpt_every) == 0 or it + 1 == I:
-      save(mngr, trainer, qs, it + 1)
-    done_here += 1
-    if stop_after is not None and done_here >= stop_after and it + 1 < I:
-      bar.close()
-      return None
-  bar.close()
-  return finish(trainer, qs, rows, workdir, time.time() - t_start, timer, clock)
+    return qs, iteration_row(it, ep, trainer, mse, time.time() - t0)
+
+  post = lambda row: {c: f"{d['greedy_reward']:.2f}" for c, d in row["dives"].items()}
+  with MetricsLog(os.path.join(workdir, "metrics.jsonl"), total=I, initial=start,
+                  desc=f"train_dive[{cfg.preset}]", unit="it", keep=lambda r: r["iteration"] < start,
+                  progress=progress, progress_fn=progress_fn, postfix=post, step_key="iteration") as mlog:
+    qs, finished = host_loop(step, qs, start=start, stop=I, save=lambda q, i: save(mngr, trainer, q, i),
+                             ckpt_every=int(cfg.train.ckpt_every), log=mlog, stop_after=stop_after)
+    rows = list(mlog.rows)
+  return (qs if finished else None), rows
 
 
 def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
@@ -298,9 +292,10 @@ def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) ->
   return res
 
 
-def load(checkpoint: str, bank: str | None = None):
-  """(Trainer, QState, meta) from a dive run dir or checkpoint dir."""
-  state, meta, step = CK.restore_latest(checkpoint, kind="dives", kind_name="dive checkpoint")
+def load(checkpoint: str, bank: str | None = None, label: str | None = None):
+  """(Trainer, QState, meta) from a dive run dir or checkpoint dir; a bad checkpoint
+  raises CheckpointError, its message starting with label (default: checkpoint)."""
+  state, meta, step = CK.restore_latest(checkpoint, label, kind="dives", kind_name="dive checkpoint")
   cfg = DC.from_saved(meta["config"])
   if bank is not None:
     cfg.bank = bank

@@ -31,7 +31,10 @@ from diverjax.bank import controllers as BK
 from diverjax.run import checkpoint as CK
 from diverjax.configs import bank as CF
 from diverjax import sharding as SH
+from diverjax.run import stages as ST
+from diverjax.run.metrics import MetricsLog, read_jsonl, write_json, write_jsonl
 from diverjax.trainers import bank as TR
+from diverjax.trainers import bank_stages as BS
 from diverjax.trainers import launch
 from diverjax.run.compile_time import CompileTimer
 from diverjax.run.run_clock import RunClock
@@ -104,8 +107,6 @@ def grid(s) -> list[Point]:
       raise CF.ConfigError(f"config.seeds: {v} must be >= 0")
   if s.base.get("method", "rls") != "rls":
     raise CF.ConfigError(f"config.base.method={s.base.method!r}: sweeps train RLS banks only (method=rls)")
-  if str(s.get("stack", "auto")) not in ("auto", "vmap", "map"):
-    raise CF.ConfigError(f"config.stack={s.stack!r} must be auto, vmap or map")
   if s.launcher not in ("local", "slurm"):
     raise CF.ConfigError(f"config.launcher={s.launcher!r} must be local or slurm")
   pts = [Point(float(a), float(b), int(c)) for a in sigmas for b in betas for c in seeds]
@@ -120,7 +121,7 @@ def grid(s) -> list[Point]:
 def _merge(dst, src: dict) -> None:
   for k, v in src.items():
     if k not in dst:
-      continue                     # a field this version no longer has
+      continue                     # a saved field that the config does not have
     if isinstance(v, dict) and isinstance(dst[k], ml_collections.ConfigDict):
       _merge(dst[k], v)
     else:
@@ -128,9 +129,9 @@ def _merge(dst, src: dict) -> None:
 
 
 def point_config(s, p: Point) -> ml_collections.ConfigDict:
-  """The point's train_grid config: the base preset's current defaults (so
-  fields added since the sweep config was written are there) overlaid with the
-  sweep's base values, then sigma, beta and seed."""
+  """The point's train_grid config: the base preset's defaults (so a field that
+  the saved sweep config lacks has its default) overlaid with the sweep's base
+  values, then sigma, beta and seed."""
   src = json.loads(s.base.to_json_best_effort())
   c = CF.PRESETS[src["preset"]]() if src.get("preset") in CF.PRESETS else CF.base()
   _merge(c, src)
@@ -177,10 +178,6 @@ def plan(s, out: str) -> tuple[list[Point], list[Job]]:
 
 
 # --------------------------------------------------------------------------- one job
-def _jsonl(path):
-  return TR._read_jsonl(path)
-
-
 def run_job(sweep_json: str, job: Job, out: str, progress: bool = False,
             stop_after: int | None = None) -> list[dict] | None:
   """Train every beta of one (sigma, seed) together and write their point
@@ -194,113 +191,81 @@ def run_job(sweep_json: str, job: Job, out: str, progress: bool = False,
 
 
 def _run_job(s, job, out, progress, stop_after, jdir, timer, clock):
+  """The bank trainer's stages with a leading β axis: the dataset collected once,
+  the fit and the online rounds stacked over the job's betas, then each point's
+  evaluation in its own directory."""
   t_call = time.time()
   cfgs = [point_config(s, p) for p in job.points()]
   setup = TR.get_setup(cfgs[0])
-  cfg, spec = setup.cfg, setup.spec
-  nb = len(job.betas)
-  ckdir = os.path.join(jdir, "checkpoints")
-  os.makedirs(jdir, exist_ok=True)
-  mngr = CK.manager(ckdir, cfg.train.max_to_keep)
-  mpaths = [os.path.join(jdir, f"metrics_beta{b:g}.jsonl") for b in job.betas]
   base = jax.random.PRNGKey(int(job.seed))
-  start = CK.latest_step(ckdir)
-  meta_of = lambda info, r: dict(TR._meta(cfg, spec, info, r), betas=list(job.betas), kind="sweep_job")
-  if start is not None:
-    state, meta, start = CK.restore(ckdir, start)
-    TR.check_compatible(meta, spec)
-    bank = setup.place(TR.bank_from_state(setup, state["bank"]))
-    info = meta["info"]
-    rows = [[r for r in _jsonl(mp) if r["round"] <= start] for mp in mpaths]
-  else:
-    t0 = time.time()
-    bank, info = TR.initial_bank(setup, jax.random.fold_in(base, 0), betas=job.betas)
-    jax.block_until_ready(bank)
-    info["init_wall_s"] = time.time() - t0
-    start, rows = 0, [[] for _ in job.betas]
-    CK.save(mngr, 0, {"bank": serialization.to_state_dict(bank)}, meta_of(info, 0))
-  for mp, rr in zip(mpaths, rows):
-    TR._write_jsonl(mp, rr)
-  R = int(cfg.train.rounds)
-  round_fn = setup.jitted(("sweep_round", nb, stack_mode(setup, s)), lambda: stacked_round(setup, s))
-  betas = jnp.asarray(job.betas, jnp.float32)
-  per_round = spec.n * int(cfg.rls.block) * int(cfg.train.blocks_per_round)
-  from tqdm.auto import tqdm
-  bar = tqdm(total=R, initial=start, desc=f"sweep[{job.name}]", unit="round", disable=not progress,
-             dynamic_ncols=True)
-  for r in range(start + 1, R + 1):
-    reset = bool(cfg.rls.reset_every) and r % int(cfg.rls.reset_every) == 0
-    t0 = time.time()
-    bank, stats = round_fn(bank, jax.random.fold_in(base, r), jnp.asarray(reset), betas)
-    jax.block_until_ready(bank)
-    wall = time.time() - t0
-    for i in range(nb):
-      row = TR.round_metrics(r, jax.tree.map(lambda x: x[i], stats), wall, per_round)
-      row.update(job_trials_per_s=nb * per_round / max(wall, 1e-9), job_points=nb)
-      rows[i].append(row)
-      with open(mpaths[i], "a") as f:
-        f.write(json.dumps(row) + "\n")
-    bar.update(1)
-    if r % int(cfg.train.ckpt_every) == 0 or r == R:
-      CK.save(mngr, r, {"bank": serialization.to_state_dict(bank)}, meta_of(info, r))
-    if stop_after is not None and r - start >= stop_after and r < R:
-      bar.close()
-      return None
-  bar.close()
-  train_wall = time.time() - t_call
-  train_compile = timer.seconds        # the job's compiling up to here (its rounds are shared by its points)
+  fp = BS.fingerprints(setup, betas=job.betas)
+  data, info = BS.collect(setup, jdir, jax.random.fold_in(base, 0), fp["collect"])
+  bank, fit_info = BS.fit(setup, jdir, data, jax.random.fold_in(base, 0), fp["fit"], betas=job.betas)
+  info = {**info, **fit_info}
+  paths = [os.path.join(jdir, f"metrics_beta{b:g}.jsonl") for b in job.betas]
+  R = int(setup.cfg.train.rounds)
+  bank = BS.online(setup, jdir, bank, base, fp["online"],
+                   lambda start: _BetaLogs(paths, start, R, f"sweep[{job.name}]", progress),
+                   stop_after=stop_after, betas=job.betas)
+  if bank is None:
+    return None
+  train_wall, train_compile = time.time() - t_call, timer.seconds
   results = []
   for i, p in enumerate(job.points()):
-    t0 = time.time()
-    pdir = point_dir(out, p)
-    os.makedirs(pdir, exist_ok=True)
-    psetup = TR.get_setup(cfgs[i])
-    bank_i = jax.tree.map(lambda x: x[i], bank)
-    with open(os.path.join(pdir, "config.json"), "w") as f:
-      f.write(cfgs[i].to_json_best_effort(indent=2))
-    TR._write_jsonl(os.path.join(pdir, "metrics.jsonl"), rows[i])
-    CK.save(CK.manager(os.path.join(pdir, "checkpoints"), 1), R,
-            {"bank": serialization.to_state_dict(BK.strip(bank_i))},
-            TR._meta(cfgs[i], psetup.spec, info, R))
-    sweep_info = dict(point=dataclasses.asdict(p), job=job.name, job_points=nb,
-                      job_train_wall_s=train_wall, mesh=SH.describe(psetup.mesh))
-    with open(os.path.join(pdir, "sweep.json"), "w") as f:
-      json.dump(sweep_info, f, indent=2)
-    res = TR.finish(psetup, bank_i, info, rows[i], pdir, train_wall)   # writes metrics.json last
-    sweep_info.update(eval_wall_s=time.time() - t0,
-                      wall_s_per_point=train_wall / nb + (time.time() - t0),
-                      job_train_compile_s=train_compile, job_calls=clock.totals())
-    with open(os.path.join(pdir, "sweep.json"), "w") as f:
-      json.dump(sweep_info, f, indent=2)
+    res = _write_point(out, p, cfgs[i], jax.tree.map(lambda x: x[i], bank), _beta_info(info, i),
+                       read_jsonl(paths[i]), dict(job=job.name, job_points=len(job.betas),
+                                                  job_train_wall_s=train_wall, job_train_compile_s=train_compile),
+                       clock)
     results.append(dict(point=p.name, heldout=res["heldout"]["dtheta_err_median"]))
-  # every point of the job is written: its resume state is no longer needed
-  shutil.rmtree(ckdir, ignore_errors=True)
+  shutil.rmtree(os.path.join(jdir, ST.STAGES), ignore_errors=True)   # every point is written
   return results
 
 
-def stack_mode(setup, s) -> str:
-  """auto (default): vmap on one device, map on several (see stacked_round)."""
-  mode = str(s.get("stack", "auto"))
-  if mode == "auto":
-    return "vmap" if setup.mesh.devices.size == 1 else "map"
-  return mode
+def _beta_info(info: dict, i: int) -> dict:
+  """The job's info with the per-β entries (the ridge picks) of beta i alone."""
+  return {k: (v[i:i + 1] if k.startswith("ls_p0") and isinstance(v, list) else v) for k, v in info.items()}
 
 
-def stacked_round(setup, s):
-  """round(banks, key, reset, betas) over a leading beta axis, in one jitted call.
+def _write_point(out, p, cfg, bank, info, rows, job_info, clock) -> dict:
+  """A point's run directory, as a run of that point alone writes it."""
+  t0 = time.time()
+  pdir = point_dir(out, p)
+  os.makedirs(pdir, exist_ok=True)
+  psetup = TR.get_setup(cfg)
+  with open(os.path.join(pdir, "config.json"), "w") as f:
+    f.write(cfg.to_json_best_effort(indent=2))
+  write_jsonl(os.path.join(pdir, "metrics.jsonl"), rows)
+  R = int(cfg.train.rounds)
+  CK.save(CK.manager(os.path.join(pdir, "checkpoints"), 1), R, {"bank": serialization.to_state_dict(BK.strip(bank))},
+          TR._meta(cfg, psetup.spec, info, R))
+  sweep_info = dict(point=dataclasses.asdict(p), mesh=SH.describe(psetup.mesh), **job_info)
+  write_json(os.path.join(pdir, "sweep.json"), sweep_info)
+  res = TR.finish(psetup, bank, info, rows, pdir, job_info["job_train_wall_s"])   # metrics.json last
+  sweep_info.update(eval_wall_s=time.time() - t0,
+                    wall_s_per_point=job_info["job_train_wall_s"] / job_info["job_points"] + (time.time() - t0),
+                    job_calls=clock.totals())
+  write_json(os.path.join(pdir, "sweep.json"), sweep_info)
+  return res
 
-  stack=vmap (the auto choice on one device): the round vmapped over beta (one batch of all the
-  betas' trials). stack=map: lax.map over beta (the same round body, betas one
-  after another). Both give every beta the draws of its own run. A vmapped
-  round on several devices hung on 4 simulated CPU devices (jax 0.10.2, all
-  threads idle in a collective); lax.map runs there, so use stack=map for
-  multi-device sweeps until vmap is checked on the GPUs."""
-  cfg, spec = setup.cfg, setup.spec
-  rf = BK.make_round(setup.simulate, spec, setup.table, cfg.rls, cfg.train, setup.plot_index, setup.mesh)
-  if stack_mode(setup, s) == "map":
-    return lambda banks, key, reset, betas: jax.lax.map(
-        lambda xb: rf(xb[0], key, reset, xb[1]), (banks, betas))
-  return jax.vmap(rf, in_axes=(0, None, None, 0))
+
+class _BetaLogs:
+  """One MetricsLog per beta of a job; a step's rows (one per beta) go one to each."""
+
+  def __init__(self, paths, start: int, R: int, desc: str, progress: bool):
+    self.logs = [MetricsLog(pth, total=R, initial=start, desc=desc, unit="round",
+                            keep=lambda r: r["round"] <= start, progress=progress and i == 0)
+                 for i, pth in enumerate(paths)]
+
+  def write(self, rows) -> None:
+    for lg, row in zip(self.logs, rows):
+      lg.write(dict(row, job_points=len(self.logs)))
+
+  def __enter__(self):
+    return self
+
+  def __exit__(self, *exc):
+    for lg in self.logs:
+      lg.close()
 
 
 # --------------------------------------------------------------------------- summary

@@ -1,4 +1,4 @@
-# the session-51 Jacobian-row probe with the width output exact (held-out T's own u_x)
+# the Jacobian-row probe (velocity_floor_2026-12-23/probe_fd_jacobian.py) with the width output exact (held-out T's own u_x)
 import os, sys
 src = open("/work/main/experiments/probes/velocity_floor_2026-12-23/probe_fd_jacobian.py").read()
 src = src.replace("upx = np.clip(phid @ Wx, -spec.u_clip, spec.u_clip)",

@@ -1,8 +1,8 @@
-"""Shared pieces of the benchmarks (experiments.bench and experiments.bench_round):
-timing, device and date fields, the log-log steps/s plot and the JSON + PNG output.
+"""Shared pieces of the benchmark's modes: timing, device and date fields, the
+log-log steps/s plot and the JSON (+ PNG) output.
 
 Imports jax and matplotlib only inside the functions, so importing this module
-leaves bench.py's XLA_FLAGS set-up (done before jax is imported) intact.
+leaves the package's XLA_FLAGS set-up (done before jax is imported) intact.
 """
 from __future__ import annotations
 
@@ -63,7 +63,13 @@ def write_outputs(report: dict, out: str, png_name: str, save_plot: Callable[[st
   png = os.path.join(folder, png_name)
   save_plot(png)
   report["png"] = png
+  write_json(report, out)
+  return png
+
+
+def write_json(report: dict, out: str) -> None:
+  """The report as JSON at out (its folder made)."""
+  os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
   with open(out, "w") as f:
     json.dump(report, f, indent=2)
     f.write("\n")
-  return png

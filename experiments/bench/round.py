@@ -1,9 +1,6 @@
 """``python -m experiments.bench --mode round``: one training round of a bank,
-end to end, and where its time goes (see experiments/bench.py for the flags).
-
-Block-RLS FLOPs per controller and block of k rows with N features (centres + tail; dense, as
-executed): Phi P 2kN^2, (Phi P) Phi^T 2k^2N, Cholesky k^3/3, L^-1 (Phi P)
-k^2N, P - C^T C 2kN^2, weight terms ~12kN: 4kN^2 + 3k^2N + k^3/3 + 12kN.
+end to end, and where its time goes (flags: experiments/bench/cli.py). The block-RLS
+FLOP count is rls.rls_flops's.
 """
 from __future__ import annotations
 
@@ -17,22 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import _benchio
+from experiments.bench import io
+from experiments.bench.rls import compile_timed as _compile
+from experiments.bench.rls import rls_flops
 
 PNG_NAME = "round_steps_per_s.png"
-
-
-def rls_flops(C: int, k: int, N: int) -> float:
-  return float(C) * (4.0 * k * N * N + 3.0 * k * k * N + k ** 3 / 3.0 + 12.0 * k * N)
-
-
-_timed = _benchio.median_seconds
-
-
-def _compile(f, *args):
-  t = time.perf_counter()
-  c = jax.jit(f).lower(*args).compile()
-  return c, time.perf_counter() - t
+_timed = io.median_seconds
 
 
 def run(a) -> dict:
@@ -148,8 +135,8 @@ def run(a) -> dict:
     batches.append(dict(trials_per_controller=kb, batch=C * kb, steps=st, seconds=sec,
                         steps_per_s=st / sec, trials_per_s=C * kb / sec, compile_s=cs))
   return dict(
-      mode="round", preset=a.preset, date=_benchio.utc_now(),
-      device=_benchio.device_info(),
+      mode="round", preset=a.preset, date=io.utc_now(),
+      device=io.device_info(),
       mesh=SH.describe(setup.mesh), jax_version=jax.__version__,
       bank=dict(controllers=C, centres_padded=N, features=NF, centres_full=info["centres_full"], block=K,
                 blocks_per_round=B, trials_per_round=per_round, rollout_steps_per_block=steps_block,
@@ -177,50 +164,15 @@ def run(a) -> dict:
              "update time, timed by itself on precomputed features, fp32 at the default matmul precision shown."])
 
 
-def run_rls(a) -> dict:
-  """``--mode rls``: block-RLS update throughput alone, on random data of a given
-  (controllers, features, block) shape, at the highest fp32 matmul precision.
-
-  No bank, no rollouts: seconds to compile, so the FLOP/s of the update are
-  measured even where a whole round would not fit in the time at hand."""
-  from diverjax.bank import controllers as _bank  # noqa: F401  (sets jax_default_matmul_precision=highest)
-  from diverjax.bank import rls
-  C, N, k = a.rls_shape
-  key = jax.random.PRNGKey(int(a.seed))
-  k1, k2, k3 = jax.random.split(key, 3)
-  # a covariance after some data (P = (I + G)^-1-like scale), features like Gaussian bumps
-  phi = jax.random.uniform(k1, (C, k, N), jnp.float32) * (2.0 / N) ** 0.5
-  y = jax.random.normal(k2, (C, k, 3), jnp.float32)
-  ok = jax.random.uniform(k3, (C, k)) < 0.95
-  st = rls.RLSState(w=jnp.zeros((C, N, 3), jnp.float32),
-                    P=jnp.broadcast_to(jnp.eye(N, dtype=jnp.float32), (C, N, N)) * 10.0,
-                    count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
-  upd = lambda s, f, yy, m: jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, 1.0))(s, f, yy, m)
-  guarded = lambda s, f, yy, m: jax.vmap(lambda s: rls.guard(s, 1.0, 1e9))(upd(s, f, yy, m))[0]
-  out = {}
-  for name, fn in (("update", upd), ("update_and_guard", guarded)):
-    c, compile_s = _compile(fn, st, phi, y, ok)
-    sec = _timed(lambda: jax.block_until_ready(c(st, phi, y, ok)), a.repeats)
-    res = c(st, phi, y, ok)
-    out[name] = dict(seconds=sec, compile_s=compile_s, tflops=rls_flops(C, k, N) / sec / 1e12,
-                     finite=bool(jnp.all(jnp.isfinite(res.P)) & jnp.all(jnp.isfinite(res.w))))
-  return dict(mode="rls", date=_benchio.utc_now(), device=_benchio.device_info(), jax_version=jax.__version__,
-              shape=dict(controllers=C, features=N, block=k), flops_per_block=rls_flops(C, k, N),
-              precision=str(jax.config.jax_default_matmul_precision), repeats=a.repeats, **out,
-              notes=["dense FLOPs 4kN^2 + 3k^2N + k^3/3 + 12kN per controller (module docstring); "
-                     "random features in [0, sqrt(2/N)), 5 % of rows masked, P = 10 I; one call = one "
-                     "block update of every controller, vmapped; median of --repeats calls after a warm-up"])
-
-
 def save_plot(report: dict, path: str) -> None:
   rows = report["batches"]
   draw = lambda ax: ax.plot([r["batch"] for r in rows], [r["steps_per_s"] for r in rows], "o-",
                             label="bank rollouts")
-  _benchio.loglog_plot(path, draw, f"batch (trials over all {report['bank']['controllers']} controllers)",
+  io.loglog_plot(path, draw, f"batch (trials over all {report['bank']['controllers']} controllers)",
                        f"{report['preset']} bank rollouts on {report['device']['kind']} "
                        f"x{report['device']['count']}")
 
 
 def write_outputs(report: dict, out: str) -> str:
   """Write round_steps_per_s.png and the JSON (which records the PNG's path); returns the PNG path."""
-  return _benchio.write_outputs(report, out, PNG_NAME, lambda png: save_plot(report, png))
+  return io.write_outputs(report, out, PNG_NAME, lambda png: save_plot(report, png))

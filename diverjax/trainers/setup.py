@@ -1,0 +1,166 @@
+"""What is static about a bank run: its spec, controller table, plant, mesh and
+compiled programs, cached so runs in one process (resumes, sweeps, tests) share them."""
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from diverjax import sharding as SH
+from diverjax.bank import controllers as BK
+from diverjax.bank import evaluate as EV
+from diverjax.bank import rls
+from diverjax.configs import bank as CF
+from diverjax.physics import decoders as dec
+from diverjax.physics import plant as P
+
+
+class Setup:
+  """Spec, controller table, plant, simulator, mesh and jitted functions of a config.
+
+  The plant side (plant, simulator, chunked simulation, mesh) is shared by every
+  Setup with the same plant fields (sigma, beta, rls, train and eval do not
+  enter it), so sweep points reuse compiled rollouts. ``mesh`` lays banks over
+  controllers and rollouts over controllers x trials on the local devices."""
+
+  def __init__(self, cfg):
+    CF.validate(cfg)
+    SH.maybe_initialize(bool(cfg.get("distributed", False)))     # multi-host: before any computation
+    self.cfg = cfg
+    self.spec = CF.spec_from_config(cfg)
+    try:
+      ndev = len(SH.local_devices(int(cfg.get("devices", 0))))
+    except ValueError as e:
+      raise CF.ConfigError(str(e)) from None
+    per_block = self.spec.n * int(cfg.rls.block)
+    if per_block % ndev:
+      raise CF.ConfigError(
+          f"config.rls.block={cfg.rls.block}: {self.spec.n} controllers x {cfg.rls.block} trials "
+          f"= {per_block} trials per block do not divide over the {ndev} devices")
+    self.table = BK.controller_table(self.spec, cfg.controls)
+    shared = _plant_side(cfg, self.spec, self.table)
+    self.plant, self.simulate, self._sim, self.mesh = (shared[k] for k in ("plant", "simulate", "sim", "mesh"))
+    self.plot_index = fig7_controller(self.spec)
+    self._jit = {}
+
+  def sim(self, c, joint, mode, vs, chunk: int = 1024):
+    """Rollouts in jitted blocks of ``chunk`` trials (``_plant_side``)."""
+    return self._sim(c, joint, tuple(int(x) for x in np.asarray(mode)), vs, int(chunk))
+
+  def place(self, bank):
+    """The bank laid out over the mesh (controller axis split; vmapped β axes kept whole)."""
+    lead = bank.vlo.ndim - 2                       # 0, or 1 for a β-stacked bank
+    return SH.put(bank, self.mesh, *((None,) * lead), SH.ctrl_axes(self.mesh, self.spec.n))
+
+  def jitted(self, name, make):
+    """``jax.jit(make())``, made once per name in this Setup."""
+    if name not in self._jit:
+      self._jit[name] = jax.jit(make())
+    return self._jit[name]
+
+  def template(self, n_centres: int = 1, n_pool: int = 1) -> BK.Bank:
+    """A bank of zeros of this spec's rows: the structure a saved bank is read into."""
+    C = self.spec.n
+    z3 = jnp.zeros((C, 3))
+    st = rls.RLSState(w=jnp.zeros((C, n_centres, 3)), P=jnp.zeros((C, n_centres, n_centres)),
+                      count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
+    return BK.Bank(rls=st, centres=jnp.zeros((C, n_centres, 3)), vlo=z3, vhi=z3, ulo=z3, uhi=z3,
+                   joint=jnp.asarray(self.table["joint"]), mode=jnp.asarray(self.table["mode"]),
+                   vs=jnp.asarray(self.table["vs"]), pool=jnp.zeros((C, n_pool, 3)),
+                   pool_n=jnp.zeros(C, jnp.int32))
+
+
+_SETUPS: dict[str, Setup] = {}
+
+
+def get_setup(cfg) -> Setup:
+  """The Setup of a resolved config, made once per process. Where a run starts
+  from (``init.from_checkpoint``) changes nothing compiled, so it is left out."""
+  plain = cfg.copy_and_resolve_references()
+  with plain.unlocked():
+    plain.init.from_checkpoint = ""
+  key = plain.to_json_best_effort(sort_keys=True)
+  if key not in _SETUPS:
+    _SETUPS[key] = Setup(cfg)
+  return _SETUPS[key]
+
+
+_PLANT_SIDE: dict[str, dict] = {}
+
+
+def plant_key(cfg, spec) -> dict:
+  """The fields that decide the plant, its rollouts and their layout."""
+  return dict(joints=spec.joints, modes=spec.modes, pose=spec.pose, dt=spec.dt, rise=spec.rise,
+              substeps=spec.substeps, exact_end=spec.exact_end,
+              hold_while_moving=spec.hold_while_moving, grid=[spec.thetadot0, spec.tau_accel],
+              controls=json.loads(cfg.controls.to_json_best_effort()),
+              devices=len(SH.local_devices(int(cfg.get("devices", 0)))))
+
+
+def _plant_side(cfg, spec, table) -> dict:
+  """Plant, simulator, jitted chunked simulation and mesh, cached on ``plant_key``."""
+  key = json.dumps(plant_key(cfg, spec), sort_keys=True)
+  if key in _PLANT_SIDE:
+    return _PLANT_SIDE[key]
+  mode = np.asarray(table["mode"])
+  mesh = SH.bank_mesh(spec.n, [int(np.sum(mode == m)) for m in spec.modes],
+                      SH.local_devices(int(cfg.get("devices", 0))))
+  plant = P.SingleDofPlant(spec.joints, spec.pose, spec.dt, spec.rise, substeps=spec.substeps,
+                           exact_end=spec.exact_end, hold_while_moving=spec.hold_while_moving)
+  simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
+  out = dict(plant=plant, simulate=simulate, sim=_chunked(simulate, mesh), mesh=mesh)
+  _PLANT_SIDE[key] = out
+  return out
+
+
+def _chunked(simulate, mesh):
+  """sim(c (R, K, 3), joint, mode, vs, chunk): rollouts in blocks of ``chunk``
+  trials, one compiled program per row layout and block size. Every K up to
+  chunk // 2 runs as one half block (padded with its last control, the pad
+  dropped), so an evaluation's fresh draws, its held-out and paper sets and the
+  initial dataset share one program; the host loop over blocks only dispatches."""
+  block = jax.jit(lambda c, joint, mode, vs: simulate(c, joint, np.asarray(mode), vs), static_argnums=2)
+  take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
+
+  def run_block(c, joint, mode, vs):
+    # one input layout for every call (the mesh's): jit keys its cache on input
+    # shardings, so host-drawn and device-made controls would compile twice
+    lay = lambda x: SH.put(jnp.asarray(x), mesh, SH.CTRL, SH.TRIAL)
+    return block(lay(c), lay(joint), mode, lay(vs))
+
+  def chunked(c, joint, mode, vs, chunk):
+    K = c.shape[1]
+    half = max(chunk // 2, 1)
+    n = half if K <= half else chunk
+    nch = -(-K // n)
+    cp = jnp.pad(jnp.asarray(c), ((0, 0), (0, nch * n - K), (0, 0)), mode="edge")
+    outs = [run_block(cp if nch == 1 else take(cp, i, n), joint, mode, vs) for i in range(nch)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :K], *outs)
+
+  chunked.block = block                # the compiled block program (tests count its compiles)
+  return chunked
+
+
+def fig7_controller(spec: BK.BankSpec) -> int:
+  """Index of the fast-mode shoulder-abduction controller at the v_s nearest (0, 0), else 0."""
+  fast = [m for m in spec.modes if m in dec.FAST]
+  if EV.FIG7_JOINT in spec.joints and fast:
+    a = int(np.argmin(np.abs(spec.thetadot0)))
+    b = int(np.argmin(np.abs(spec.tau_accel)))
+    return spec.index(spec.joints.index(EV.FIG7_JOINT), fast[0], a, b)
+  return 0
+
+
+def bank_from_state(setup: Setup, state) -> BK.Bank:
+  """A bank read back from a checkpoint's state dict."""
+  n = np.asarray(state["centres"]).shape[1]
+  b = serialization.from_state_dict(setup.template(n), state)
+  return jax.tree.map(jnp.asarray, b)
+
+
+def device_name() -> str:
+  d = jax.devices()[0]
+  return f"{d.platform}:{getattr(d, 'device_kind', '')}"
