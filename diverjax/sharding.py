@@ -5,8 +5,10 @@ The mesh has two axes, ``ctrl`` and ``trial`` (``ctrl x trial`` = the local
 device count). Banks are split over controllers; rollouts over controllers and
 trials. An array axis is only split when its length divides the mesh axes it
 maps to, otherwise it stays whole on every device: the layout is a hint for
-XLA, never a change of the computed values, and one device (a 1 x 1 mesh) is
-simply the case where nothing is split. There is no second code path.
+XLA, never a change of what is computed, and one device (a 1 x 1 mesh) is
+simply the case where nothing is split. There is no second code path. The
+values agree to float32 round-off, not bit for bit: XLA compiles one program
+per per-device shape and may sum in another order (tests/test_sharding.py).
 
 Small API for other stages (e.g. episodes of whole dives vmapped over a batch
 axis)::

@@ -29,28 +29,28 @@ case "$stage" in
     # covariances (the ~12 GB of P: nothing after least squares reads them).
     # The initial dataset is saved in pieces (config.init.piece_trials) as it is
     # collected: a call cut mid-collection resumes at the first missing piece.
-    # Whatever happens, the log, the metrics so far, the RLS-stage evaluation and
-    # the latest checkpoint's weights come back.
+    # Whatever happens, the log, the metrics so far and the final checkpoint's
+    # weights come back; a call cut mid-run resumes from RUNS/full/stages on the
+    # same machine.
     R=${RUNS:-/tmp/diverjax_runs}; mkdir -p "$R"
     t0=$(date +%s)
     timeout "${LIMIT:-540}" python3 -m experiments.train_grid --preset full --out "$R/full" --no-progress \
       --config.train.ckpt_every=4 "$@" 2>&1 | grep --line-buffered -v '^Failed to import' | tee -a "$OUT/full.log"
     rc=${PIPESTATUS[0]}
     echo "train_grid rc=$rc after $(( $(date +%s) - t0 )) s" | tee -a "$OUT/full.log"
-    for f in metrics.jsonl metrics.json rls_stage.json; do cp "$R/full/$f" "$OUT/full_$f" 2>/dev/null; done
+    for f in metrics.jsonl metrics.json; do cp "$R/full/$f" "$OUT/full_$f" 2>/dev/null; done
     for f in fig6 fig7; do cp "$R/full/plots/$f.png" "$OUT/full_$f.png" 2>/dev/null; done
     timeout "${EXPORT_LIMIT:-120}" python3 -c "from diverjax.trainers import bank as T; print(T.export('$R/full', '$OUT/bank_full.npz'))" \
       2>&1 | tail -2 ;;
   full_from_ls)
     # the `full` bank over two calls, where one call's time limit does not hold it (the
     # sobolev stage's targets and per-output h): the first call is `full --config.method=rls`
-    # (the initial dataset, least squares and their held-out evaluation); its
-    # bank_full.npz and full_metrics.json, put in the tree (not carried: untracked),
-    # are LS_NPZ and LS_METRICS here, and this call runs the stage and the final
-    # evaluation from them (config.init.from_checkpoint / init.rls_stage)
+    # (the initial dataset and least squares); its bank_full.npz, put in the tree,
+    # is LS_NPZ here, and this call collects the same dataset again and runs the
+    # sobolev stage and the evaluation from that bank (config.init.from_checkpoint)
     python3 -c "from diverjax.trainers import bank as T; T.ship('${LS_NPZ:?}', '/tmp/ls_bank')" 2>&1 \
       | grep --line-buffered -v '^Failed to import'
-    bash "$0" full --config.init.from_checkpoint=/tmp/ls_bank --config.init.rls_stage="${LS_METRICS:?}" "$@" ;;
+    bash "$0" full --config.init.from_checkpoint=/tmp/ls_bank "$@" ;;
   rls)
     # block-RLS update throughput alone (seconds to compile; no bank, no rollouts)
     timeout "${LIMIT:-300}" python3 -m experiments.bench --mode rls --rls-shape "${RLS_SHAPE:-50,2457,256}" \

@@ -4,13 +4,23 @@
   python -m experiments.train_grid --preset fig7 --out runs/fig7 --config.sigma=0.08
 
 Presets: smoke (seconds), fig7 (one PHM shoulder controller, CPU minutes),
-default (a few joints, CPU minutes; what `make train` runs), full (all joints,
+default (the Fig. 7 joint in both modes, about 3 CPU minutes; what `make train`
+runs; ends with a table against the paper's Fig. 7), full (all joints,
 both modes, 5 x 5 v_s grid; one GPU). Re-running with the same --out resumes
 from the last checkpoint.
 """
 from __future__ import annotations
 
+import glob
+import math
+import os
+
 from experiments import _cli
+
+# Crawford & Sastry (1996), Fig. 7: the trained PHM shoulder abduction controller
+# at v_s = (0, 0) asked for (Δθ, Δθ̇, T) = (-π/4, 0, 0.15 s) produced
+# (-0.687, -0.132, 0.15); 739 basis functions, 1439 initial trials after pruning.
+PAPER_FIG7 = dict(dtheta_err=abs(-0.687 + math.pi / 4), dthetadot_err=0.132, centres=739, kept=1439)
 
 
 def main(argv=None):
@@ -25,7 +35,10 @@ def main(argv=None):
   if res is None:
     return None
   print(report(res))
-  print(f"wrote {out}/metrics.json, {out}/plots/, {out}/checkpoints/")
+  print(paper_table(res, training.get_setup(cfg).plot_index))
+  plots = sorted(glob.glob(os.path.join(out, "plots", "*.png")))
+  print(f"plots: {', '.join(plots)}" if plots else f"no plots in {out}/plots/")
+  print(f"wrote {out}/metrics.json, {out}/checkpoints/")
   if a.export:
     path = training.export(out, a.export)
     print(f"exported the bank to {path}")
@@ -63,14 +76,28 @@ def report(res) -> str:
                    f"({b['dtheta_err_rms'] / max(h['dtheta_err_rms'], 1e-12):.2f}x), |Δθ̇| "
                    f"{b['dthetadot_err_rms']:.4g} -> {h['dthetadot_err_rms']:.4g} rad/s "
                    f"({b['dthetadot_err_rms'] / max(h['dthetadot_err_rms'], 1e-12):.2f}x)")
-  ci = res.get("checkpoint_init")
-  if ci:
-    w = f", {ci['wall_s']:.0f} s" if ci.get("wall_s") is not None else ""
-    lines.append(f"started from {res['from_checkpoint']}: its initial dataset ({ci['trials']} trials{w}) "
-                 "was not simulated again and is not counted below")
+  if "from_checkpoint" in res:
+    lines.append(f"started from the least-squares bank {res['from_checkpoint']}")
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
                + RC.time_clause(res))
   return "\n".join(lines)
+
+
+def paper_table(res, plot_index: int = 0) -> str:
+  """This run against the paper's Fig. 7 numbers (PAPER_FIG7), one row each."""
+  f, init = res.get("fig7"), res.get("init") or {}
+  pick = lambda xs: "-" if not xs else f"{xs[plot_index]}"
+  fmt = lambda k, scale=1.0, d=4: "-" if f is None else f"{scale * f[k]:.{d}f}"
+  p = PAPER_FIG7
+  rows = [("quantity", "this run", "paper"),
+          ("Fig. 7 query: Δθ error (rad)", fmt("dtheta_err"), f"{p['dtheta_err']:.3f}"),
+          ("Fig. 7 query: Δθ̇ error (rad/s)", fmt("dthetadot_err"), f"{p['dthetadot_err']:.3f}"),
+          ("Fig. 7 query: T error (ms)", fmt("T_err", 1e3, 2), "0 (T = .15)"),
+          ("basis functions of that controller", pick(init.get("centres_kept")), f"{p['centres']}"),
+          ("its initial trials after pruning", pick(init.get("kept")), f"{p['kept']}")]
+  w = [max(len(r[i]) for r in rows) for i in range(3)]
+  line = lambda r: "| " + " | ".join(x.ljust(n) for x, n in zip(r, w)) + " |"
+  return "\n".join([line(rows[0]), line(tuple("-" * n for n in w))] + [line(r) for r in rows[1:]])
 
 
 if __name__ == "__main__":

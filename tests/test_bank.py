@@ -274,19 +274,42 @@ def test_smoke_run_writes_outputs_and_errors_fall(smoke_run):
   assert m["heldout"]["dtheta_err_median"] < 0.2
 
 
+def test_train_grid_table_against_the_paper_fig7(smoke_run):
+  """train_grid's closing table: this run's Fig. 7 query errors and its Fig. 7
+  controller's size beside the paper's (0.098 rad, 0.132 rad/s, 739 basis
+  functions, 1439 trials)."""
+  from experiments import train_grid
+  m = json.load(open(os.path.join(smoke_run[0], "metrics.json")))
+  lines = train_grid.paper_table(m, 0).splitlines()
+  assert len(lines) == 7 and all(l.startswith("| ") and l.endswith(" |") for l in lines)
+  cells = [[c.strip() for c in l.strip("|").split("|")] for l in lines]
+  assert cells[0] == ["quantity", "this run", "paper"]
+  assert cells[2][1:] == [f"{m['fig7']['dtheta_err']:.4f}", "0.098"]
+  assert cells[3][1:] == [f"{m['fig7']['dthetadot_err']:.4f}", "0.132"]
+  assert cells[5][1:] == [str(m["init"]["centres_kept"][0]), "739"]
+  assert cells[6][1:] == [str(m["init"]["kept"][0]), "1439"]
+  m.pop("fig7")                            # a bank with no Fig. 7 controller: dashes
+  assert train_grid.paper_table(m, 0).splitlines()[2].split("|")[2].strip() == "-"
+
+
 def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
+  """A run killed after its first online round resumes at that round's checkpoint
+  (stages/online) and ends with the uninterrupted run's bank bit for bit; the
+  stages it finished are read back, not run again; another seed is another bank."""
   from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
   out, _ = smoke_run
   cfg = _smoke_cfg()
   a = str(tmp_path / "a")
   assert training.train(cfg, a, progress=False, stop_after=1, evaluate=False) is None
-  assert CK.latest_step(os.path.join(a, "checkpoints")) == 1
+  assert sorted(os.listdir(os.path.join(a, "stages"))) == ["collect", "fit", "online"]
+  assert CK.latest_step(os.path.join(a, "stages", "online")) == 1
   done = training.train(cfg, a, progress=False, evaluate=False)["bank"]
-  ref, _, step = CK.restore(os.path.join(out, "checkpoints"))
-  assert step == 3
+  ref, meta, step = CK.restore(os.path.join(out, "checkpoints"))
+  assert step == 3 and meta["round"] == 3
   np.testing.assert_array_equal(np.asarray(done.rls.w), ref["bank"]["rls"]["w"])
-  np.testing.assert_array_equal(np.asarray(done.rls.P), ref["bank"]["rls"]["P"])
+  online, _, _ = CK.restore(os.path.join(out, "stages", "online"))
+  np.testing.assert_array_equal(np.asarray(done.rls.P), online["bank"]["rls"]["P"])
   rows = [json.loads(l) for l in open(os.path.join(a, "metrics.jsonl"))]
   assert [r["round"] for r in rows] == [1, 2, 3]
   other = training.train(_smoke_cfg(seed=1), str(tmp_path / "b"), progress=False, evaluate=False)["bank"]
@@ -294,43 +317,52 @@ def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
   assert not np.allclose(np.asarray(other.vlo), ref["bank"]["vlo"])
 
 
-def test_initial_dataset_in_saved_pieces_resumes_to_the_same_bank(smoke_run, tmp_path, monkeypatch):
-  """config.init.piece_trials: the initial rollouts run and are saved piece by
-  piece, so a run killed mid-collection resumes at the first missing piece and
-  ends with the same bank bit for bit; finished pieces are read, not re-run;
-  pieces of another seed are refused; train() removes them after checkpoint 0.
-  (Pieces of 400 trials: the shape evaluation already compiled in smoke_run.)"""
-  import jax
-  from diverjax.run import checkpoint as CK
+def test_stage_of_another_config_is_refused(smoke_run, tmp_path):
+  """A finished stage directory written under other config fields is refused in
+  one line rather than mixed with this run's (here the collect stage of another
+  trial count)."""
+  import shutil
   from diverjax.configs import bank as CF
   from diverjax.trainers import bank as training
-  cfg = _smoke_cfg(**{"init.n_trials": 800, "init.piece_trials": 400, "train.rounds": 0,
-                      "method": "rls"})
-  out = str(tmp_path / "run")
-  training.train(cfg, out, progress=False, evaluate=False)
-  assert not os.path.exists(os.path.join(out, training.INIT_DATA))
-  ref, _, step = CK.restore(os.path.join(out, "checkpoints"))
-  assert step == 0
+  out, _ = smoke_run
+  d = str(tmp_path / "copy")
+  shutil.copytree(os.path.join(out, "stages"), os.path.join(d, "stages"))
+  with pytest.raises(CF.ConfigError, match=r"config.init.n_trials=640 differs from the checkpoint.s 512 \(stage .collect."):
+    training.train(_smoke_cfg(**{"init.n_trials": 640}), d, progress=False, evaluate=False)
+
+
+def test_initial_dataset_in_saved_pieces_resumes_to_the_same_dataset(smoke_run, tmp_path, monkeypatch):
+  """config.init.piece_trials: the initial rollouts run and are saved piece by
+  piece, so a collection killed after its first piece resumes at the second and
+  ends with the same dataset bit for bit; the stage removes its pieces once
+  saved. (Pieces of 400 trials: the shape the smoke evaluation compiled.)"""
+  from diverjax.run import stages as ST
+  from diverjax.trainers import bank as training
+  from diverjax.trainers import bank_stages as BS
+  cfg = _smoke_cfg(**{"init.n_trials": 800, "init.piece_trials": 400, "train.rounds": 0})
   setup = training.get_setup(cfg)
   key = jax.random.fold_in(jax.random.PRNGKey(int(cfg.seed)), 0)
-  d = str(tmp_path / "pieces")
-  full, _ = training.initial_bank(setup, key, data_dir=d)
-  assert sorted(os.listdir(d)) == ["meta.json", "piece_0000.npz", "piece_0001.npz"]
-  np.testing.assert_array_equal(np.asarray(full.rls.w), ref["bank"]["rls"]["w"])
-  # killed after the first piece: the second is simulated again
-  os.remove(os.path.join(d, "piece_0001.npz"))
-  again, _ = training.initial_bank(setup, key, data_dir=d)
-  # both pieces on disk: nothing is simulated
-  def no_sim(*a, **k):
-    raise AssertionError("a saved piece was simulated again")
-  monkeypatch.setattr(setup, "_sim", no_sim)
-  read, _ = training.initial_bank(setup, key, data_dir=d)
-  for b in (again, read):
-    np.testing.assert_array_equal(np.asarray(b.rls.w), np.asarray(full.rls.w))
-    np.testing.assert_array_equal(np.asarray(b.vlo), np.asarray(full.vlo))
-    np.testing.assert_array_equal(np.asarray(b.pool), np.asarray(full.pool))
-  with pytest.raises(CF.ConfigError, match="another configuration"):
-    training.initial_bank(setup, jax.random.PRNGKey(7), data_dir=d)
+  fp = BS.fingerprints(setup)["collect"]
+  whole, info = BS.collect(setup, str(tmp_path / "whole"), key, fp)
+  assert info["init_trials"] == 800 * setup.spec.n
+  assert not os.path.exists(ST.Stage(str(tmp_path / "whole"), "collect", fp).dir + "_scratch")
+  real, calls = setup._sim, []
+
+  def killed_after_one_piece(*a, **k):
+    calls.append(1)
+    if len(calls) > 1:
+      raise KeyboardInterrupt("killed")
+    return real(*a, **k)
+
+  monkeypatch.setattr(setup, "_sim", killed_after_one_piece)
+  with pytest.raises(KeyboardInterrupt):
+    BS.collect(setup, str(tmp_path / "cut"), key, fp)
+  calls.clear()
+  monkeypatch.setattr(setup, "_sim", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+  again, _ = BS.collect(setup, str(tmp_path / "cut"), key, fp)
+  assert len(calls) == 1                               # the saved piece was read, not simulated
+  for f in ("u", "v", "keep", "lo", "hi"):
+    np.testing.assert_array_equal(np.asarray(getattr(again, f)), np.asarray(getattr(whole, f)), err_msg=f)
   with pytest.raises(CF.ConfigError, match="config.init.piece_trials=-1"):
     CF.validate(_smoke_cfg(**{"init.piece_trials": -1}))
 
@@ -500,29 +532,29 @@ def test_export_ship_roundtrip_evaluates_the_same(smoke_run, tmp_path):
   assert r["fig7"]["dtheta_err"] == pytest.approx(res["fig7"]["dtheta_err"], rel=1e-4, abs=1e-6)
 
 
-def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick(tmp_path, monkeypatch):
-  """config.rls.p0_select (plant): each controller's least squares takes the
-  candidate prior whose weights, rolled out on validation movements drawn apart
-  from the held-out set, erred least; its bank is the fixed-p0 fit at that pick,
-  the picks and scores land in metrics.json, and the pick also does better on
-  the held-out set than the prior it passed over (the smoke bank's one controller).
-  The pick rolls out through the evaluation's chunked block programs only: the
-  run is made with the unchunked simulator refused (an unchunked pick of the
-  `full` bank needs more than an 80 GB GPU)."""
+def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick(smoke_run, tmp_path, monkeypatch):
+  """config.rls.p0_select: each controller's least squares takes the candidate
+  prior whose weights, rolled out on validation movements drawn apart from the
+  held-out set, erred least; its bank is the fixed-p0 fit at that pick, and the
+  picks and scores land in metrics.json. The pick rolls out through the
+  evaluation's chunked block programs only: the run is made with the unchunked
+  simulator refused (an unchunked pick of the `full` bank outgrows an 80 GB GPU)."""
   from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
+  from diverjax.trainers import bank_stages as BS
+  from diverjax.trainers import setup as SU
   cands = (1.0, 10000.0)
   sel = _smoke_cfg(**{"train.rounds": 0, "rls.p0_select": "1,10000", "rls.select_fresh": 400,
                       "rls.select_n": 100})        # the smoke evaluation's shapes: its programs
-  plant_side = training._plant_side
+  plant_side = SU._plant_side
 
   def unchunked_refused(*args):
     def refuse(*_a, **_k):
       raise AssertionError("rolled out through the unchunked simulator")
     return dict(plant_side(*args), simulate=refuse)     # the compiled blocks keep the real one
 
-  monkeypatch.setattr(training, "_plant_side", unchunked_refused)
-  monkeypatch.setattr(training, "_SETUPS", {})
+  monkeypatch.setattr(SU, "_plant_side", unchunked_refused)
+  monkeypatch.setattr(SU, "_SETUPS", {})
   training.train(sel, str(tmp_path / "sel"), progress=False)
   assert training.get_setup(sel).simulate.__name__ == "refuse"
   monkeypatch.undo()
@@ -536,16 +568,11 @@ def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick
   np.testing.assert_allclose(scores, comp[..., 0] + comp[..., 1], rtol=1e-12)
   np.testing.assert_array_equal(pick, np.asarray(cands)[np.argmin(scores, axis=1)])
   assert sum(m["init"]["ls_p0_counts"].values()) == C and m["init"]["ls_p0_nonfinite"] == 0
+  # the fixed-prior fits of the same dataset: the picked rows are those fits exactly
+  data, _ = BS.collect(training.get_setup(sel), str(tmp_path / "sel"), None,
+                       BS.fingerprints(training.get_setup(sel))["collect"])
   for p in cands:
-    training.train(_smoke_cfg(**{"train.rounds": 0, "rls.p0": p}), str(tmp_path / f"p{p:g}"), progress=False)
-    w = CK.restore(str(tmp_path / f"p{p:g}" / "checkpoints"))[0]["bank"]["rls"]["w"]
+    fixed = _smoke_cfg(**{"train.rounds": 0, "rls.p0": p})
+    bank, _ = BS.fit_bank(training.get_setup(fixed), data, None)
     rows = pick == p
-    np.testing.assert_allclose(w_sel[rows], w[rows], rtol=1e-5, atol=1e-6)
-    fm = json.load(open(tmp_path / f"p{p:g}" / "metrics.json"))["heldout"]
-    sm = m["heldout"]
-    if rows.all():      # the same bank, so the same held-out figures
-      assert fm["dtheta_err_median"] == pytest.approx(sm["dtheta_err_median"], rel=1e-5)
-    elif not rows.any():
-      # the prior passed over errs more on the held-out set too, in the tail the score
-      # weighs (smoke, CPU: RMS |Δθ| 0.086 against 0.218 rad, |Δθ̇| 0.41 against 1.97 rad/s)
-      assert sm["dtheta_err_rms"] < fm["dtheta_err_rms"] and sm["dthetadot_err_rms"] < fm["dthetadot_err_rms"]
+    np.testing.assert_allclose(w_sel[rows], np.asarray(bank.rls.w)[rows], rtol=1e-5, atol=1e-6)

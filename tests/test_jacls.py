@@ -188,21 +188,21 @@ def sobolev_run(tmp_path_factory):
   return d, res
 
 
-def _cut_after_checkpoint_0(d, e):
-  """A copy at e of the run d as a kill after least squares leaves it: checkpoint 0
-  and the RLS-stage evaluation written, the Jacobian stage not."""
+def _cut_after_fit(d, e):
+  """A copy at e of the run d as a kill after least squares leaves it: the
+  collect and fit stages written, the refine stage and the evaluation not."""
   shutil.copytree(d, e)
-  shutil.rmtree(os.path.join(e, "checkpoints", "1"))
+  for sub in ("stages/refine", "checkpoints"):
+    shutil.rmtree(os.path.join(e, sub))
   os.remove(os.path.join(e, "metrics.json"))
-  rows = [l for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l)["round"] <= 0]
-  open(os.path.join(e, "metrics.jsonl"), "w").writelines(rows)
+  open(os.path.join(e, "metrics.jsonl"), "w").close()
   return e
 
 
 def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
   d, res = sobolev_run
   rows = [json.loads(l) for l in open(os.path.join(d, "metrics.jsonl"))]
-  g = [r for r in rows if r.get("phase") == "grad"]
+  g = [r for r in rows if r.get("stage") == "refine"]
   assert len(g) == 1 and g[0]["optimizer"] == "sobolev" and g[0]["round"] == 1
   assert res["grad"]["optimizer"] == "sobolev" and res["grad"]["skipped"] == 0
   # the network's slopes moved toward the plant's inverse
@@ -211,78 +211,64 @@ def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
   assert st["n"] == h["n"] > 50
   assert h["dtheta_err_median"] * 1.5 < st["dtheta_err_median"]
   assert h["dthetadot_err_median"] * 1.2 < st["dthetadot_err_median"]
-  # counted: the initial trials, then those simulated again and the kept ones differentiated
-  assert res["trials"] == 2 * 512 * len(res["per_controller"]) + res["grad"]["trials"]
+  # counted: the initial trials (collected once), then the kept ones differentiated
+  assert res["trials"] == 512 * len(res["per_controller"]) + res["grad"]["trials"]
   assert 0 < res["grad"]["trials"] <= 512 * len(res["per_controller"])
-  # no online rounds follow least squares: no checkpoint holds the covariances
+  # no online rounds follow least squares: no saved bank holds the covariances
   # (a (C, 1, 1) placeholder for P; the full bank's is ~12 GB), the data pool stays
   from diverjax.run import checkpoint as CK
   C = len(res["per_controller"])
-  for step in (0, 1):
-    st, _, _ = CK.restore(os.path.join(d, "checkpoints"), step)
-    assert st["bank"]["rls"]["P"].shape == (C, 1, 1) and set(st) == {"bank"}
+  for sub in ("stages/fit", "stages/refine", "checkpoints"):
+    st, _, _ = CK.restore(os.path.join(d, sub))
+    assert st["bank"]["rls"]["P"].shape == (C, 1, 1) and set(st) == {"bank"}, sub
     assert st["bank"]["pool"].shape[1] > 1
 
 
-def test_final_evaluation_reuses_the_rls_stage_fresh_draws_exactly(sobolev_run):
-  """The final evaluation of an rls+grad run takes the held-out set's fresh
-  outcomes from the RLS-stage evaluation (they depend on the ranges, not the
-  weights) and reports what a from-scratch evaluation of the bank does; saved
-  draws for other ranges are not reused."""
+def test_final_evaluation_equals_an_evaluation_from_scratch(sobolev_run):
+  """The rls+grad run evaluates the bank before and after refinement on the same
+  fresh draws (they depend on the ranges, not the weights): what it reports for
+  the refined bank is what a from-scratch evaluation of the saved bank gives."""
   from diverjax.run import checkpoint as CK
   from diverjax.bank import evaluate as EV
   from diverjax.trainers import bank as training
   d, res = sobolev_run
-  assert res["eval_reused_fresh"] and os.path.exists(os.path.join(d, training.FRESH))
   setup = training.get_setup(_smoke())
   state, _, step = CK.restore(os.path.join(d, "checkpoints"))
   assert step == 1
   bank = setup.place(training.bank_from_state(setup, state["bank"]))
-  memo = training._load_fresh(setup, bank, d)
-  assert "fresh" in memo
   scratch = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False)
   for k in ("heldout", "paper_set"):
     assert scratch[k] == pytest.approx(res[k], rel=1e-6, nan_ok=True), k
   assert set(scratch["per_controller"]) == set(res["per_controller"])
   for name, row in scratch["per_controller"].items():
     assert row == pytest.approx(res["per_controller"][name], rel=1e-6, nan_ok=True), name
-  v, keep = (np.asarray(x) for x in EV.reachable_sets(setup.sim, bank, setup.table, setup.cfg, setup.spec,
-                                                       EV.eval_keys(setup.cfg)[0]))
-  np.testing.assert_array_equal(memo["fresh"][0][keep], v[keep])
-  np.testing.assert_array_equal(memo["fresh"][1], keep)
-  assert training._load_fresh(setup, bank.replace(vhi=bank.vhi + 0.1), d) == {}
 
 
-def test_sobolev_stage_resumed_from_checkpoint_0_equals_uninterrupted(sobolev_run, tmp_path):
-  """A run killed after least squares (checkpoint 0 and the RLS-stage
-  evaluation written, the Jacobian stage not) resumes to the same bank."""
+def test_sobolev_stage_resumed_after_the_fit_equals_uninterrupted(sobolev_run, tmp_path):
+  """A run killed after least squares (collect and fit saved, the Jacobian stage
+  not) resumes to the same bank, reading the saved dataset rather than
+  simulating it again."""
   from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
   d, res = sobolev_run
-  e = _cut_after_checkpoint_0(d, str(tmp_path / "cut"))
+  e = _cut_after_fit(d, str(tmp_path / "cut"))
   res2 = training.train(_smoke(), e, progress=False)
   a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
   b, _, _ = CK.restore(os.path.join(e, "checkpoints"), 1)
   np.testing.assert_array_equal(np.asarray(a["bank"]["rls"]["w"]), np.asarray(b["bank"]["rls"]["w"]))
   assert res2["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
+  assert res2["trials"] == res["trials"]
 
 
-def test_sobolev_solve_takes_its_own_prior(sobolev_run, tmp_path):
+def test_sobolev_solve_takes_its_own_prior():
   """config.grad.sobolev_p0 > 0 replaces each row's least-squares prior in the
-  stage's solve only (0: the rows' own): resumed from the same checkpoint 0 at
-  p0 = 1e4 the stage ends with other weights, and still under the RLS stage."""
-  from diverjax.run import checkpoint as CK
-  from diverjax.trainers import bank as training
-  d, res = sobolev_run
+  stage's solve (0: the rows' own)."""
+  from diverjax.trainers import sobolev as SB
   c = _smoke(**{"grad.sobolev_p0": 1e4})
-  assert list(training.sobolev_p0(c, {}, 3)) == [1e4] * 3
-  assert list(training.sobolev_p0(_smoke(), {}, 2)) == [float(c.rls.p0)] * 2
-  e = _cut_after_checkpoint_0(d, str(tmp_path / "p0"))
-  res2 = training.train(c, e, progress=False)
-  a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
-  b, _, _ = CK.restore(os.path.join(e, "checkpoints"), 1)
-  assert np.max(np.abs(np.asarray(a["bank"]["rls"]["w"]) - np.asarray(b["bank"]["rls"]["w"]))) > 1e-3
-  assert res2["heldout"]["dtheta_err_median"] < res2["rls_stage"]["heldout"]["dtheta_err_median"]
+  assert list(SB.sobolev_p0(c, {}, 3)) == [1e4] * 3
+  assert list(SB.sobolev_p0(_smoke(), {}, 2)) == [float(c.rls.p0)] * 2
+  picked = _smoke(**{"rls.p0_select": "10,1000"})
+  assert list(SB.sobolev_p0(picked, {"ls_p0": [[10.0, 1000.0]]}, 2)) == [10.0, 1000.0]
 
 
 def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, tmp_path):
@@ -291,14 +277,13 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
   lands near its target, so nearly all are new in-range pairs, which join the
   solve with their Jacobian rows. config.grad.sobolev_h_select: one solve per
   h, and each output column takes the h whose weights gave the lowest
-  validation median of the error it makes (A: |Δθ|, B: |Δθ̇|). Resumed from the
-  same checkpoint 0, the stage counts both and ends under the RLS stage and
+  validation median of the error it makes (A: |Δθ|, B: |Δθ̇|). Resumed after the
+  same fit, the stage counts both and ends under the least-squares bank and
   under the stage at the fixed h without targets in position."""
-  from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
   d, res = sobolev_run
   C = len(res["per_controller"])
-  e = _cut_after_checkpoint_0(d, str(tmp_path / "targets"))
+  e = _cut_after_fit(d, str(tmp_path / "targets"))
   res2 = training.train(_smoke(**{"grad.sobolev_targets": 256, "grad.sobolev_h_select": "0,0.1"}), e,
                         progress=False)
   g = res2["grad"]
@@ -309,7 +294,7 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
   assert 0.8 * g["target_trials"] < g["target_kept"] <= g["target_trials"]
   assert res2["trials"] == res["trials"] + 256 * C
   assert g["h_candidates"] == [0.0, 0.1] and sum(g["h_picks_A"]) == sum(g["h_picks_B"]) == C
-  row = [json.loads(l) for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l).get("phase") == "grad"][0]
+  row = [json.loads(l) for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l).get("stage") == "refine"][0]
   med = np.asarray(row["h_select_median"])                     # (C, 2 candidates, 2 errors)
   picks = np.stack([np.bincount([np.argmin(med[c, :, k])], minlength=2) for c in range(C) for k in (0, 1)])
   assert picks[0::2].sum(0).tolist() == g["h_picks_A"] and picks[1::2].sum(0).tolist() == g["h_picks_B"]
@@ -336,19 +321,22 @@ def test_sobolev_config_errors_name_the_field():
 
 
 def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp_path):
-  """config.init.from_checkpoint: the run's least-squares checkpoint shipped as
-  the repository ships banks (no covariances, no pool) with its rls_stage.json;
-  a run from it simulates the initial data again for the stage alone and ends
-  with the uninterrupted run's weights bit for bit."""
+  """config.init.from_checkpoint: the run's least-squares bank shipped as the
+  repository ships banks (no covariances, no pool); a run from it collects the
+  same dataset, takes that bank as its fit, and ends with the uninterrupted
+  run's weights bit for bit."""
   from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
   d, res = sobolev_run
+  c = _smoke(**{"method": "rls"})
   ls_run = str(tmp_path / "ls_run")
-  shutil.copytree(os.path.join(d, "checkpoints", "0"), os.path.join(ls_run, "checkpoints", "0"))
+  shutil.copytree(os.path.join(d, "stages"), os.path.join(ls_run, "stages"))
+  shutil.rmtree(os.path.join(ls_run, "stages", "refine"))
+  training.train(c, ls_run, progress=False, evaluate=False)     # the fit as a run's final bank
   shipped = str(tmp_path / "shipped")
   training.ship(training.export(ls_run, str(tmp_path / "ls.npz")), shipped)
   c = _smoke()
-  c.init.from_checkpoint, c.init.rls_stage = shipped, os.path.join(d, training.RLS_STAGE)
+  c.init.from_checkpoint = shipped
   e = str(tmp_path / "from_shipped")
   res2 = training.train(c, e, progress=False)
   a, _, _ = CK.restore(os.path.join(d, "checkpoints"), 1)
@@ -357,6 +345,7 @@ def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp
   np.testing.assert_array_equal(np.asarray(a["bank"]["rls"]["w"]), np.asarray(b["bank"]["rls"]["w"]))
   assert res2["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
   assert res2["rls_stage"]["heldout"] == res["rls_stage"]["heldout"]
+  assert res2["from_checkpoint"] == os.path.abspath(shipped)
 
 
 def test_weights_only_solve_equals_the_full_solve():

@@ -1,6 +1,6 @@
-"""Multi-device layout: 4 simulated CPU devices give the 1-device results (same
-seed) on the smoke bank; the mesh helpers split what divides and keep the rest
-whole."""
+"""Multi-device layout: 4 simulated CPU devices give the 1-device results on the
+smoke bank, stage by stage from the same inputs; the mesh helpers split what
+divides and keep the rest whole."""
 from __future__ import annotations
 
 import json
@@ -15,26 +15,83 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # runs under XLA_FLAGS=--xla_force_host_platform_device_count=4: the smoke bank
 # with two joints (2 controllers: the mesh splits controllers 2 ways and trials
-# 2 ways) trained on 1 device and on all 4, written side by side
+# 2 ways) trained on 1 device and on all 4; then each layout-split computation
+# run on both layouts from the same inputs.
+#
+# Two whole runs are not compared number by number. XLA compiles one program per
+# per-device shape, and on the CPU it picks a reduction's summation order by the
+# operand's shape (a row of a (1, 9, 9) sum differs in the last bit from the same
+# row of a (512, 9, 9) one), so the same trial's rollout ends a few float32 ulps
+# apart on 1 and 4 devices (up to 1e-4 rad/s in Δθ̇ here). The pruning, range and
+# kept tests are thresholds on those outcomes: a trial that close to a threshold
+# is kept on one layout and dropped on the other, and no tolerance band helps (a
+# band has edges too). One such trial moves the range and the centres, and with
+# them every weight (by several per cent of the largest). So each stage is
+# checked on equal inputs instead: the rollouts to float tolerance; the pruning
+# and ranges of one set of outcomes bit for bit; an online round, with rollouts
+# of a stand-in plant that makes no decision near a threshold, to float tolerance.
 SCRIPT = r"""
 import json, sys
 import numpy as np
-import jax
+import jax, jax.numpy as jnp
 from diverjax.configs import bank as CF
 from diverjax import sharding as SH
+from diverjax.bank import controllers as BK
+from diverjax.bank import dataset as DS
+from diverjax.physics import plant as P
 from diverjax.trainers import bank as TR
-out = {}
+out, setups, banks = {}, {}, {}
 for nd in (1, 4):
   c = CF.get("smoke"); c.devices = nd; c.joints = "r_shoulder_abd,r_elbow"
   c.train.rounds = 2; c.init.n_trials = 256; c.train.ckpt_every = 2
   res = TR.train(c, sys.argv[1] + f"/d{nd}", progress=False, evaluate=False)
   b, setup = res["bank"], TR.get_setup(c)
-  rows = [json.loads(l) for l in open(sys.argv[1] + f"/d{nd}/metrics.jsonl")]
-  np.savez(sys.argv[1] + f"/bank{nd}.npz", w=b.rls.w, P=b.rls.P, vlo=b.vlo, vhi=b.vhi,
-           centres=b.centres, count=b.rls.count)
+  setups[nd], banks[nd] = setup, b
   out[nd] = dict(mesh=dict(setup.mesh.shape), bank_devices=len(b.rls.P.sharding.device_set),
-                 bank_spec=str(b.rls.P.sharding.spec),
-                 rows=[dict(kept=r["kept"], dropped=r["dropped"], u_sq=r["u_sq"], vp_sq=r["vp_sq"]) for r in rows])
+                 bank_spec=str(b.rls.P.sharding.spec))
+s1, s4 = setups[1], setups[4]
+t = s1.table
+host = lambda x: jax.tree.map(np.asarray, x)
+save = {}
+# 1. rollouts of the same controls
+ctl, u = BK.random_controls(jax.random.PRNGKey(7), jnp.asarray(t["ulo"]), jnp.asarray(t["uhi"]), 256,
+                            s1.cfg.controls.eps, s1.spec.beta, t["mode"])
+args = (jnp.asarray(t["joint"]), np.asarray(t["mode"]), jnp.asarray(t["vs"]))
+o1, o4 = host(s1.sim(ctl, *args)), host(s4.sim(ctl, *args))
+for k in ("dtheta", "dthetadot", "T", "overshoot", "finite"):
+  save[f"sim1_{k}"], save[f"sim4_{k}"] = getattr(o1, k), getattr(o4, k)
+# 2. pruning and ranges of one set of outcomes (the 1-device ones), laid out as collect lays them
+def dataset(setup):
+  o = SH.put(jax.tree.map(jnp.asarray, o1), setup.mesh, SH.CTRL, SH.TRIAL)
+  f = jax.jit(lambda o, u: DS.from_outcomes(o, u, np.asarray(t["mode"]), setup.cfg.init, setup.spec.t_crit))
+  return host(f(o, u))
+for nd, setup in ((1, s1), (4, s4)):
+  d = dataset(setup)
+  save[f"keep{nd}"], save[f"lo{nd}"], save[f"hi{nd}"] = d.keep, d.lo, d.hi
+# 3. one online round from the same bank, through a stand-in plant: elementwise in
+# the controls (the same bits on any layout), landing 10 % of the span inside the
+# range box, and every eighth trial (by index) half a span outside it
+bank = host(banks[1])
+vlo, vhi, ulo, uhi = (jnp.asarray(getattr(bank, k)) for k in ("vlo", "vhi", "ulo", "uhi"))
+def stand_in(cc, joint, mode, vs):
+  z = (cc - ulo[:, None]) / (uhi - ulo)[:, None]
+  s = 0.5 + 0.5 * jnp.tanh(2.0 * (z - 0.5) + 0.3 * jnp.roll(z, 1, axis=-1))
+  v = vlo[:, None] + (vhi - vlo)[:, None] * (0.1 + 0.8 * s)
+  far = (jnp.arange(cc.shape[1]) % 8 == 0)[None, :, None] * jnp.array([1.5, 0.0, 0.0])
+  v = v + far * (vhi - vlo)[:, None]
+  zero = jnp.zeros(cc.shape[:2])
+  return P.OneDofOutcome(dtheta=v[..., 0], dthetadot=v[..., 1], T=v[..., 2], overshoot=zero,
+                         virt_dtheta=zero, virt_dthetadot=zero, finite=jnp.ones(cc.shape[:2], bool))
+for nd, setup in ((1, s1), (4, s4)):
+  cfg = setup.cfg
+  rnd = jax.jit(BK.make_round(stand_in, setup.spec, t, cfg.rls, cfg.train, setup.plot_index, setup.mesh))
+  nb, st = rnd(setup.place(jax.tree.map(jnp.asarray, bank)), jax.random.PRNGKey(3), jnp.asarray(False))
+  out[nd]["round_devices"] = len(nb.rls.P.sharding.device_set)
+  nb, st = host(nb), host(st)
+  save[f"w{nd}"], save[f"P{nd}"], save[f"count{nd}"] = nb.rls.w, nb.rls.P, nb.rls.count
+  for k in ("kept", "dropped", "u_sq", "vp_sq"):
+    save[f"{k}{nd}"] = getattr(st, k)
+np.savez(sys.argv[1] + "/layouts.npz", **save)
 # the helper API for batches of episodes
 m = SH.batch_mesh()
 x = SH.put(np.arange(24.0).reshape(8, 3), m, SH.BATCH)
@@ -64,21 +121,31 @@ def test_four_devices_equal_one_device(four_devices):
   assert one["mesh"] == {"ctrl": 1, "trial": 1} and one["bank_devices"] == 1
   assert four["mesh"] == {"ctrl": 2, "trial": 2}
   assert four["bank_devices"] == 4 and "ctrl" in four["bank_spec"]     # covariances split over controllers
-  a, b = np.load(d / "bank1.npz"), np.load(d / "bank4.npz")
-  np.testing.assert_array_equal(a["centres"], b["centres"])
-  np.testing.assert_array_equal(a["count"], b["count"])
-  np.testing.assert_allclose(a["vlo"], b["vlo"], rtol=0, atol=1e-6)
-  np.testing.assert_allclose(a["vhi"], b["vhi"], rtol=0, atol=1e-6)
-  # float32 round-off only (reductions over trials split across devices sum in another order)
+  assert four["round_devices"] == 4
+  a = np.load(d / "layouts.npz")
+  # rollouts of the same controls: finite and T (from the controls) alike; the
+  # rest float32 round-off of the ~100 steps (measured <= 1e-5 of each field's
+  # largest value)
+  np.testing.assert_array_equal(a["sim1_finite"], a["sim4_finite"])
+  np.testing.assert_allclose(a["sim1_T"], a["sim4_T"], rtol=0, atol=1e-6)
+  for k in ("dtheta", "dthetadot", "overshoot"):
+    x, y = a[f"sim1_{k}"], a[f"sim4_{k}"]
+    assert np.max(np.abs(x - y)) <= 1e-3 * max(np.max(np.abs(x)), 1e-6), k
+  # the pruning and ranges of the same outcomes: bit for bit (per-trial tests
+  # and percentiles, which select and interpolate without summing)
+  for k in ("keep", "lo", "hi"):
+    np.testing.assert_array_equal(a[f"{k}1"], a[f"{k}4"], err_msg=k)
+  # one online round from the same bank: the same trials kept and dropped, the
+  # RLS state and the block means to float32 round-off (the RLS sums run in
+  # another order on another layout; measured <= 6e-7 of the largest entry)
+  for k in ("kept", "dropped", "count"):
+    np.testing.assert_array_equal(a[f"{k}1"], a[f"{k}4"], err_msg=k)
+  assert np.all(a["dropped1"] > 0) and np.all(a["kept1"] > 0)
   for k in ("w", "P"):
-    scale = np.max(np.abs(a[k]))
-    assert np.max(np.abs(a[k] - b[k])) <= 2e-3 * scale, k
-  for ra, rb in zip(one["rows"], four["rows"]):
-    assert ra["kept"] == rb["kept"] and ra["dropped"] == rb["dropped"]
-    # per-round mean squared errors: small differences of float32 sums, as close as w and P
-    # (u_sq can differ by 1.1e-3 between MuJoCo versions on a fresh clone)
-    np.testing.assert_allclose(ra["u_sq"], rb["u_sq"], rtol=2e-3)
-    np.testing.assert_allclose(ra["vp_sq"], rb["vp_sq"], rtol=2e-3)
+    scale = np.max(np.abs(a[f"{k}1"]))
+    assert np.max(np.abs(a[f"{k}1"] - a[f"{k}4"])) <= 1e-4 * scale, k
+  for k in ("u_sq", "vp_sq"):
+    np.testing.assert_allclose(a[f"{k}1"], a[f"{k}4"], rtol=1e-4, err_msg=k)
 
 
 def test_batch_helpers_split_what_divides(four_devices):

@@ -105,7 +105,7 @@ def test_killed_job_resumes_to_the_same_points(smoke_sweep, tmp_path):
     a = json.load(open(os.path.join(SW.point_dir(out, p), "metrics.json")))
     b = json.load(open(os.path.join(SW.point_dir(new, p), "metrics.json")))
     assert b["heldout"] == a["heldout"] and b["fig7"]["v_p"] == a["fig7"]["v_p"]
-  assert not os.path.exists(os.path.join(new, "jobs", job.name, "checkpoints"))
+  assert not os.path.exists(os.path.join(new, "jobs", job.name, "stages"))      # removed once written
   # both calls of the job are on its record (diverjax.run.run_clock)
   sw = json.load(open(os.path.join(SW.point_dir(new, job.points()[0]), "sweep.json")))
   assert sw["job_calls"]["calls"] == 2 and sw["job_calls"]["cut"] == 0

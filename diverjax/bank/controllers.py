@@ -203,7 +203,13 @@ def outcome_vector(o: P.OneDofOutcome, virtual: bool):
 
 
 def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
-  """Initial-dataset pruning: finite, no joint-limit hit, velocity and T windows."""
+  """Initial-dataset pruning: finite, no joint-limit hit, velocity and T windows.
+
+  Per trial, with no reduction across trials. Its thresholds (and in_range's)
+  still act on simulated outcomes, which differ in the last float32 bits from
+  one device layout to another (XLA orders a rollout's sums by the per-device
+  shape), so a trial that close to a threshold can be kept on one layout and
+  dropped on another: no tolerance band avoids that, a band has edges too."""
   keep = o.finite & (o.overshoot <= 0.0)
   if init_cfg.vel_prune:
     keep = keep & (jnp.abs(o.dthetadot) <= init_cfg.vel_max)

@@ -84,8 +84,6 @@ def base() -> ml_collections.ConfigDict:
                                    #   at a time, each piece saved (a killed run resumes mid-collection)
   c.init.from_checkpoint = ""      # a least-squares bank's checkpoint directory (e.g. checkpoints/bank_full)
                                    #   to start from instead of the initial dataset (method rls+grad)
-  c.init.rls_stage = ""            # with from_checkpoint: that bank's rls_stage.json (its held-out
-                                   #   evaluation), so the run does not evaluate it again
 
   c.rbf = ml_collections.ConfigDict()
   c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
@@ -182,19 +180,22 @@ def fig7():
 def default():
   c = base()
   c.preset = "default"
-  c.joints = "r_shoulder_abd,r_elbow,r_hip"
+  c.joints = "r_shoulder_abd"      # make train's first look: the paper's Fig. 7 joint, both modes,
+                                   #   in under 3 minutes on 2 CPU cores (most of it compiling)
   c.modes = "phml,pwml"            # linear-plant coordinates (~10x lower errors than phm,pwmp:
                                    #   docs/results.md, §2.4)
   c.sigma = 0.12
   c.rbf.tail = "quadratic"
-  c.init.n_trials = 2048
+  c.init.n_trials = 1024
   c.rls.block = 128
-  c.train.rounds = 8
+  c.train.rounds = 6
   c.train.blocks_per_round = 2
   c.train.ckpt_every = 2
-  c.eval.n_heldout = 300
-  c.eval.n_fresh = 1200
-  c.eval.n_paper = 300
+  # every evaluation set above half a rollout block (512 trials) and at most one
+  # (1024): each runs the collect stage's compiled block, not a second program
+  c.eval.n_heldout = 600
+  c.eval.n_fresh = 1024
+  c.eval.n_paper = 600
   return c
 
 
@@ -248,7 +249,7 @@ def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.Conf
 # Version 1 fields that version 2 removed, none of them in a preset: the gradient
 # refinements (Adam and Gauss-Newton, config.grad.optimizer adam | gn), the
 # leave-one-out ridge pick (config.rls.select_by=loo) and the MJX backend choice.
-_REMOVED_IN_2 = ("rls.select_by", "backend") + tuple("grad." + k for k in (
+_REMOVED_IN_2 = ("rls.select_by", "backend", "init.rls_stage") + tuple("grad." + k for k in (
     "optimizer", "steps", "lr", "damping", "ridge", "eps", "du_max", "huber", "schedule", "warmup",
     "final_frac", "batch", "chunk", "mode", "remat", "targets", "fresh_draws", "jitter", "w_dtheta",
     "w_dthetadot", "w_T", "steps_per_call", "ckpt_every", "init", "subset"))
@@ -414,13 +415,11 @@ def validate(c) -> None:
   _req(i.min_kept >= 1, "config.init.min_kept must be >= 1")
   _req(isinstance(i.piece_trials, int) and not isinstance(i.piece_trials, bool) and i.piece_trials >= 0,
        f"config.init.piece_trials={i.piece_trials!r} must be an integer >= 0 (0 = one piece, nothing saved)")
-  src, stage = str(i.from_checkpoint), str(i.rls_stage)
+  src = str(i.from_checkpoint)
   _req(not src or c.method == "rls+grad",
        f"config.init.from_checkpoint needs config.method=rls+grad (got {c.method!r}): it starts the sobolev stage "
        "from a finished least-squares bank")
   _req(not src or os.path.isdir(src), f"config.init.from_checkpoint={src!r} is not a directory")
-  _req(not stage or src, "config.init.rls_stage needs config.init.from_checkpoint (the bank it evaluates)")
-  _req(not stage or os.path.isfile(stage), f"config.init.rls_stage={stage!r} is not a file")
   _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
   from diverjax.bank.features import TAILS
   _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")

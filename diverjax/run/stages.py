@@ -10,6 +10,7 @@ stage directory written under another fingerprint is refused with one line,
 so a changed config never silently mixes with old results."""
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -29,11 +30,24 @@ def fingerprint(*parts) -> str:
   return hashlib.sha256(blob).hexdigest()[:16]
 
 
+@dataclasses.dataclass(frozen=True)
+class Key:
+  """What a stage's output depends on: the config fields it reads (``fields``,
+  config path -> value) and, through ``fp``, everything its inputs depend on."""
+  fp: str
+  fields: dict
+
+  @classmethod
+  def chain(cls, upstream: "Key | None", fields: dict) -> "Key":
+    fields = json.loads(json.dumps(fields, sort_keys=True, default=str))
+    return cls(fingerprint(upstream.fp if upstream else None, fields), fields)
+
+
 class Stage:
   """One stage's directory: its checkpoints and, when finished, its output."""
 
-  def __init__(self, workdir: str, name: str, fp: str, max_to_keep: int = 1):
-    self.name, self.fp = name, fp
+  def __init__(self, workdir: str, name: str, key: Key, max_to_keep: int = 1):
+    self.name, self.fp, self.fields = name, key.fp, key.fields
     self.dir = os.path.join(os.path.abspath(workdir), STAGES, name)
     self._max = max_to_keep
     self._mngr = None
@@ -50,9 +64,17 @@ class Stage:
       return None
     state, meta, step = CK.restore(self.dir, step)
     if meta.get("fingerprint") != self.fp:
-      raise ConfigError(f"{self.dir}: stage {self.name!r} was written under another configuration "
-                        f"(fingerprint {meta.get('fingerprint')} here, {self.fp} now); use a new --out")
+      raise ConfigError(self._mismatch(meta.get("fields", {})))
     return state, meta, step
+
+  def _mismatch(self, saved: dict) -> str:
+    """One line naming the first config field that differs from the saved stage's."""
+    for k in sorted(set(saved) | set(self.fields)):
+      if saved.get(k) != self.fields.get(k):
+        return (f"config.{k}={self.fields.get(k)!r} differs from the checkpoint's {saved.get(k)!r} "
+                f"(stage {self.name!r} in {self.dir}); use a new --out directory or the checkpoint's value")
+    return (f"{self.dir}: stage {self.name!r} was written under another configuration of the stages "
+            "before it; use a new --out directory")
 
   def finished(self):
     """(state, info) of the finished stage, or None."""
@@ -62,7 +84,7 @@ class Stage:
     return got[0], got[1].get("info", {})
 
   def save(self, step: int, state, info: dict | None = None, done: bool = False) -> None:
-    meta = dict(kind="stage", stage=self.name, fingerprint=self.fp, done=bool(done),
+    meta = dict(kind="stage", stage=self.name, fingerprint=self.fp, fields=self.fields, done=bool(done),
                 info=info or {})
     CK.save(self._manager(), int(step), to_state(state), meta)
 

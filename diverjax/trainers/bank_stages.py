@@ -9,6 +9,7 @@ dataset is shared, and the fit and rounds run stacked over β."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 
@@ -34,32 +35,44 @@ RANGE_TOL = 1e-3             # a started-from bank whose ranges differ more (sha
 
 
 # --------------------------------------------------------------------------- fingerprints
-def _sub(cfg, *fields) -> dict:
+def _fields(cfg, *paths) -> dict:
+  """{config path: value} of the given fields, blocks flattened to their leaves."""
   out = {}
-  for f in fields:
+
+  def put(path, x):
+    if hasattr(x, "items"):
+      for k, v in x.items():
+        put(f"{path}.{k}", v)
+    else:
+      out[path] = x
+
+  for p in paths:
     x = cfg
-    for part in f.split("."):
+    for part in p.split("."):
       x = x.get(part) if hasattr(x, "get") else None
-    out[f] = x.to_dict() if hasattr(x, "to_dict") else x
+    put(p, x)
   return out
 
 
 def fingerprints(setup: SU.Setup, betas=None) -> dict:
-  """Each stage's fingerprint: its config fields chained to its inputs'."""
+  """Each stage's Key: the config fields it reads, chained to its inputs'."""
   cfg = setup.cfg
-  collect = ST.fingerprint(SU.plant_key(cfg, setup.spec), _sub(cfg, "seed", "init", "t_crit"),
-                           dataclasses.asdict(setup.spec) | {"sigma": 0})
-  fit = ST.fingerprint(collect, setup.spec.sigma, setup.spec.beta, betas,
-                       _sub(cfg, "rbf", "rls.p0", "rls.p0_select", "rls.select_fresh", "rls.select_n",
-                            "rls.ls_refine", "rls.weighting", "controls.eps", "eval.reach_tol",
-                            "train.rounds", "init.from_checkpoint"))
-  online = ST.fingerprint(fit, _sub(cfg, "rls", "train"))
-  refine = ST.fingerprint(online, _sub(cfg, "grad", "method"))
-  return dict(collect=collect, fit=fit, online=online, refine=refine)
+  collect = ST.Key.chain(None, _fields(cfg, "seed", "init.n_trials", "init.vel_prune", "init.vel_max",
+                                       "init.range_pct", "init.t_margin", "init.min_kept", "controls", "beta",
+                                       "joints", "modes", "pose", "dt", "rise", "substeps", "exact_end",
+                                       "hold_while_moving", "t_crit", "grid"))
+  fit = ST.Key.chain(collect, {**_fields(cfg, "sigma", "rbf", "rls.p0", "rls.p0_select", "rls.select_fresh",
+                                         "rls.select_n", "rls.ls_refine", "rls.weighting", "eval.reach_tol",
+                                         "exact_width", "train.rounds", "init.from_checkpoint"),
+                               "betas": list(betas) if betas is not None else None})
+  online = ST.Key.chain(fit, _fields(cfg, "rls", "train"))
+  refine = ST.Key.chain(online, _fields(cfg, "grad", "method"))
+  evaluate = ST.Key.chain(refine, _fields(cfg, "eval"))
+  return dict(collect=collect, fit=fit, online=online, refine=refine, evaluate=evaluate)
 
 
 # --------------------------------------------------------------------------- collect
-def collect(setup: SU.Setup, workdir: str, key, fp: str):
+def collect(setup: SU.Setup, workdir: str, key, fp: ST.Key):
   """The collect stage: ``collect_data`` saved once as ``stages/collect``; with
   ``init.piece_trials`` each piece of rollouts is saved as it finishes, so a
   kill mid-collection loses at most one piece. Returns (dataset, info)."""
@@ -132,7 +145,7 @@ def _simulate_pieces(setup: SU.Setup, c, piece: int, stage: ST.Stage | None):
 
 
 # --------------------------------------------------------------------------- fit
-def fit(setup: SU.Setup, workdir: str, data: DS.Dataset, key, fp: str, betas=None):
+def fit(setup: SU.Setup, workdir: str, data: DS.Dataset, key, fp: ST.Key, betas=None):
   """The fit stage: ``fit_bank`` (or, with ``init.from_checkpoint``, that
   least-squares bank) saved once as ``stages/fit``, its covariances only where
   online rounds follow. Returns (bank, info)."""
@@ -278,8 +291,8 @@ def row_p0(cfg, info, n: int) -> np.ndarray:
 
 # fields that decide a least-squares bank's data: a start from a checkpoint needs them unchanged
 DATA_FIELDS = ("seed", "init.n_trials", "init.vel_prune", "init.vel_max", "init.range_pct", "init.t_margin",
-               "controls", "rls.p0", "rls.p0_select", "rls.ls_refine", "rls.weighting", "rbf.prune_centres",
-               "rbf.prune_radius")
+               "controls", "rls.p0", "rls.p0_select", "rls.select_fresh", "rls.select_n", "rls.ls_refine",
+               "rls.weighting", "rbf.prune_centres", "rbf.prune_radius")
 
 
 def _start_from(setup: SU.Setup, data: DS.Dataset):
@@ -287,22 +300,8 @@ def _start_from(setup: SU.Setup, data: DS.Dataset):
   shipped one) in place of this fit; refused in one line unless it is least
   squares alone, of the same spec, from the same data (its ranges those of
   this run's dataset)."""
-  cfg = setup.cfg
-  src = str(cfg.init.from_checkpoint)
-  state, meta, step = CK.restore_latest(src, f"config.init.from_checkpoint={src!r}", kind="bank",
-                                        kind_name="bank checkpoint")
-  saved = CF.migrate(meta.get("config", {}))
-  if int(meta.get("round", -1)) != 0 or int(meta.get("grad_step", 0)):
-    raise CF.ConfigError(f"config.init.from_checkpoint={src!r}: step {step} is not a least-squares bank "
-                         "(round 0, no refinement)")
-  check_compatible(meta, setup.spec)
-  now = cfg.to_dict()
-  for f in DATA_FIELDS:
-    a, b = saved, now
-    for part in f.split("."):
-      a, b = (a or {}).get(part), (b or {}).get(part)
-    if a != b:
-      raise CF.ConfigError(f"config.{f}={b!r} differs from the checkpoint's {a!r} ({src})")
+  state, meta, step = start_from_checkpoint(setup)
+  src = str(setup.cfg.init.from_checkpoint)
   bank = SU.bank_from_state(setup, state["bank"])
   dev = float(jnp.max(jnp.maximum(jnp.abs(data.lo - bank.vlo), jnp.abs(data.hi - bank.vhi))
                       / jnp.maximum(bank.vhi - bank.vlo, 1e-12)))
@@ -315,9 +314,34 @@ def _start_from(setup: SU.Setup, data: DS.Dataset):
   return bank.replace(pool=pool, pool_n=pool_n), info
 
 
+def start_from_checkpoint(setup: SU.Setup):
+  """(state, meta, step) of ``init.from_checkpoint``, checked before anything
+  runs: a readable bank checkpoint, least squares alone, of this spec and of
+  the same data fields; anything else stops in one line."""
+  cfg = setup.cfg
+  src = str(cfg.init.from_checkpoint)
+  state, meta, step = CK.restore_latest(src, f"config.init.from_checkpoint={src!r}", kind="bank",
+                                        kind_name="single-DOF bank checkpoint")
+  if int(meta.get("round", -1)) != 0 or int(meta.get("grad_step", 0)):
+    raise CF.ConfigError(f"config.init.from_checkpoint={src!r}: step {step} is not a least-squares bank "
+                         "(round 0, no refinement)")
+  check_compatible(meta, setup.spec)
+  old = json.loads(CF.from_saved(meta["config"]).to_json_best_effort())
+  now = json.loads(cfg.to_json_best_effort())
+  for f in DATA_FIELDS:
+    a, b = old, now
+    for part in f.split("."):
+      a, b = (a or {}).get(part), (b or {}).get(part)
+    if f.startswith("rls.select_") and not CF.p0_candidates(cfg):
+      continue                                             # only a pick reads them
+    if a != b:
+      raise CF.ConfigError(f"config.{f}={b!r} differs from the checkpoint's {a!r} ({src})")
+  return state, meta, step
+
+
 def check_compatible(meta, spec: BK.BankSpec):
   """A checkpoint's spec against this run's: one line naming the first field that differs."""
-  old = BK.BankSpec.from_dict(CF.migrate_spec(meta["spec"]))
+  old = BK.BankSpec.from_dict(meta["spec"])
   for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "pose", "dt", "rise",
                 "substeps", "exact_end", "hold_while_moving", "t_crit", "tail", "exact_width"):
     a, b = getattr(old, field), getattr(spec, field)
@@ -366,7 +390,7 @@ def round_fn(setup: SU.Setup, betas=None):
       lambda xb: rf(xb[0], key, reset, xb[1]), (bank, b)))(make()))
 
 
-def online(setup: SU.Setup, workdir: str, bank, base, fp: str, make_log, stop_after=None, betas=None):
+def online(setup: SU.Setup, workdir: str, bank, base, fp: ST.Key, make_log, stop_after=None, betas=None):
   """``train.rounds`` rounds of online fixed-point RLS (``bank.controllers.make_round``),
   a checkpoint every ``train.ckpt_every`` rounds. ``make_log(start)`` opens
   the rows' log (a ``run.metrics.MetricsLog``, or one per β) for a run resumed

@@ -2,6 +2,7 @@
 compiled programs, cached so runs in one process (resumes, sweeps, tests) share them."""
 from __future__ import annotations
 
+import copy
 import json
 
 import jax
@@ -77,15 +78,21 @@ _SETUPS: dict[str, Setup] = {}
 
 
 def get_setup(cfg) -> Setup:
-  """The Setup of a resolved config, made once per process. Where a run starts
-  from (``init.from_checkpoint``) changes nothing compiled, so it is left out."""
+  """The Setup of a resolved config, its compiled programs made once per process.
+  Where a run starts from (``init.from_checkpoint``) changes nothing compiled: a
+  config that differs only there gets a copy holding its own config and sharing
+  the programs."""
   plain = cfg.copy_and_resolve_references()
   with plain.unlocked():
     plain.init.from_checkpoint = ""
   key = plain.to_json_best_effort(sort_keys=True)
   if key not in _SETUPS:
     _SETUPS[key] = Setup(cfg)
-  return _SETUPS[key]
+  s = _SETUPS[key]
+  if s.cfg.to_json_best_effort(sort_keys=True) != cfg.to_json_best_effort(sort_keys=True):
+    s = copy.copy(s)
+    s.cfg = cfg
+  return s
 
 
 _PLANT_SIDE: dict[str, dict] = {}

@@ -31,7 +31,7 @@ def sobolev_p0(cfg, info, n: int) -> np.ndarray:
   return np.full(n, p, np.float32) if p > 0 else BS.row_p0(cfg, info, n)
 
 
-def refine(setup: SU.Setup, workdir: str, bank, data: DS.Dataset, info: dict, base, fp: str, mlog):
+def refine(setup: SU.Setup, workdir: str, bank, data: DS.Dataset, info: dict, base, fp: ST.Key, mlog):
   """The refined bank (saved once, as ``stages/refine``; a kill before the save
   redoes the stage, a pure function of its inputs). A controller whose solve
   is not finite keeps its weights (counted as skipped). Its row goes to

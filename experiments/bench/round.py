@@ -28,6 +28,7 @@ def run(a) -> dict:
   from diverjax.configs import bank as CF
   from diverjax import sharding as SH
   from diverjax.trainers import bank as TR
+  from diverjax.trainers import bank_stages as BS
   from experiments import _cli
   from flax import serialization
 
@@ -41,7 +42,8 @@ def run(a) -> dict:
   key = jax.random.PRNGKey(int(cfg.seed))
   log(f"{spec.n} controllers, mesh {dict(setup.mesh.shape)}; initial dataset ...")
   t = time.perf_counter()
-  bank, info = TR.initial_bank(setup, jax.random.fold_in(key, 0))
+  data, _ = BS.collect_data(setup, jax.random.fold_in(key, 0))
+  bank, info = BS.fit_bank(setup, data, jax.random.fold_in(key, 0))
   jax.block_until_ready(bank)
   init_s = time.perf_counter() - t
   C, N = spec.n, int(bank.centres.shape[1])
@@ -50,8 +52,7 @@ def run(a) -> dict:
   log(f"init {init_s:.1f} s, N = {N} centres (padded); compiling the round ...")
   # the very jitted round train() uses (shared within a process); compile time =
   # first call - the median of the later ones
-  rnd = setup.jitted("round", lambda: BK.make_round(setup.simulate, spec, table, cfg.rls, cfg.train,
-                                                    setup.plot_index, setup.mesh))
+  rnd = BS.round_fn(setup)
   # the timed rounds chain the bank (as train() does); the first is a warm-up
   times, stats = [], None
   for r in range(a.rounds + 1):
@@ -64,7 +65,7 @@ def run(a) -> dict:
   round_compile_s = max(times[0] - round_s, 0.0)
   per_round = C * K * B
   t = time.perf_counter()
-  row = TR.round_metrics(1, stats, round_s, per_round)
+  row = BS.round_metrics(1, stats, round_s, per_round)
   metrics_s = time.perf_counter() - t
   tmp = tempfile.mkdtemp(prefix="bench_round_ckpt_")
   try:
