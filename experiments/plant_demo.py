@@ -17,16 +17,17 @@ def run_demo(seconds: float = 1.5, L: float = 60.0, dt: float = 0.002):
   import numpy as np
   from diverjax.physics import joints as J
   from diverjax.physics import plant as P
+  from diverjax.physics import dive_plant as DP
 
-  dp = P.default_dive_plant(dt)
+  dp = DP.default_dive_plant(dt)
   n = int(round(seconds / dt))
   q = J.pose("overhead")
-  st = P.takeoff_fn(dp)(jnp.asarray(q, jnp.float32), jnp.zeros(J.NJ), jnp.array([0.0, 0.5, 3.0]),
+  st = DP.takeoff_fn(dp)(jnp.asarray(q, jnp.float32), jnp.zeros(J.NJ), jnp.array([0.0, 0.5, 3.0]),
                         jnp.array([-L, 0.0, 0.0]))
   target = jnp.asarray(q, jnp.float32).at[J.joint_index("l_shoulder_abd")].set(0.0)
   pulses, active = dp.no_movement()
-  st1, tr = P.dive_segment_fn(dp, n, True)(st, pulses, active, target)
-  Ls = P.angular_momentum_fn(dp)(tr.qpos, tr.qvel)
+  st1, tr = DP.dive_segment_fn(dp, n, True)(st, pulses, active, target)
+  Ls = DP.angular_momentum_fn(dp)(tr.qpos, tr.qvel)
   L0 = jnp.array([-L, 0.0, 0.0])
   drift = float(jnp.max(jnp.linalg.norm(Ls - L0, axis=1)) / jnp.linalg.norm(L0))
   ang = np.asarray(tr.angles)

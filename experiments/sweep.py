@@ -29,9 +29,10 @@ def main(argv=None):
   ap.add_argument("--no-progress", action="store_true")
   a = ap.parse_args(rest)
   from diverjax.configs import bank as CF
+  from diverjax.configs import sweep as SWC
   from diverjax.trainers import sweep as SW
   try:
-    s = CF.sweep_get(a.preset)
+    s = SWC.get(a.preset)
     _cli.apply_overrides(s, over)
     SW.grid(s)                      # refuse a bad grid before anything compiles
   except CF.ConfigError as e:

@@ -3,6 +3,7 @@ import json
 
 from diverjax.run import checkpoint as CK
 from diverjax.configs import bank as CF
+from diverjax.configs import migrate as MG
 
 
 def test_saved_config_without_new_fields_loads_with_defaults():
@@ -30,17 +31,17 @@ def test_shipped_full_bank_config_of_version_1_migrates_and_validates():
   _, meta, _ = CK.restore("checkpoints/bank_full")
   saved = meta["config"]
   assert "version" not in saved and saved["grad"]["optimizer"] == "gn" and saved["method"] == "rls+grad"
-  d = CF.migrate(saved)
-  assert d["version"] == CF.CONFIG_VERSION and d["method"] == "rls"
+  d = MG.migrate(saved)
+  assert d["version"] == MG.CONFIG_VERSION and d["method"] == "rls"
   assert set(d["grad"]) <= set(CF.base().grad) and "select_by" not in d["rls"]
   assert saved["grad"]["optimizer"] == "gn"                 # the checkpoint's dict is left as it was
   c = CF.from_saved(saved)
   CF.validate(c)
   assert c.rls.p0 == 100.0 and c.init.n_trials == 8192 and c.joints == CF.ALL_JOINTS
-  assert CF.migrate(d) == d                                 # CONFIG_VERSION passes through
+  assert MG.migrate(d) == d                                 # CONFIG_VERSION passes through
   # a sobolev run of version 1 stays rls+grad; a removed method (grad) reads as rls
-  assert CF.migrate({**saved, "grad": {"optimizer": "sobolev"}})["method"] == "rls+grad"
-  assert CF.migrate({**saved, "method": "grad"})["method"] == "rls"
+  assert MG.migrate({**saved, "grad": {"optimizer": "sobolev"}})["method"] == "rls+grad"
+  assert MG.migrate({**saved, "method": "grad"})["method"] == "rls"
 
 
 def test_removed_variants_and_unknown_versions_refused_in_one_line():
@@ -58,7 +59,7 @@ def test_removed_variants_and_unknown_versions_refused_in_one_line():
   with pytest.raises(CF.ConfigError, match="config.version=1"):
     CF.validate(c)
   with pytest.raises(CF.ConfigError, match="version 3"):
-    CF.migrate({**c.to_dict(), "version": 3})
+    MG.migrate({**c.to_dict(), "version": 3})
 
 
 def test_p0_select_refused_unless_distinct_positive_priors():

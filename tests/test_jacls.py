@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from diverjax.bank import controllers as BK
+from diverjax.bank import fit as FIT
 from diverjax.bank import jacls
 from diverjax.bank import features as rbf
 
@@ -58,7 +59,7 @@ def test_moments_are_those_of_the_stacked_rows_and_h0_is_plain_least_squares():
   np.testing.assert_allclose(np.asarray(G[0]), A.T @ A, rtol=1e-4, atol=1e-4)
   np.testing.assert_allclose(np.asarray(B[0]), A.T @ Y, rtol=1e-4, atol=1e-4)
   assert int(cnt[0]) == k.sum() and int(dropped[0]) == int(k[3])
-  G0, B0, cnt0 = BK.ls_moments(cen, z, u, keep, sigma, chunk=16, weight=wt, tail=tail)
+  G0, B0, cnt0 = FIT.ls_moments(cen, z, u, keep, sigma, chunk=16, weight=wt, tail=tail)
   G1, B1, _, _ = jacls.moments(cen, z, u, jz, keep, sigma, 0.0, chunk=16, weight=wt, tail=tail)
   np.testing.assert_allclose(np.asarray(G1), np.asarray(G0), rtol=1e-5, atol=1e-5)
   np.testing.assert_allclose(np.asarray(B1), np.asarray(B0), rtol=1e-5, atol=1e-5)
@@ -84,7 +85,7 @@ def test_derivative_rows_recover_a_known_inverse_map_from_few_samples():
   errs = {}
   for h in (0.0, 0.3):
     G, B, cnt, _ = jacls.moments(cen, z[None], u[None], jz[None], keep, sigma, h, chunk=32, tail=tail)
-    st = BK.ls_solve(G, B, cnt, 1e4)
+    st = FIT.ls_solve(G, B, cnt, 1e4)
     pred = rbf.apply(st.w[0], zh, cen[0], sigma, tail)
     errs[h] = float(np.median(np.linalg.norm(np.asarray(pred - uh), axis=1)))
   assert errs[0.3] * 2 < errs[0.0], errs
@@ -121,6 +122,7 @@ _FD_SCRIPT = textwrap.dedent("""
     assert jax.config.jax_enable_x64
     from diverjax.physics import plant as P
     from diverjax.bank import controllers as BK
+    from diverjax.bank import fit as FIT
     class _F64:
       def __getattr__(self, k):
         return jnp.float64 if k == "float32" else getattr(jnp, k)
@@ -349,7 +351,7 @@ def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp
 
 
 def test_weights_only_solve_equals_the_full_solve():
-  """BK.ls_solve_weights (the sobolev stage's solve: chunks sliced from G, no
+  """FIT.ls_solve_weights (the sobolev stage's solve: chunks sliced from G, no
   covariance) gives ls_solve's weights, per-row priors and a chunk size that
   does not divide the controllers included."""
   rng = np.random.default_rng(4)
@@ -359,8 +361,8 @@ def test_weights_only_solve_equals_the_full_solve():
   B = jnp.asarray(rng.normal(size=(C, N, 3)).astype(np.float32))
   cnt = jnp.full((C,), 50)
   p0 = jnp.asarray([1.0, 10.0, 100.0, 1.0, 10.0, 100.0], jnp.float32)
-  ref = BK.ls_solve(G, B, cnt, p0, refine=1).w
+  ref = FIT.ls_solve(G, B, cnt, p0, refine=1).w
   for batch in (1, 4, 6):           # 4 does not divide 6: chunks of 3
-    w = jax.jit(lambda G, B, p: BK.ls_solve_weights(G, B, p, 1, batch))(G, B, p0)
+    w = jax.jit(lambda G, B, p: FIT.ls_solve_weights(G, B, p, 1, batch))(G, B, p0)
     assert w.shape == ref.shape
     np.testing.assert_allclose(np.asarray(w), np.asarray(ref), rtol=1e-5, atol=1e-6)

@@ -59,12 +59,14 @@ def test_demo_twists_from_arm_drop(demo):
 def test_pd_hold_keeps_pose_and_somersault_rate_is_L_over_I(demo):
   import jax.numpy as jnp
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   _, tr = demo
-  dp = P.default_dive_plant()
+  dp = DP.default_dive_plant()
   st0 = tr["state0"]
   pulses, active = dp.no_movement()
   q = J.pose("overhead").astype(np.float32)
-  st, traj = P.dive_segment_fn(dp, 800, True)(st0, pulses, active, jnp.asarray(q))
+  st, traj = DP.dive_segment_fn(dp, 800, True)(st0, pulses, active, jnp.asarray(q))
   qj = np.asarray(traj.qpos)[:, 7:]
   assert np.max(np.abs(qj - q)) < math.radians(2.0)
   I = _com_inertia(dp.mj_model, np.asarray(st0.d.qpos))
@@ -102,6 +104,8 @@ def _descends(m, k, b):
 def test_single_dof_batch_256_zero_momentum_and_finite(one_dof, rng):
   import jax.numpy as jnp
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   pl, ro = one_dof
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
@@ -145,6 +149,8 @@ def test_joint_limit_pd_holds_hard_driven_joint(one_dof):
 
 def test_bad_inputs_fail_before_compiling(one_dof):
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   with pytest.raises(ValueError, match="unknown joint name 'elbow_x'"):
     P.SingleDofPlant(["elbow_x"])
   with pytest.raises(ValueError, match="range low"):
@@ -154,7 +160,7 @@ def test_bad_inputs_fail_before_compiling(one_dof):
   with pytest.raises(ValueError, match="dt=-0.001"):
     M.single_dof_model("r_elbow", dt=-0.001)
   with pytest.raises(ValueError, match="rise"):
-    P.DivePlant(rise=0.0)
+    DP.DivePlant(rise=0.0)
   pl, ro = one_dof
   B = ONE_DOF_BATCH
   with pytest.raises(ValueError, match=r"c has shape \(256, 2\)"):
@@ -183,6 +189,8 @@ def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, rou
   the rollouts agree to float32 round-off."""
   from diverjax.physics import massmatrix as MM
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   pl, ro = one_dof
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
@@ -245,9 +253,11 @@ def test_both_plants_are_sparse_and_factorise_per_platform(one_dof):
   unrolled code on a GPU and by MJX's own elsewhere (plant.mass_factor)."""
   import jax
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   assert P.mass_factor("gpu") == "unrolled" and P.mass_factor("cpu") == "mjx"
   pl, _ = one_dof
-  dp = P.default_dive_plant()
+  dp = DP.default_dive_plant()
   for plant, m in ((pl, pl.mj_models[0]), (dp, dp.mj_model)):
     assert plant.jacobian == "sparse" and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
     assert plant.factor == P.mass_factor(jax.default_backend())
@@ -273,6 +283,8 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   from diverjax.bank import controllers as BK
   from diverjax.configs import bank as CF
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   pl, ro = one_dof                                  # the default: the training quadrature
   B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
   old = P.SingleDofPlant(["r_shoulder_abd"], substeps=1, exact_end=False)
@@ -290,7 +302,7 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   assert err(o_new, "dtheta") < 0.5 * err(o_old, "dtheta")
   # one set of defaults: the plants', the bank spec's and the bank config's
   assert pl.substeps == P.SUBSTEPS == 4 and pl.exact_end is P.EXACT_END is True
-  assert P.default_dive_plant().substeps == P.SUBSTEPS
+  assert DP.default_dive_plant().substeps == P.SUBSTEPS
   c = CF.base()
   for f in ("substeps", "exact_end", "hold_while_moving", "exact_width"):
     assert c[f] == BK.BankSpec.default(f), f
@@ -309,8 +321,10 @@ def test_step_torque_integrates_the_pulses_better_per_step(rng):
   import jax.numpy as jnp
   from diverjax.physics import decoders as dec
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   dt, rise, n = 0.002, 0.004, 160
-  law = P.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
+  law = TQ.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
   B = 256
   w1, w2 = rng.uniform(0.02, 0.125, (2, B))
   h1, h2 = rng.uniform(-60, 60, (2, B))
@@ -320,18 +334,18 @@ def test_step_torque_integrates_the_pulses_better_per_step(rng):
   t = jnp.arange(n) * dt
 
   def impulse(K):        # Σ_k τ̄_k dt at a state that needs no hold torque (q = target, q̇ = 0)
-    tau = jax.vmap(lambda tk: P.step_torque(tk, dt, K, z, z, p, one, z, z, law, rise)[0])(t)
+    tau = jax.vmap(lambda tk: TQ.step_torque(tk, dt, K, z, z, p, one, z, z, law, rise)[0])(t)
     return np.asarray(jnp.sum(tau, axis=0) * dt)
 
   ref = impulse(64)
   e1, e4 = (np.median(np.abs(impulse(k) - ref)) for k in (1, 4))
   assert e4 < 0.1 * e1, (e4, e1)
   # 1 point is joint_torque at mid-step
-  a = P.step_torque(0.01, dt, 1, z, z, p, one, z, z, law, rise)[0]
-  b = P.joint_torque(0.01 + 0.5 * dt, z, z, p, one, z, z, law, rise)[0]
+  a = TQ.step_torque(0.01, dt, 1, z, z, p, one, z, z, law, rise)[0]
+  b = TQ.joint_torque(0.01 + 0.5 * dt, z, z, p, one, z, z, law, rise)[0]
   np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
   with pytest.raises(ValueError, match="substeps"):
-    P.DivePlant(substeps=0)
+    DP.DivePlant(substeps=0)
 
 
 def test_check_quadrature_cli_refuses_bad_input(capsys):
@@ -352,7 +366,9 @@ def test_hold_off_while_moving_leaves_only_the_pulses(rng):
   import jax.numpy as jnp
   from diverjax.physics import decoders as dec
   from diverjax.physics import plant as P
-  law = P.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
+  law = TQ.TorqueLaw.from_table([J.joint_index("r_shoulder_abd")])
   B, rise = 64, 0.004
   w1, w2 = rng.uniform(0.02, 0.125, (2, B))
   h1, h2 = rng.uniform(-60, 60, (2, B))
@@ -363,21 +379,21 @@ def test_hold_off_while_moving_leaves_only_the_pulses(rng):
   target, tau_e, one = q + 0.05, jnp.full(B, 2.0), jnp.ones(B)
   T = np.asarray(dec.end_time(p, rise))
   for t in (0.012, 0.01 + 0.5 * rise, 0.05):                      # edges and the middle
-    tau = np.asarray(P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0])
+    tau = np.asarray(TQ.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0])
     inside = t < T
     want = np.asarray(dec.moving(t, p, rise) * dec.torque(t, p, rise)) + 2.0
     np.testing.assert_allclose(tau[inside], want[inside], rtol=1e-5, atol=1e-4)
-    blended = np.asarray(P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0])
+    blended = np.asarray(TQ.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0])
     if t < 0.01 + rise:                                           # the blended hold damps in an edge
       assert np.abs(blended - tau)[inside].min() > 0
   for t in (0.005, float(T.max()) + 0.01):                       # before t0, after T: the hold
-    a = P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0]
-    b = P.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0]
+    a = TQ.joint_torque(t, q, qd, p, one, target, tau_e, law, rise, False)[0]
+    b = TQ.joint_torque(t, q, qd, p, one, target, tau_e, law, rise)[0]
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
   with pytest.raises(ValueError, match="hold_while_moving"):
     P.SingleDofPlant(["r_shoulder_abd"], hold_while_moving=1)
   with pytest.raises(ValueError, match="hold_while_moving"):
-    P.DivePlant(hold_while_moving="no")
+    DP.DivePlant(hold_while_moving="no")
 
 
 def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
@@ -385,6 +401,8 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
   each step's start, a saw-tooth in the widths. Switched off from t0 to T, the
   4-point plant is closer to its own 4x finer step in velocity (PHM controls)."""
   from diverjax.physics import plant as P
+  from diverjax.physics import torque as TQ
+  from diverjax.physics import dive_plant as DP
   B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
   errs = {}
   for hold in (True, False):

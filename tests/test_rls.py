@@ -324,9 +324,10 @@ def test_bank_least_squares_solved_a_few_controllers_at_a_time_equals_all_at_onc
   batch that divides C, one that leaves a remainder, and all at once give the
   same states, each the closed-form least squares of that controller alone."""
   from diverjax.bank import controllers as BK
+  from diverjax.bank import fit as FIT
   C, K = 5, 300
   z, u, keep, wt, cen = _bank_ls_problem(3, C, K, 0.8, CENTRES)
-  fit = jax.jit(lambda sb: BK.ls_init(cen, z, u, keep, SIGMA, 100.0, chunk=128, weight=wt,
+  fit = jax.jit(lambda sb: FIT.ls_init(cen, z, u, keep, SIGMA, 100.0, chunk=128, weight=wt,
                                       tail="linear", refine=1, solve_batch=sb), static_argnums=0)
   ref = fit(C)
   phi = np.asarray(BK.features(cen, z, SIGMA, "linear"), np.float64) * np.asarray(wt)[..., None]
@@ -359,6 +360,7 @@ def test_least_squares_takes_a_prior_per_row():
   each row's state is its own fit at its scalar prior, rows of very different
   priors (a smooth target at a weak ridge, noise at a strong one) in one program."""
   from diverjax.bank import controllers as BK
+  from diverjax.bank import fit as FIT
   rng = np.random.default_rng(5)
   C, K = 2, 400
   z = jnp.asarray(rng.uniform(size=(C, K, 3)), jnp.float32)
@@ -368,10 +370,10 @@ def test_least_squares_takes_a_prior_per_row():
   keep = jnp.ones((C, K), bool)
   cen = jnp.broadcast_to(jnp.asarray(CENTRES), (C,) + CENTRES.shape)
   pick = np.asarray([10000.0, 1.0], np.float32)
-  ref = jax.jit(lambda p: BK.ls_init(cen, z, u, keep, SIGMA, p, chunk=128, tail="linear", refine=1))(
+  ref = jax.jit(lambda p: FIT.ls_init(cen, z, u, keep, SIGMA, p, chunk=128, tail="linear", refine=1))(
       jnp.asarray(pick))
   # each row's own scalar fit, to the float32 rounding of a solve compiled apart
   # (which grows with p0: the weaker ridge, the worse conditioned)
   for c in range(C):
-    one = BK.ls_init(cen, z, u, keep, SIGMA, float(pick[c]), chunk=128, tail="linear", refine=1)
+    one = FIT.ls_init(cen, z, u, keep, SIGMA, float(pick[c]), chunk=128, tail="linear", refine=1)
     assert _rel(ref.w[c], np.asarray(one.w[c], np.float64)) < 5e-3, c   # 4.8e-4 at p0 = 1e4 (CPU)

@@ -37,6 +37,7 @@ import jax, jax.numpy as jnp
 from diverjax.configs import bank as CF
 from diverjax import sharding as SH
 from diverjax.bank import controllers as BK
+from diverjax.bank import online as ON
 from diverjax.bank import dataset as DS
 from diverjax.physics import plant as P
 from diverjax.trainers import bank as TR
@@ -84,7 +85,7 @@ def stand_in(cc, joint, mode, vs):
                          virt_dtheta=zero, virt_dthetadot=zero, finite=jnp.ones(cc.shape[:2], bool))
 for nd, setup in ((1, s1), (4, s4)):
   cfg = setup.cfg
-  rnd = jax.jit(BK.make_round(stand_in, setup.spec, t, cfg.rls, cfg.train, setup.plot_index, setup.mesh))
+  rnd = jax.jit(ON.make_round(stand_in, setup.spec, t, cfg.rls, cfg.train, setup.plot_index, setup.mesh))
   nb, st = rnd(setup.place(jax.tree.map(jnp.asarray, bank)), jax.random.PRNGKey(3), jnp.asarray(False))
   out[nd]["round_devices"] = len(nb.rls.P.sharding.device_set)
   nb, st = host(nb), host(st)

@@ -91,10 +91,11 @@ def test_killed_job_resumes_to_the_same_points(smoke_sweep, tmp_path):
   """A job stopped after its first round resumes from its checkpoint and ends
   with the points of the uninterrupted sweep (compiled functions are shared)."""
   from diverjax.configs import bank as CF
+  from diverjax.configs import sweep as SWC
   from diverjax.trainers import sweep as SW
   from experiments import _cli
   out, _ = smoke_sweep
-  s = CF.sweep_get("smoke")
+  s = SWC.get("smoke")
   _cli.apply_overrides(s, [tuple(a[len("--config."):].split("=", 1)) for a in SMALL])
   job = SW.Job(0.3, 0, (0.5, 0.8))
   new = str(tmp_path / "resumed")

@@ -12,7 +12,7 @@ are three rows per trial, linear in the output weights like the value rows,
 
 so one weighted least-squares solve fits both. ``h`` weighs the derivative rows
 against the value rows (in units of u per unit u). With h = 0 the fit is plain
-least squares (``bank.ls_moments``). The rows are the first-order content of
+least squares (``bank.fit.ls_moments``). The rows are the first-order content of
 neighbouring trials the data never ran: each trial counts as four.
 """
 from __future__ import annotations

@@ -15,23 +15,20 @@ import numpy as np
 
 from diverjax.physics import joints as J
 from diverjax.bank import controllers as BK
+from diverjax.configs import migrate as MG
+from diverjax.configs.errors import ConfigError  # noqa: F401  (CF.ConfigError for callers)
 
 ALL_JOINTS = ",".join(J.JOINT_NAMES)
 
 
-class ConfigError(ValueError):
-  """A config field is out of range (one-line message naming the field)."""
-
-
 # The layout of the config's fields. A saved config (a checkpoint's meta["config"],
 # a run's config.json) of an older version is brought to this one by ``migrate``.
-CONFIG_VERSION = 2
 
 
 def base() -> ml_collections.ConfigDict:
   c = ml_collections.ConfigDict()
   c.preset = "base"
-  c.version = CONFIG_VERSION       # the layout of these fields (saved configs: ``migrate``)
+  c.version = MG.CONFIG_VERSION       # the layout of these fields (saved configs: ``migrate``)
   c.seed = 0
   c.method = "rls"                 # rls: least squares (and the online RLS rounds) | rls+grad: least
                                    #   squares, then the sobolev stage (config.grad)
@@ -57,91 +54,133 @@ def base() -> ml_collections.ConfigDict:
   c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
   c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
 
-  c.controls = ml_collections.ConfigDict()
-  c.controls.height_frac = 1.0     # pulse heights up to this share of the joint torque bound
-  c.controls.pw_min = 0.02         # PHM pulse width range (s)
-  c.controls.pw_max_phm = 0.125
-  c.controls.pw_max_pwm = 0.4      # PWM |width| bound (s)
-  c.controls.phm_accel_max = 300.0 # PHM heights <= joint inertia x this (rad/s^2)
-  c.controls.pwm_accel_max = 40.0  # PWM heights <= joint inertia x this (rad/s^2)
-  c.controls.pwm_min_frac = 0.05   # PWM heights >= this share of their bound
-  c.controls.eps = 0.02            # random controls drawn in [eps, 1-eps] of the squashed range
+  c.controls = _controls()
+  c.grid = _grid()
+  c.init = _init()
+  c.rbf = _rbf()
+  c.rls = _rls()
+  c.train = _train()
+  c.eval = _eval()
+  c.grad = _grad()
+  return c
 
-  c.grid = ml_collections.ConfigDict()
-  c.grid.thetadot0_max = 2.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
-  c.grid.n_thetadot0 = 1           # 1 = only 0
-  c.grid.tau_accel = 5.0           # external torque in [-a, a] x joint inertia (a in rad/s^2)
-  c.grid.n_tau = 1
 
-  c.init = ml_collections.ConfigDict()
-  c.init.n_trials = 4096           # random-control trials per controller
-  c.init.vel_prune = True          # prune outcomes with |Δθ̇| > vel_max
-  c.init.vel_max = 4.0             # rad/s
-  c.init.range_pct = 1.0           # effective range = [pct, 100-pct] percentiles of the outcomes
-  c.init.t_margin = 0.03           # PHM keeps T <= t_crit + margin, PWM T >= t_crit - margin
-  c.init.min_kept = 32             # fewer kept trials than this is an error
-  c.init.piece_trials = 0          # > 0: simulate the initial dataset this many trials per controller
+def _controls() -> ml_collections.ConfigDict:
+  """The random controls of the initial dataset and their bounds."""
+  b = ml_collections.ConfigDict()
+  b.height_frac = 1.0     # pulse heights up to this share of the joint torque bound
+  b.pw_min = 0.02         # PHM pulse width range (s)
+  b.pw_max_phm = 0.125
+  b.pw_max_pwm = 0.4      # PWM |width| bound (s)
+  b.phm_accel_max = 300.0 # PHM heights <= joint inertia x this (rad/s^2)
+  b.pwm_accel_max = 40.0  # PWM heights <= joint inertia x this (rad/s^2)
+  b.pwm_min_frac = 0.05   # PWM heights >= this share of their bound
+  b.eps = 0.02            # random controls drawn in [eps, 1-eps] of the squashed range
+  return b
+
+
+def _grid() -> ml_collections.ConfigDict:
+  """The v_s grid: initial joint velocity x external torque."""
+  b = ml_collections.ConfigDict()
+  b.thetadot0_max = 2.0       # v_s grid: initial joint velocity in [-max, max] (rad/s)
+  b.n_thetadot0 = 1           # 1 = only 0
+  b.tau_accel = 5.0           # external torque in [-a, a] x joint inertia (a in rad/s^2)
+  b.n_tau = 1
+  return b
+
+
+def _init() -> ml_collections.ConfigDict:
+  """The initial dataset: trials, pruning, effective range, where a run starts from."""
+  b = ml_collections.ConfigDict()
+  b.n_trials = 4096           # random-control trials per controller
+  b.vel_prune = True          # prune outcomes with |Δθ̇| > vel_max
+  b.vel_max = 4.0             # rad/s
+  b.range_pct = 1.0           # effective range = [pct, 100-pct] percentiles of the outcomes
+  b.t_margin = 0.03           # PHM keeps T <= t_crit + margin, PWM T >= t_crit - margin
+  b.min_kept = 32             # fewer kept trials than this is an error
+  b.piece_trials = 0          # > 0: simulate the initial dataset this many trials per controller
                                    #   at a time, each piece saved (a killed run resumes mid-collection)
-  c.init.from_checkpoint = ""      # a least-squares bank's checkpoint directory (e.g. checkpoints/bank_full)
+  b.from_checkpoint = ""      # a least-squares bank's checkpoint directory (e.g. checkpoints/bank_full)
                                    #   to start from instead of the initial dataset (method rls+grad)
+  return b
 
-  c.rbf = ml_collections.ConfigDict()
-  c.rbf.prune_centres = True       # drop centres farther than radius*sigma from all data
-  c.rbf.prune_radius = 2.0
-  c.rbf.tail = "none"              # polynomial tail of the features: none | linear | quadratic
 
-  c.rls = ml_collections.ConfigDict()
-  c.rls.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
-  c.rls.p0_select = ""             # e.g. "100,1000,3000,10000": each controller's least squares takes
+def _rbf() -> ml_collections.ConfigDict:
+  """The RBF features."""
+  b = ml_collections.ConfigDict()
+  b.prune_centres = True       # drop centres farther than radius*sigma from all data
+  b.prune_radius = 2.0
+  b.tail = "none"              # polynomial tail of the features: none | linear | quadratic
+  return b
+
+
+def _rls() -> ml_collections.ConfigDict:
+  """Least squares and the online RLS."""
+  b = ml_collections.ConfigDict()
+  b.p0 = 100.0                 # prior covariance (LS regularisation 1/p0)
+  b.p0_select = ""             # e.g. "100,1000,3000,10000": each controller's least squares takes
                                    #   the p0 of these whose rollouts score best on validation movements
                                    #   drawn apart from the held-out set; rls.p0 is then unused
                                    #   (docs/results.md, §2.8)
-  c.rls.select_fresh = 4000        # fresh random controls per controller for the validation set
-  c.rls.select_n = 1000            # validation movements per controller (reachable, first n);
+  b.select_fresh = 4000        # fresh random controls per controller for the validation set
+  b.select_n = 1000            # validation movements per controller (reachable, first n);
                                    #   both as eval's, so the evaluation reuses the rollout programs
-  c.rls.ls_refine = 1              # iterative-refinement steps of the least-squares solve (0: none;
+  b.ls_refine = 1              # iterative-refinement steps of the least-squares solve (0: none;
                                    #   both solve through the Cholesky factor, not an explicit inverse:
                                    #   docs/results.md, §2.6)
-  c.rls.lam = 1.0                  # forgetting factor
-  c.rls.block = 256                # trials per block update (per controller)
-  c.rls.reset_every = 0            # covariance reset every n rounds (0 = never)
-  c.rls.reset_p0 = 1.0
-  c.rls.max_trace = 1e9            # guard: P with a larger trace is reset
-  c.rls.weighting = "squash"       # none (the paper) | squash: weight rows by the squashing slope
+  b.lam = 1.0                  # forgetting factor
+  b.block = 256                # trials per block update (per controller)
+  b.reset_every = 0            # covariance reset every n rounds (0 = never)
+  b.reset_p0 = 1.0
+  b.max_trace = 1e9            # guard: P with a larger trace is reset
+  b.weighting = "squash"       # none (the paper) | squash: weight rows by the squashing slope
+  return b
 
-  c.train = ml_collections.ConfigDict()
-  c.train.rounds = 10
-  c.train.blocks_per_round = 4     # trials per round per controller = blocks x block
-  c.train.virtual_error = True     # joint-limit overshoot -> virtual error instead of dropping
-  c.train.data_frac = 0.5          # share of online v_d drawn from kept initial outcomes (0 = paper: box only)
-  c.train.data_jitter = 0.02       # their jitter, as a share of the range
-  c.train.ckpt_every = 5           # rounds between checkpoints
-  c.train.max_to_keep = 2
 
-  c.eval = ml_collections.ConfigDict()
-  c.eval.n_heldout = 1000          # reachable held-out movements per controller
-  c.eval.n_fresh = 4000            # fresh random controls to draw them from
-  c.eval.n_paper = 1000            # paper-style set (Δθ̇_d = 0)
-  c.eval.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
-  c.eval.seed = 12345
-  c.eval.midpoints = False         # also evaluate at v_s midway between grid points
+def _train() -> ml_collections.ConfigDict:
+  """The online rounds."""
+  b = ml_collections.ConfigDict()
+  b.rounds = 10
+  b.blocks_per_round = 4     # trials per round per controller = blocks x block
+  b.virtual_error = True     # joint-limit overshoot -> virtual error instead of dropping
+  b.data_frac = 0.5          # share of online v_d drawn from kept initial outcomes (0 = paper: box only)
+  b.data_jitter = 0.02       # their jitter, as a share of the range
+  b.ckpt_every = 5           # rounds between checkpoints
+  b.max_to_keep = 2
+  return b
+
+
+def _eval() -> ml_collections.ConfigDict:
+  """The evaluation sets."""
+  b = ml_collections.ConfigDict()
+  b.n_heldout = 1000          # reachable held-out movements per controller
+  b.n_fresh = 4000            # fresh random controls to draw them from
+  b.n_paper = 1000            # paper-style set (Δθ̇_d = 0)
+  b.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
+  b.seed = 12345
+  b.midpoints = False         # also evaluate at v_s midway between grid points
 
   # method rls+grad: after least squares, the sobolev stage (diverjax.bank.jacls): one more
   # least-squares solve of the initial data with each kept trial's rollout Jacobian as three
   # derivative rows beside its value row
-  c.grad = ml_collections.ConfigDict()
-  c.grad.sobolev_h = 0.01          # weight of the derivative rows against the value rows
-  c.grad.sobolev_p0 = 0.0          # the solve's prior (0: each controller's least-squares p0)
-  c.grad.sobolev_targets = 0       # n > 0 asks desired movements (a controller's kept outcomes,
+  return b
+
+
+def _grad() -> ml_collections.ConfigDict:
+  """The sobolev stage (method rls+grad)."""
+  b = ml_collections.ConfigDict()
+  b.sobolev_h = 0.01          # weight of the derivative rows against the value rows
+  b.sobolev_p0 = 0.0          # the solve's prior (0: each controller's least-squares p0)
+  b.sobolev_targets = 0       # n > 0 asks desired movements (a controller's kept outcomes,
                                    #   jittered) of the least-squares controller; each rollout, kept if it
                                    #   lands in range, adds its value and Jacobian rows. They fill each
                                    #   controller's rows after its kept trials up to the most any kept + n
-  c.grad.sobolev_jitter = 0.02     # those targets' jitter (share of the span, x N(0, 1))
-  c.grad.sobolev_h_select = ""     # e.g. "0,0.003,0.01": one solve per h, and each controller's
+  b.sobolev_jitter = 0.02     # those targets' jitter (share of the span, x N(0, 1))
+  b.sobolev_h_select = ""     # e.g. "0,0.003,0.01": one solve per h, and each controller's
                                    #   A column takes the h of the lowest validation median |Δθ|, its B
                                    #   column that of |Δθ̇| (rls.select_fresh / select_n movements)
-  c.grad.jac_chunk = 256           # trials per controller per Jacobian / moment block
-  return c
+  b.jac_chunk = 256           # trials per controller per Jacobian / moment block
+  return b
 
 
 def smoke():
@@ -246,52 +285,11 @@ def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.Conf
   return defaults
 
 
-# Version 1 fields that version 2 removed, none of them in a preset: the gradient
-# refinements (Adam and Gauss-Newton, config.grad.optimizer adam | gn), the
-# leave-one-out ridge pick (config.rls.select_by=loo) and the MJX backend choice.
-_REMOVED_IN_2 = ("rls.select_by", "backend", "init.rls_stage") + tuple("grad." + k for k in (
-    "optimizer", "steps", "lr", "damping", "ridge", "eps", "du_max", "huber", "schedule", "warmup",
-    "final_frac", "batch", "chunk", "mode", "remat", "targets", "fresh_draws", "jitter", "w_dtheta",
-    "w_dthetadot", "w_T", "steps_per_call", "ckpt_every", "init", "subset"))
-
-
-def migrate(d: dict) -> dict:
-  """A saved bank config brought to CONFIG_VERSION (a new dict; fields it lacks
-  are left to the defaults, ``from_saved``). Version 1 (no ``version``):
-
-  - the plant it was trained on where it names none (``BK.SAVED_WITHOUT``):
-    mid-step torque, the last step not cut at T, the hold blended over the
-    pulse edges, a learned width output;
-  - the fields version 2 lacks dropped (``_REMOVED_IN_2``), and a refinement
-    method this code does not have (method ``grad``, or ``rls+grad`` with an
-    optimizer other than sobolev) read as method ``rls``: the checkpoint's
-    weights are what that refinement left, and no stage here continues it."""
-  d = json.loads(json.dumps(dict(d)))             # a deep copy of plain JSON values
-  v = d.get("version", 1)
-  if not isinstance(v, int) or not 1 <= v <= CONFIG_VERSION:
-    raise ConfigError(f"a saved config of version {v!r}: this code reads versions 1 to {CONFIG_VERSION}")
-  if v < 2:
-    for k, x in BK.SAVED_WITHOUT.items():
-      d.setdefault(k, x)
-    grad = d.get("grad") or {}
-    if d.get("method") == "grad" or (d.get("method") == "rls+grad" and grad.get("optimizer", "adam") != "sobolev"):
-      d["method"] = "rls"
-    for path in _REMOVED_IN_2:
-      *blocks, key = path.split(".")
-      node = d
-      for b in blocks:
-        node = node.get(b) if isinstance(node, dict) else None
-      if isinstance(node, dict):
-        node.pop(key, None)
-  d["version"] = CONFIG_VERSION
-  return d
-
-
 def from_saved(d: dict) -> ml_collections.ConfigDict:
-  """A bank config read back from a checkpoint: brought to CONFIG_VERSION
+  """A bank config read back from a checkpoint: brought to MG.CONFIG_VERSION
   (``migrate``) and laid over the defaults, so a checkpoint that lacks a field
   loads with the field's default."""
-  return overlay(base(), migrate(d))
+  return overlay(base(), MG.migrate(d))
 
 
 PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
@@ -365,9 +363,16 @@ def _req(cond, msg):
 
 def validate(c) -> None:
   """Check every field; the first problem raises ConfigError naming it."""
+  for check in (_check_plant, _check_controls, _check_grid, _check_init, _check_rls, _check_train_eval,
+                _check_grad, _check_sigma):
+    check(c)
+
+
+def _check_plant(c) -> None:
+  """Joints, modes, version, method and the plant fields."""
   joint_list(c)
   mode_list(c)
-  _req(c.version == CONFIG_VERSION, f"config.version={c.version!r} must be {CONFIG_VERSION} (saved configs "
+  _req(c.version == MG.CONFIG_VERSION, f"config.version={c.version!r} must be {MG.CONFIG_VERSION} (saved configs "
        "of older versions load through configs.bank.from_saved)")
   _req(c.method in ("rls", "rls+grad"), f"config.method={c.method!r} must be rls or rls+grad")
   _req(c.pose in J.POSES_DEG, f"config.pose={c.pose!r} must be one of {', '.join(J.POSES_DEG)}")
@@ -387,6 +392,10 @@ def validate(c) -> None:
   _req(c.beta > 0 and math.isfinite(c.beta), f"config.beta={c.beta} must be > 0")
   _req(c.get("devices", 0) >= 0, f"config.devices={c.get('devices')} must be >= 0 (0 = all local devices)")
   _req(0 < c.t_crit < 1.0, f"config.t_crit={c.t_crit} must be in (0, 1) s")
+
+
+def _check_controls(c) -> None:
+  """The random controls' bounds."""
   k = c.controls
   _req(0 < k.height_frac <= 1, f"config.controls.height_frac={k.height_frac} must be in (0, 1]")
   _req(0 < k.pw_min < k.pw_max_phm, "config.controls.pw_min must be in (0, pw_max_phm)")
@@ -399,6 +408,10 @@ def validate(c) -> None:
        "config.controls.phm_accel_max and pwm_accel_max must be > 0 (rad/s^2)")
   _req(0 <= k.pwm_min_frac < 1, f"config.controls.pwm_min_frac={k.pwm_min_frac} must be in [0, 1)")
   _req(0 < k.eps < 0.5, f"config.controls.eps={k.eps} must be in (0, 0.5)")
+
+
+def _check_grid(c) -> None:
+  """The v_s grid."""
   g = c.grid
   _req(g.n_thetadot0 >= 1 and g.n_tau >= 1,
        f"config.grid.n_thetadot0={g.n_thetadot0}, n_tau={g.n_tau}: the v_s grid must not be empty (>= 1)")
@@ -408,6 +421,10 @@ def validate(c) -> None:
        "config.grid.thetadot0_max must be > 0 when n_thetadot0 > 1")
   _req(g.n_tau == 1 or g.tau_accel > 0, "config.grid.tau_accel must be > 0 when n_tau > 1")
   _req(g.tau_accel <= 100.0, f"config.grid.tau_accel={g.tau_accel} must be in [0, 100] rad/s^2")
+
+
+def _check_init(c) -> None:
+  """The initial dataset and where a run starts from."""
   i = c.init
   _req(i.n_trials >= 64, f"config.init.n_trials={i.n_trials} must be >= 64")
   _req(i.vel_max > 0, f"config.init.vel_max={i.vel_max} must be > 0")
@@ -423,6 +440,10 @@ def validate(c) -> None:
   _req(c.rbf.prune_radius > 0, "config.rbf.prune_radius must be > 0")
   from diverjax.bank.features import TAILS
   _req(c.rbf.tail in TAILS, f"config.rbf.tail={c.rbf.tail!r} must be one of {', '.join(TAILS)}")
+
+
+def _check_rls(c) -> None:
+  """The RBF features, least squares and RLS."""
   r = c.rls
   _req(r.p0 > 0 and r.reset_p0 > 0, "config.rls.p0 and reset_p0 must be > 0")
   p0_candidates(c)
@@ -436,6 +457,10 @@ def validate(c) -> None:
   _req(r.block >= 1, f"config.rls.block={r.block} must be >= 1")
   _req(r.reset_every >= 0, "config.rls.reset_every must be >= 0")
   _req(r.weighting in ("none", "squash"), f"config.rls.weighting={r.weighting!r} must be none or squash")
+
+
+def _check_train_eval(c) -> None:
+  """The online rounds and the evaluation sets."""
   t = c.train
   _req(t.rounds >= 0, f"config.train.rounds={t.rounds} must be >= 0")
   _req(t.blocks_per_round >= 1, "config.train.blocks_per_round must be >= 1")
@@ -447,6 +472,10 @@ def validate(c) -> None:
        "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")
   _req(e.n_paper >= 1, "config.eval.n_paper must be >= 1")
   _req(e.reach_tol > 0, "config.eval.reach_tol must be > 0")
+
+
+def _check_grad(c) -> None:
+  """The sobolev stage."""
   g = c.grad
   _req(c.method != "rls+grad" or c.train.rounds == 0,
        f"config.train.rounds={c.train.rounds}: config.method=rls+grad (the sobolev stage) refits the "
@@ -464,55 +493,16 @@ def validate(c) -> None:
        f"config.grad.sobolev_p0={g.sobolev_p0} must be >= 0 and finite (0: the least-squares p0)")
   _req(isinstance(g.jac_chunk, int) and g.jac_chunk >= 1,
        f"config.grad.jac_chunk={g.jac_chunk} must be an integer >= 1")
+
+
+def _check_sigma(c) -> None:
+  """The RBF lattice that sigma gives."""
   from diverjax.bank import features as rbf
   try:
     n = rbf.count_centres(c.sigma)
   except ValueError as err:
     raise ConfigError(f"config.sigma={c.sigma}: {err}") from None
   _req(n >= 4, f"config.sigma={c.sigma} gives only {n} RBF centres; use sigma <= 0.5")
-
-
-# --------------------------------------------------------------------------- sweeps (experiments.sweep)
-def sweep_smoke() -> ml_collections.ConfigDict:
-  """2 sigma x 2 beta on the smoke bank (CPU minutes; used by tests)."""
-  s = ml_collections.ConfigDict()
-  s.preset = "smoke"
-  s.base = smoke()                 # the train_grid config of every point (--config.base.x=y)
-  s.sigmas = "0.2,0.3"             # comma lists; every (sigma, beta, seed) is one point
-  s.betas = "0.5,0.8"
-  s.seeds = "0"
-  s.launcher = "local"             # local: points one after another here | slurm: submitit job array
-  s.distributed = False            # jax.distributed.initialize() in every job (multi-host Slurm)
-  s.slurm = ml_collections.ConfigDict()
-  s.slurm.partition = ""
-  s.slurm.timeout_min = 60
-  s.slurm.gpus_per_node = 1
-  s.slurm.cpus_per_task = 8
-  s.slurm.mem_gb = 32
-  s.slurm.nodes = 1                # > 1 only with distributed (one process per host)
-  s.slurm.array_parallelism = 16
-  s.slurm.folder = ""              # submitit logs (default OUT/slurm)
-  s.slurm.executor = "slurm"       # slurm | local (submitit's local executor: tests, no cluster)
-  return s
-
-
-def sweep_full() -> ml_collections.ConfigDict:
-  """4 sigma x 4 beta on the fig7 controller (one GPU, minutes)."""
-  s = sweep_smoke()
-  s.preset = "full"
-  s.base = fig7()
-  s.sigmas = "0.06,0.08,0.1,0.12"
-  s.betas = "0.4,0.8,1.2,1.6"
-  return s
-
-
-SWEEP_PRESETS = {"smoke": sweep_smoke, "full": sweep_full}
-
-
-def sweep_get(name: str) -> ml_collections.ConfigDict:
-  if name not in SWEEP_PRESETS:
-    raise ConfigError(f"unknown sweep preset {name!r}; allowed: {', '.join(SWEEP_PRESETS)}")
-  return SWEEP_PRESETS[name]()
 
 
 def spec_from_config(c) -> BK.BankSpec:

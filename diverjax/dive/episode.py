@@ -28,6 +28,7 @@ from diverjax.physics import decoders as dec
 from diverjax.dive import dives as DV
 from diverjax.physics import joints as J
 from diverjax.physics import plant as P
+from diverjax.physics import dive_plant as DP
 from diverjax.dive import synergies as SY
 
 NY = 6 + J.NJ
@@ -124,7 +125,7 @@ def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
 
 @struct.dataclass
 class Carry:
-  st: P.DiveState
+  st: DP.DiveState
   pulses: dec.Pulses       # absolute start times (s since take-off)
   active: jax.Array        # (nj,)
   busy_until: jax.Array
@@ -155,13 +156,13 @@ class Episodes:
   finite: jax.Array        # (B,)
 
 
-def state_vector(st: P.DiveState, prev_angles, tick: float):
+def state_vector(st: DP.DiveState, prev_angles, tick: float):
   a = st.track.total
   rate = (a - prev_angles) / tick
   return jnp.concatenate([jnp.stack([a[0], rate[0], a[1], a[2], rate[2], st.t]), st.d.qpos[7:]])
 
 
-def entry_outcome(st: P.DiveState):
+def entry_outcome(st: DP.DiveState):
   """(y_p (5,), tilt) at water entry from a DivePlant state."""
   q_over = jnp.asarray(J.pose("overhead"), jnp.float32)
   som = st.entry_angles[0] / (2 * jnp.pi)
@@ -177,11 +178,11 @@ class Runner:
   policy(params, y_s (NY,), y_d (2,), key, k, explore) -> action index (int32), pure;
   explore is the episode's own (temperature, eps)."""
 
-  def __init__(self, spec: EpisodeSpec, bs: SY.BankSet, policy, plant: P.DivePlant | None = None):
+  def __init__(self, spec: EpisodeSpec, bs: SY.BankSet, policy, plant: DP.DivePlant | None = None):
     self.spec = spec
     self.bs = bs
     # the dive runs the controllers on the step quadrature their bank was trained on
-    self.plant = plant or P.default_dive_plant(spec.dt, spec.rise,
+    self.plant = plant or DP.default_dive_plant(spec.dt, spec.rise,
                                                substeps=bs.spec.substeps,
                                                hold_while_moving=bs.spec.hold_while_moving)
     self.syns = [None] + [SY.get(n) for n in spec.synergies[1:]]
@@ -194,7 +195,7 @@ class Runner:
     self._run = jax.jit(jax.vmap(self.episode, in_axes=(None, 0, 0, 0)))
     self._rec = {}
 
-  def takeoff(self, to: Takeoff) -> P.DiveState:
+  def takeoff(self, to: Takeoff) -> DP.DiveState:
     q = jnp.asarray(J.pose("overhead"), jnp.float32)
     return self.plant.takeoff(q, jnp.zeros(J.NJ), jnp.stack([0.0, to.v_fwd, to.v_up]),
                               jnp.stack([-to.L, 0.0, 0.0]))

@@ -33,6 +33,7 @@ from diverjax.bank import controllers as BK
 from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 from diverjax.physics import plant as P
+from diverjax.physics import torque as TQ
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,9 +126,9 @@ def check_bankset(bs: BankSet, synergies) -> None:
                          f"(bank joints: {', '.join(bs.spec.joints)})")
 
 
-def external_torque(q, qd, target, law: P.TorqueLaw):
+def external_torque(q, qd, target, law: TQ.TorqueLaw):
   """Estimate of the external torque on each joint: minus the PD hold torque."""
-  return -P.hold_torque(q, qd, target, law)
+  return -TQ.hold_torque(q, qd, target, law)
 
 
 def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
@@ -144,7 +145,7 @@ def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
 
 
 def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, target,
-                   law: P.TorqueLaw):
+                   law: TQ.TorqueLaw):
   """Pulses (nj) starting at t0, the involved mask (nj,) and the movement end time.
 
   Joints outside the synergy get zero pulses (mask False)."""

@@ -1,4 +1,4 @@
-"""MJX plants: the single-DOF training plant and the whole-dive plant.
+"""The single-DOF training plant on MJX (the whole diver: ``physics.dive_plant``).
 
 Everything here is a pure function of arrays: rollouts are ``lax.scan`` over
 time steps, meant to be ``vmap``-ed over trials and jitted once. The joint
@@ -12,9 +12,7 @@ factorise it per platform (``mass_factor``).
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
-from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +25,8 @@ from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 from diverjax.physics import massmatrix as MM
 from diverjax.physics import model as M
+from diverjax.physics import momentum as MO
+from diverjax.physics import torque as TQ
 
 
 # The step quadrature the presets train with, the one set of defaults: the plants',
@@ -36,138 +36,7 @@ from diverjax.physics import model as M
 # interpolated end leave a saw-tooth of period dt in the outcomes (tests/test_plant.py).
 SUBSTEPS = 4
 EXACT_END = True
-HOLD_WHILE_MOVING = True      # the hold PD blended over the pulse edges (joint_torque)
-
-
-# --------------------------------------------------------------------------- torque law
-@struct.dataclass
-class TorqueLaw:
-  """Per-joint gains and ranges (arrays of shape (..., nj))."""
-  lo: jax.Array
-  hi: jax.Array
-  hold_kp: jax.Array
-  hold_kd: jax.Array
-  limit_kp: jax.Array
-  limit_kd: jax.Array
-  torque_max: jax.Array
-
-  @classmethod
-  def from_table(cls, idx: Sequence[int] | None = None) -> "TorqueLaw":
-    t = J.table_arrays()
-    if idx is not None:
-      t = {k: v[np.asarray(idx)] for k, v in t.items()}
-    return cls(**{k: jnp.asarray(v) for k, v in t.items()})
-
-
-def limit_torque(q, qd, law: TorqueLaw):
-  """Stiff one-sided PD, active only outside [lo, hi]."""
-  above = q > law.hi
-  below = q < law.lo
-  edge = jnp.where(above, law.hi, jnp.where(below, law.lo, q))
-  out = above | below
-  return jnp.where(out, -law.limit_kp * (q - edge) - law.limit_kd * qd, 0.0)
-
-
-def hold_torque(q, qd, target, law: TorqueLaw):
-  target = jnp.clip(target, law.lo, law.hi)     # never hold a joint outside its range
-  tau = law.hold_kp * (target - q) - law.hold_kd * qd
-  return jnp.clip(tau, -law.torque_max, law.torque_max)
-
-
-def running(t, pulses: dec.Pulses, active, rise):
-  """True while a movement runs, from its start t0 to its end T."""
-  return (active > 0) & (t >= pulses.t0) & (t < dec.end_time(pulses, rise))
-
-
-def joint_torque(t, q, qd, pulses: dec.Pulses, active, target, tau_ext, law: TorqueLaw, rise,
-                 hold_while_moving: bool = HOLD_WHILE_MOVING):
-  """Total joint torque and its joint-limit part, at time t (all (..., nj)).
-
-  The hold PD is blended out over a movement's first pulse edge and back in over
-  its last (weight 1 - w). ``hold_while_moving=False`` switches it off from t0 to
-  T instead, so that only the pulses (and the limits and external torque) act
-  while a movement runs. Blended in, the hold's damping -kd qd acts during the
-  edges at the state held from the step's start: about half of the saw-tooth
-  left in the outcome with the 4-point quadrature (docs/results.md, §1.2)."""
-  w = dec.moving(t, pulses, rise) * active
-  tau_p = dec.torque(t, pulses, rise)
-  tau_lim = limit_torque(q, qd, law)
-  hold = hold_torque(q, qd, target, law)
-  if not hold_while_moving:      # static: a Python bool
-    hold = jnp.where(running(t, pulses, active, rise), 0.0, hold)
-  tau = w * tau_p + (1.0 - w) * hold + tau_lim + tau_ext
-  return tau, tau_lim
-
-
-def step_torque(t, h, substeps: int, q, qd, pulses: dec.Pulses, active, target, tau_ext,
-                law: TorqueLaw, rise, hold_while_moving: bool = HOLD_WHILE_MOVING):
-  """The torque law averaged over the step [t, t + h] at ``substeps`` evenly spaced
-  points, the state held at the step's start (1 point: the mid-step sample).
-
-  Pulse edges are 4 ms ramps on a 2 ms step: one sample per step makes the
-  impulse of an edge depend on where it falls inside the step (a saw-tooth in
-  the pulse widths); the mean over the step removes most of that."""
-  tau = tlim = 0.0
-  for i in range(substeps):       # static: substeps is a Python int
-    a, b = joint_torque(t + (i + 0.5) * h / substeps, q, qd, pulses, active, target, tau_ext,
-                        law, rise, hold_while_moving)
-    tau, tlim = tau + a / substeps, tlim + b / substeps
-  return tau, tlim
-
-
-def follow_target(t, q, pulses: dec.Pulses, active, target, rise):
-  """While a movement runs the hold target follows the joint; it freezes at the end."""
-  return jnp.where(running(t, pulses, active, rise), q, target)
-
-
-# --------------------------------------------------------------------------- momentum
-def momentum(m: mjx.Model, d: mjx.Data):
-  """(linear momentum P, angular momentum L about the whole-body CoM), world frame.
-
-  Needs kinematics, com_pos and com_vel (cvel) to be current in ``d``.
-  """
-  mass = m.body_mass[1:]
-  c = d.subtree_com[1]
-  cvel = d.cvel[1:]
-  w, v0 = cvel[:, :3], cvel[:, 3:]
-  r_ref = d.subtree_com[m.body_rootid[1:]]
-  xi = d.xipos[1:]
-  v = v0 + jnp.cross(w, xi - r_ref)
-  P = jnp.sum(mass[:, None] * v, axis=0)
-  R = d.ximat[1:]
-  Iw = jnp.einsum("bij,bj->bi", R, m.body_inertia[1:] * jnp.einsum("bji,bj->bi", R, w))
-  L = jnp.sum(mass[:, None] * jnp.cross(xi - c, v) + Iw, axis=0)
-  return P, L
-
-
-def _positions(m, d):
-  d = mjx.kinematics(m, d)
-  return mjx.com_pos(m, d)
-
-
-def momentum_of(m: mjx.Model, d: mjx.Data):
-  d = mjx.com_vel(m, _positions(m, d))
-  return momentum(m, d)
-
-
-def momentum_matrix(m: mjx.Model, d: mjx.Data):
-  """A (6, nv) with [P; L] = A qvel at the configuration of d."""
-  dp = _positions(m, d)
-
-  def h(qv):
-    P, L = momentum(m, mjx.com_vel(m, dp.replace(qvel=qv)))
-    return jnp.concatenate([P, L])
-
-  return jax.vmap(h, out_axes=1)(jnp.eye(m.nv, dtype=d.qvel.dtype))
-
-
-def solve_base_velocity(m: mjx.Model, d: mjx.Data, P, L):
-  """qvel with the joints' velocities of d kept and the free base's 6 solved so
-  that the whole-body momentum is exactly (P, L)."""
-  A = momentum_matrix(m, d)
-  rhs = jnp.concatenate([P, L]) - A[:, 6:] @ d.qvel[6:]
-  vb = jnp.linalg.solve(A[:, :6], rhs)
-  return d.qvel.at[:6].set(vb)
+HOLD_WHILE_MOVING = TQ.HOLD_WHILE_MOVING   # the hold PD blended over the pulse edges
 
 
 # --------------------------------------------------------------------------- single-DOF plant
@@ -263,7 +132,7 @@ class SingleDofPlant:
     # the model): 1.08-1.10x the RK4 steps/s on a GPU at 131,072 trials, the same
     # outcomes (docs/results.md, §1.4)
     self._mx_one = jax.tree.map(lambda x: x[0], self.mx) if len(joints) == 1 else None
-    law = TorqueLaw.from_table(idx)
+    law = TQ.TorqueLaw.from_table(idx)
     self.law = jax.tree.map(lambda x: x[:, None], law)          # (J, 1)
     if start_deg is None:
       start = np.array([0.5 * (J.JOINTS[i].range[0] + J.JOINTS[i].range[1]) for i in idx])
@@ -321,7 +190,7 @@ class SingleDofPlant:
     tau_e = jnp.reshape(tau_ext, (1,))
 
     def law_mean(t, h, q, qd, target):
-      return step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise,
+      return TQ.step_torque(t, h, self.substeps, q, qd, p, active, target, tau_e, law, rise,
                          self.hold_while_moving)
 
     def step(carry, k):
@@ -354,7 +223,7 @@ class SingleDofPlant:
       return (d, target, found, q_T, qd_T, over, a1, a2, fin, lag), out
 
     def dec_follow(t, q, target):
-      return follow_target(t, q, p, active, target, rise)
+      return TQ.follow_target(t, q, p, active, target, rise)
 
     z = jnp.zeros((), jnp.float32)
     init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
@@ -405,171 +274,3 @@ def _shape(x, name, shape):
   s = tuple(np.shape(x))
   if s != shape:
     raise ValueError(f"{name} has shape {s}, expected {shape}")
-
-
-# --------------------------------------------------------------------------- whole-dive plant
-from diverjax.physics import encoders as enc  # noqa: E402  (leaf module)
-
-TAKEOFF_COM_HEIGHT = 1.04   # m above the platform (standing, arms overhead)
-
-
-@struct.dataclass
-class DiveState:
-  """Plant state plus the dive encoder's running features (one trial)."""
-  d: mjx.Data
-  t: jax.Array              # time since take-off (s)
-  target: jax.Array         # (nj,) PD hold targets
-  E: jax.Array              # (3, 3) reference frame (columns x: somersault axis, z: up)
-  s: jax.Array              # trunk flip sign for the encoder
-  track: enc.AngleTrack     # unwrapped (somersault, tilt, twist)
-  energy: jax.Array         # ∫ |τ·θ̇| dt (J)
-  entered: jax.Array        # lowest point has reached the water
-  entry_time: jax.Array
-  entry_angles: jax.Array   # (3,) unwrapped angles at entry
-  entry_q: jax.Array        # (nj,) joint angles at entry
-  entry_axis: jax.Array     # long axis from vertical (head down) at entry (rad)
-  entry_energy: jax.Array
-  finite: jax.Array
-
-
-@struct.dataclass
-class DiveTraj:
-  t: jax.Array
-  qpos: jax.Array
-  qvel: jax.Array
-  tau: jax.Array
-  angles: jax.Array         # (3,) unwrapped somersault, tilt, twist
-  lowest_z: jax.Array
-
-
-class DivePlant:
-  """The whole diver in flight (gravity on) with the JAX torque law."""
-
-  def __init__(self, dt: float = 0.002, rise: float = 0.004, substeps: int = SUBSTEPS,
-               hold_while_moving: bool = HOLD_WHILE_MOVING):
-    dec.validate_rise(rise, dt)
-    self.jacobian, self.factor = JACOBIAN, mass_factor()
-    self.substeps = _check_substeps(substeps)
-    self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")
-    self.dt, self.rise = float(dt), float(rise)
-    self.mj_model = M.diver_model(dt)
-    self.mx = mjx.put_model(self.mj_model, impl="jax")
-    self.law = TorqueLaw.from_table()
-    self.sites = jnp.asarray(M.site_ids(self.mj_model))
-    self.d0 = mjx.make_data(self.mj_model, impl="jax")
-    self.nj = J.NJ
-
-  def takeoff(self, q, qd, v_com, L, com=None, trunk_quat=None) -> DiveState:
-    """Flight state from joint angles/velocities, CoM velocity and angular momentum.
-
-    The free base's velocity is solved so the whole-body linear momentum is
-    m v_com and the angular momentum about the CoM is exactly L (world frame).
-    """
-    q, qd = jnp.asarray(q, jnp.float32), jnp.asarray(qd, jnp.float32)
-    com = jnp.array([0.0, 0.0, M.PLATFORM_Z + TAKEOFF_COM_HEIGHT]) if com is None else com
-    quat = jnp.array([1.0, 0, 0, 0]) if trunk_quat is None else jnp.asarray(trunk_quat)
-    qpos = self.d0.qpos.at[3:7].set(quat).at[7:].set(q)
-    d = _positions(self.mx, self.d0.replace(qpos=qpos))
-    qpos = qpos.at[:3].add(jnp.asarray(com, jnp.float32) - d.subtree_com[1])
-    d = self.d0.replace(qpos=qpos, qvel=jnp.zeros(self.mj_model.nv).at[6:].set(qd))
-    mass = jnp.sum(self.mx.body_mass)
-    qvel = solve_base_velocity(self.mx, d, mass * jnp.asarray(v_com, jnp.float32),
-                               jnp.asarray(L, jnp.float32))
-    d = _positions(self.mx, d.replace(qvel=qvel))
-    R0 = enc.quat_to_mat(qpos[3:7])
-    E, s = enc.reference_frame(jnp.asarray(L, jnp.float32), R0)
-    ang = jnp.stack(enc.body_angles(R0, E, s))
-    z = jnp.zeros((), jnp.float32)
-    return DiveState(d=d, t=z, target=q, E=E, s=jnp.asarray(s, jnp.float32),
-                     track=enc.track_init(ang), energy=z, entered=jnp.array(False),
-                     entry_time=z, entry_angles=ang * 0, entry_q=q * 0, entry_axis=z,
-                     entry_energy=z, finite=jnp.array(True))
-
-  def lowest_z(self, d: mjx.Data):
-    return jnp.min(d.site_xpos[self.sites, 2])
-
-  def segment(self, st: DiveState, pulses: dec.Pulses, active, n_steps: int,
-              tau_ext=None, target=None, record: bool = False):
-    """Run n_steps from st. Pulse start times are relative to the segment start.
-
-    ``target`` (nj,) optionally replaces the PD hold targets at the segment
-    start. Returns the new state (and a per-step trajectory if record)."""
-    dt, rise, law, m = self.dt, self.rise, self.law, self.mx
-    t_start = st.t
-    tau_ext = jnp.zeros(self.nj) if tau_ext is None else tau_ext
-    if target is not None:
-      st = st.replace(target=jnp.asarray(target, jnp.float32))
-
-    def step(st: DiveState, _):
-      d = st.d
-      tl = st.t - t_start + 0.5 * dt
-      q, qd = d.qpos[7:], d.qvel[6:]
-      target = follow_target(tl, q, pulses, active, st.target, rise)
-      tau, _ = step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
-                           tau_ext, law, rise, self.hold_while_moving)  # 1 point: joint_torque at tl
-      z0 = self.lowest_z(d)
-      with _stepping(self.factor):
-        d = mjx.step(m, d.replace(ctrl=tau))
-      t1 = st.t + dt
-      R = enc.quat_to_mat(d.qpos[3:7])
-      track = enc.track_update(st.track, jnp.stack(enc.body_angles(R, st.E, st.s)))
-      energy = st.energy + enc.energy_rate(tau, 0.5 * (qd + d.qvel[6:])) * dt
-      z1 = self.lowest_z(d)
-      hit = (z1 <= M.WATER_Z) & ~st.entered
-      a = jnp.clip((z0 - M.WATER_Z) / jnp.maximum(z0 - z1, 1e-9), 0.0, 1.0)
-      fin = st.finite & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-      upd = lambda new, old: jnp.where(hit, new, old)
-      st = st.replace(
-          d=d, t=t1, target=target, track=track, energy=energy,
-          entered=st.entered | hit, finite=fin,
-          entry_time=upd(st.t + a * dt, st.entry_time),
-          entry_angles=upd(track.total, st.entry_angles),
-          entry_q=upd(d.qpos[7:], st.entry_q),
-          entry_axis=upd(enc.long_axis_from_vertical(R, head_down=True), st.entry_axis),
-          entry_energy=upd(energy, st.entry_energy))
-      out = DiveTraj(t=t1, qpos=d.qpos, qvel=d.qvel, tau=tau, angles=track.total,
-                     lowest_z=z1) if record else None
-      return st, out
-
-    st, traj = jax.lax.scan(step, st, None, length=n_steps)
-    return (st, traj) if record else st
-
-  def outcome(self, st: DiveState, q_entry) -> enc.DiveOutcome:
-    """Dive features at water entry (NaN-free; check st.entered and st.finite)."""
-    hips = st.entry_q[jnp.asarray([J.joint_index("r_hip"), J.joint_index("l_hip")])]
-    return enc.DiveOutcome(
-        somersault_rev=enc.somersault_rev(st.entry_angles),
-        twist_rev=enc.twist_rev(st.entry_angles), tilt=st.entry_angles[1],
-        pike=enc.pike_tightness(hips), joint_sq_err=enc.joint_sq_error(st.entry_q, q_entry),
-        energy=st.entry_energy, entry_from_vertical=st.entry_axis, entry_time=st.entry_time)
-
-  def no_movement(self) -> tuple[dec.Pulses, jax.Array]:
-    z = jnp.zeros(self.nj, jnp.float32)
-    return dec.Pulses(t0=z, w1=z, h1=z, w2=z, h2=z), z
-
-
-@functools.lru_cache(maxsize=4)
-def default_dive_plant(dt: float = 0.002, rise: float = 0.004, substeps: int = SUBSTEPS,
-                       hold_while_moving: bool = HOLD_WHILE_MOVING) -> DivePlant:
-  return DivePlant(dt, rise, substeps=substeps, hold_while_moving=hold_while_moving)
-
-
-@functools.lru_cache(maxsize=16)
-def dive_segment_fn(plant: DivePlant, n_steps: int, record: bool = False):
-  """Jitted ``(state, pulses, active, target) -> state[, traj]``, cached per shape."""
-  if n_steps <= 0:
-    raise ValueError(f"n_steps={n_steps} must be >= 1")
-  return jax.jit(lambda st, pulses, active, target: plant.segment(
-      st, pulses, active, n_steps, target=target, record=record))
-
-
-@functools.lru_cache(maxsize=16)
-def takeoff_fn(plant: DivePlant):
-  return jax.jit(plant.takeoff)
-
-
-@functools.lru_cache(maxsize=4)
-def angular_momentum_fn(plant: DivePlant):
-  """Jitted (T, nq), (T, nv) -> (T, 3): whole-body angular momentum along a trajectory."""
-  return jax.jit(jax.vmap(lambda qp, qv: momentum_of(
-      plant.mx, plant.d0.replace(qpos=qp, qvel=qv))[1]))

@@ -19,6 +19,8 @@ import numpy as np
 
 from diverjax import sharding as SH
 from diverjax.bank import controllers as BK
+from diverjax.bank import fit as FIT
+from diverjax.bank import online as ON
 from diverjax.bank import dataset as DS
 from diverjax.bank import evaluate as EV
 from diverjax.bank import features as rbf
@@ -175,7 +177,7 @@ def fit_bank(setup: SU.Setup, data: DS.Dataset, key, betas=None):
   cfg, spec = setup.cfg, setup.spec
   t0 = time.time()
   lattice = rbf.fcc_centres(spec.sigma)
-  centres, n_kept = BK.select_centres(lattice, np.asarray(data.z), np.asarray(data.keep), spec.sigma,
+  centres, n_kept = FIT.select_centres(lattice, np.asarray(data.z), np.asarray(data.keep), spec.sigma,
                                       cfg.rbf.prune_radius, cfg.rbf.prune_centres)
   info = dict(centres_full=int(len(lattice)), centres_kept=n_kept.tolist(),
               centres_padded=int(centres.shape[1]))
@@ -209,9 +211,9 @@ def ls_fitter(setup: SU.Setup, centres_shape):
   RLSState, so several priors share one pass."""
   spec, cfg = setup.spec, setup.cfg
   shape = tuple(centres_shape)
-  moments = setup.jitted(("ls_moments", shape), lambda: lambda cen, z, u, k, w: BK.ls_moments(
+  moments = setup.jitted(("ls_moments", shape), lambda: lambda cen, z, u, k, w: FIT.ls_moments(
       cen, z, u, k, spec.sigma, weight=w, tail=spec.tail))
-  solve = setup.jitted(("ls_solve", shape), lambda: lambda G, B, cnt, p0: BK.ls_solve(
+  solve = setup.jitted(("ls_solve", shape), lambda: lambda G, B, cnt, p0: FIT.ls_solve(
       G, B, cnt, p0, int(cfg.rls.ls_refine)))
   return moments, solve
 
@@ -221,7 +223,7 @@ def _fit_beta(setup: SU.Setup, data: DS.Dataset, centres, key, beta: float, u, i
   cfg, table = setup.cfg, setup.table
   C = setup.spec.n
   moments, solve = ls_fitter(setup, centres.shape)
-  mom = moments(centres, data.z, u, data.keep, BK.sample_weight(u, beta, cfg.rls.weighting))
+  mom = moments(centres, data.z, u, data.keep, FIT.sample_weight(u, beta, cfg.rls.weighting))
   pool, pool_n = DS.pool(data)
   bank = BK.Bank(rls=None, centres=centres, vlo=data.lo, vhi=data.hi, ulo=jnp.asarray(table["ulo"]),
                  uhi=jnp.asarray(table["uhi"]), joint=jnp.asarray(table["joint"]),
@@ -352,7 +354,7 @@ def check_compatible(meta, spec: BK.BankSpec):
 
 
 # --------------------------------------------------------------------------- online rounds
-def round_metrics(r, stats: BK.BlockStats, wall, trials) -> dict:
+def round_metrics(r, stats: ON.BlockStats, wall, trials) -> dict:
   """One round's metrics row (stats of one bank, summed over its blocks)."""
   s = jax.tree.map(np.asarray, stats)
   kept = s.kept.sum()
@@ -378,7 +380,7 @@ def round_fn(setup: SU.Setup, betas=None):
   (vmapped on one device; ``lax.map`` on several, where a vmapped round hangs
   in a collective on simulated CPU devices)."""
   cfg, spec = setup.cfg, setup.spec
-  make = lambda: BK.make_round(setup.simulate, spec, setup.table, cfg.rls, cfg.train, setup.plot_index,
+  make = lambda: ON.make_round(setup.simulate, spec, setup.table, cfg.rls, cfg.train, setup.plot_index,
                                setup.mesh)
   if betas is None:
     return setup.jitted("round", make)

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from diverjax.bank import controllers as BK
+from diverjax.bank import fit as FIT
 from diverjax.bank import dataset as DS
 from diverjax.bank import features as rbf
 from diverjax.bank import jacls
@@ -124,9 +125,9 @@ def _solve(setup: SU.Setup, bank, rows: dict, info: dict, key):
   jchunk = int(cfg.grad.jac_chunk)
 
   def fit(bank, u, z, jz, keep, hh, p0):
-    wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+    wt = FIT.sample_weight(u, spec.beta, cfg.rls.weighting)
     G, B, cnt, dropped = jacls.moments(bank.centres, z, u, jz, keep, spec.sigma, hh, jchunk, wt, spec.tail)
-    w = BK.ls_solve_weights(G, B, p0, int(cfg.rls.ls_refine))
+    w = FIT.ls_solve_weights(G, B, p0, int(cfg.rls.ls_refine))
     ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
     return jnp.where(ok[:, None, None], w, bank.rls.w), ok, dropped
 

@@ -24,6 +24,7 @@ _timed = io.median_seconds
 
 def run(a) -> dict:
   from diverjax.bank import controllers as BK
+  from diverjax.bank import online as ON
   from diverjax.run import checkpoint as CK
   from diverjax.configs import bank as CF
   from diverjax import sharding as SH
@@ -106,7 +107,7 @@ def run(a) -> dict:
     return by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
 
   def update_only(state, phi, y, ok):
-    return by_ctrl(BK.update_controllers(state, phi, y, ok, cfg.rls))
+    return by_ctrl(ON.update_controllers(state, phi, y, ok, cfg.rls))
 
   def rls_step(state, z, y, ok):
     """Features and update fused, as a round runs them."""

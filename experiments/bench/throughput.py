@@ -29,6 +29,7 @@ with contextlib.redirect_stdout(sys.stderr):
   from diverjax.physics import decoders as dec
   from diverjax.physics import joints as J
   from diverjax.physics import plant as P
+  from diverjax.physics import dive_plant as DP
   from diverjax import sharding as SH
 
 PLANTS = ("single_dof", "dive")
@@ -163,7 +164,7 @@ def single_dof_case(joint: str, t_max: float, seed: int, substeps: int = P.SUBST
 
 
 def dive_case(n_steps: int, seed: int, substeps: int = P.SUBSTEPS) -> Case:
-  plant = P.DivePlant(substeps=substeps)
+  plant = DP.DivePlant(substeps=substeps)
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)

@@ -10,6 +10,7 @@ jax.config.update("jax_default_matmul_precision", "highest")
 from diverjax.configs import bank as CF
 from diverjax.trainers import bank as TR
 from diverjax.bank import controllers as BK
+from diverjax.bank import fit as FIT
 from diverjax.bank import features as rbf
 
 sigma = float(sys.argv[1]) if len(sys.argv) > 1 else 0.06
@@ -31,10 +32,10 @@ c, u = BK.random_controls(key, ulo, uhi, K, cfg.controls.eps, spec.beta, table["
 o = setup.sim(c, joint, mode_np, vs)
 v, keep, lo, hi, nf = TR._post(setup, o, mode_np)
 z = rbf.normalise(v, lo[:, None], hi[:, None])
-centres, nk = BK.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep),
+centres, nk = FIT.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep),
                                 spec.sigma, cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
-st = BK.ls_init(jnp.asarray(centres), z, u, keep, spec.sigma, cfg.rls.p0, weight=wt, tail=tail,
+wt = FIT.sample_weight(u, spec.beta, cfg.rls.weighting)
+st = FIT.ls_init(jnp.asarray(centres), z, u, keep, spec.sigma, cfg.rls.p0, weight=wt, tail=tail,
                 refine=int(cfg.rls.ls_refine))
 print(f"data+LS {time.time()-t:.1f}s kept {int(keep.sum())} centres {nk}")
 bank = BK.Bank(rls=st, centres=jnp.asarray(centres), vlo=lo, vhi=hi, ulo=ulo, uhi=uhi, joint=joint,

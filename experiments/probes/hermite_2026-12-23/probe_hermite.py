@@ -26,6 +26,7 @@ jax.config.update("jax_default_matmul_precision", "highest")
 from diverjax.configs import bank as CF
 from diverjax.trainers import bank as TR
 from diverjax.bank import controllers as BK
+from diverjax.bank import fit as FIT
 from diverjax.bank import features as rbf
 from diverjax.bank import refine as RF
 
@@ -53,9 +54,9 @@ o = setup.sim(c, joint, mode_np, vs)
 v, keep, lo, hi, nf = TR._post(setup, o, mode_np)
 print(f"data {time.time()-t:.1f}s kept {int(keep[0].sum())}/{K}", flush=True)
 z = rbf.normalise(v, lo[:, None], hi[:, None])
-centres, nk = BK.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep),
+centres, nk = FIT.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep),
                                 spec.sigma, cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+wt = FIT.sample_weight(u, spec.beta, cfg.rls.weighting)
 ci = 0
 n = int(nk[ci])
 cen = jnp.asarray(centres[ci, :n])

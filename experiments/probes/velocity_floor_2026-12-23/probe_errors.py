@@ -20,6 +20,7 @@ if os.environ.get("NOBRAKE"):
 from diverjax.configs import bank as CF
 from diverjax.trainers import bank as TR
 from diverjax.bank import controllers as BK
+from diverjax.bank import fit as FIT
 from diverjax.bank import features as rbf
 from diverjax.bank import refine as RF
 sigma = float(sys.argv[1]) if len(sys.argv) > 1 else 0.06
@@ -49,8 +50,8 @@ if MG > 0:
   mvec = jnp.asarray([MG if i in dims else 0.0 for i in range(3)], jnp.float32)
   keep = BK.prune_mask(o, mode_np, ic, spec.t_crit) & BK.in_range(v, lo - mvec * span_, hi + mvec * span_)
   print("train keep with margin", int(keep[0].sum()))
-centres, nk = BK.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep), spec.sigma, cfg.rbf.prune_radius, cfg.rbf.prune_centres)
-wt = BK.sample_weight(u, spec.beta, cfg.rls.weighting)
+centres, nk = FIT.select_centres(rbf.fcc_centres(spec.sigma), np.asarray(z), np.asarray(keep), spec.sigma, cfg.rbf.prune_radius, cfg.rbf.prune_centres)
+wt = FIT.sample_weight(u, spec.beta, cfg.rls.weighting)
 n = int(nk[0]); cen = jnp.asarray(centres[0, :n])
 tr = np.nonzero(np.asarray(keep[0]))[0]
 feat = lambda zz: rbf.features(zz, cen, spec.sigma, spec.tail)

@@ -1,0 +1,56 @@
+"""Linear and angular momentum of an MJX model's state, and the free base's
+velocity that gives the whole body a requested momentum."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+
+def momentum(m: mjx.Model, d: mjx.Data):
+  """(linear momentum P, angular momentum L about the whole-body CoM), world frame.
+
+  Needs kinematics, com_pos and com_vel (cvel) to be current in ``d``.
+  """
+  mass = m.body_mass[1:]
+  c = d.subtree_com[1]
+  cvel = d.cvel[1:]
+  w, v0 = cvel[:, :3], cvel[:, 3:]
+  r_ref = d.subtree_com[m.body_rootid[1:]]
+  xi = d.xipos[1:]
+  v = v0 + jnp.cross(w, xi - r_ref)
+  P = jnp.sum(mass[:, None] * v, axis=0)
+  R = d.ximat[1:]
+  Iw = jnp.einsum("bij,bj->bi", R, m.body_inertia[1:] * jnp.einsum("bji,bj->bi", R, w))
+  L = jnp.sum(mass[:, None] * jnp.cross(xi - c, v) + Iw, axis=0)
+  return P, L
+
+
+def _positions(m, d):
+  d = mjx.kinematics(m, d)
+  return mjx.com_pos(m, d)
+
+
+def momentum_of(m: mjx.Model, d: mjx.Data):
+  d = mjx.com_vel(m, _positions(m, d))
+  return momentum(m, d)
+
+
+def momentum_matrix(m: mjx.Model, d: mjx.Data):
+  """A (6, nv) with [P; L] = A qvel at the configuration of d."""
+  dp = _positions(m, d)
+
+  def h(qv):
+    P, L = momentum(m, mjx.com_vel(m, dp.replace(qvel=qv)))
+    return jnp.concatenate([P, L])
+
+  return jax.vmap(h, out_axes=1)(jnp.eye(m.nv, dtype=d.qvel.dtype))
+
+
+def solve_base_velocity(m: mjx.Model, d: mjx.Data, P, L):
+  """qvel with the joints' velocities of d kept and the free base's 6 solved so
+  that the whole-body momentum is exactly (P, L)."""
+  A = momentum_matrix(m, d)
+  rhs = jnp.concatenate([P, L]) - A[:, 6:] @ d.qvel[6:]
+  vb = jnp.linalg.solve(A[:, :6], rhs)
+  return d.qvel.at[:6].set(vb)
