@@ -28,7 +28,8 @@ def main(argv=None):
   ap.add_argument("--export", default=None, help="also write the trained bank, compact (.npz + meta)")
   a, over = _cli.parse(ap, argv)
   from diverjax.configs import bank as CF
-  cfg = _cli.preset_config(CF.get, CF.validate, a.preset, over)
+  from diverjax.configs import checks as VAL
+  cfg = _cli.preset_config(CF.get, VAL.validate, a.preset, over)
   out = a.out or f"runs/train_grid_{a.preset}"
   from diverjax.trainers import bank as training
   res = _cli.run_training(training.train, cfg, out, a)

@@ -12,6 +12,7 @@ import pytest
 from diverjax.bank import controllers as BK
 from diverjax.physics import decoders as dec
 from diverjax.configs import bank as CF
+from diverjax.configs import checks as VAL
 from diverjax.physics import plant as P
 from diverjax.bank import rls
 
@@ -323,6 +324,7 @@ def test_stage_of_another_config_is_refused(smoke_run, tmp_path):
   trial count)."""
   import shutil
   from diverjax.configs import bank as CF
+  from diverjax.configs import checks as VAL
   from diverjax.trainers import bank as training
   out, _ = smoke_run
   d = str(tmp_path / "copy")
@@ -364,7 +366,7 @@ def test_initial_dataset_in_saved_pieces_resumes_to_the_same_dataset(smoke_run, 
   for f in ("u", "v", "keep", "lo", "hi"):
     np.testing.assert_array_equal(np.asarray(getattr(again, f)), np.asarray(getattr(whole, f)), err_msg=f)
   with pytest.raises(CF.ConfigError, match="config.init.piece_trials=-1"):
-    CF.validate(_smoke_cfg(**{"init.piece_trials": -1}))
+    VAL.validate(_smoke_cfg(**{"init.piece_trials": -1}))
 
 
 def test_chunked_simulation_shares_one_compiled_block_across_trial_counts(smoke_run):

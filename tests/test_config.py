@@ -3,6 +3,7 @@ import json
 
 from diverjax.run import checkpoint as CK
 from diverjax.configs import bank as CF
+from diverjax.configs import checks as VAL
 from diverjax.configs import migrate as MG
 
 
@@ -11,7 +12,7 @@ def test_saved_config_without_new_fields_loads_with_defaults():
   del saved["grad"]                       # a saved config without the refinement section
   saved["sigma"] = 0.08
   c = CF.from_saved(saved)
-  CF.validate(c)
+  VAL.validate(c)
   assert c.sigma == 0.08 and c.preset == "fig7"
   assert c.grad.sobolev_h == CF.base().grad.sobolev_h
 
@@ -19,7 +20,7 @@ def test_saved_config_without_new_fields_loads_with_defaults():
 def test_shipped_fig7_bank_config_validates():
   _, meta, _ = CK.restore("checkpoints/bank_fig7")
   c = CF.from_saved(meta["config"])
-  CF.validate(c)
+  VAL.validate(c)
   assert c.joints == "r_shoulder_abd" and c.sigma == 0.06
 
 
@@ -36,7 +37,7 @@ def test_shipped_full_bank_config_of_version_1_migrates_and_validates():
   assert set(d["grad"]) <= set(CF.base().grad) and "select_by" not in d["rls"]
   assert saved["grad"]["optimizer"] == "gn"                 # the checkpoint's dict is left as it was
   c = CF.from_saved(saved)
-  CF.validate(c)
+  VAL.validate(c)
   assert c.rls.p0 == 100.0 and c.init.n_trials == 8192 and c.joints == CF.ALL_JOINTS
   assert MG.migrate(d) == d                                 # CONFIG_VERSION passes through
   # a sobolev run of version 1 stays rls+grad; a removed method (grad) reads as rls
@@ -50,14 +51,14 @@ def test_removed_variants_and_unknown_versions_refused_in_one_line():
   import pytest
   c = CF.get("full")
   c.method = "rls"                  # least squares alone: the preset's stage off
-  CF.validate(c)
+  VAL.validate(c)
   c.method = "grad"
   with pytest.raises(CF.ConfigError, match=r"config.method='grad' must be rls or rls\+grad"):
-    CF.validate(c)
+    VAL.validate(c)
   c = CF.get("smoke")
   c.version = 1
   with pytest.raises(CF.ConfigError, match="config.version=1"):
-    CF.validate(c)
+    VAL.validate(c)
   with pytest.raises(CF.ConfigError, match="version 3"):
     MG.migrate({**c.to_dict(), "version": 3})
 
@@ -69,9 +70,9 @@ def test_p0_select_refused_unless_distinct_positive_priors():
   c = CF.get("smoke")
   assert CF.p0_candidates(c) == ()
   c.rls.p0_select = "100, 1000,1e4"
-  CF.validate(c)
+  VAL.validate(c)
   assert CF.p0_candidates(c) == (100.0, 1000.0, 10000.0)
   for bad in ("100", "100,100", "100,-1", "0,10", "100,abc", "1,2,3,4,5,6,7,8,9", "100,inf", "nan,1"):
     c.rls.p0_select = bad
     with pytest.raises(CF.ConfigError, match=r"config.rls.p0_select="):
-      CF.validate(c)
+      VAL.validate(c)

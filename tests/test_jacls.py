@@ -170,6 +170,7 @@ def test_rollout_jacobian_matches_central_differences_float64():
 
 def _smoke(**over):
   from diverjax.configs import bank as CF
+  from diverjax.configs import checks as VAL
   c = CF.get("smoke")
   c.method = "rls+grad"
   c.train.rounds = 0
@@ -309,6 +310,7 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
 
 def test_sobolev_config_errors_name_the_field():
   from diverjax.configs import bank as CF
+  from diverjax.configs import checks as VAL
   for over, field in [({"train.rounds": 2}, "config.train.rounds"), ({"method": "grad"}, "config.method"),
                       ({"grad.sobolev_h": -1.0}, "config.grad.sobolev_h"),
                       ({"grad.sobolev_p0": -1.0}, "config.grad.sobolev_p0"),
@@ -319,7 +321,7 @@ def test_sobolev_config_errors_name_the_field():
                       ({"grad.sobolev_h_select": "0,-1"}, "config.grad.sobolev_h_select"),
                       ({"grad.jac_chunk": 0}, "config.grad.jac_chunk")]:
     with pytest.raises(CF.ConfigError, match=field.replace(".", r"\.")):
-      CF.validate(_smoke(**over))
+      VAL.validate(_smoke(**over))
 
 
 def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp_path):

@@ -15,6 +15,7 @@ from diverjax.bank import controllers as BK
 from diverjax.bank import evaluate as EV
 from diverjax.bank import rls
 from diverjax.configs import bank as CF
+from diverjax.configs import checks as VAL
 from diverjax.physics import decoders as dec
 from diverjax.physics import plant as P
 
@@ -28,7 +29,7 @@ class Setup:
   controllers and rollouts over controllers x trials on the local devices."""
 
   def __init__(self, cfg):
-    CF.validate(cfg)
+    VAL.validate(cfg)
     SH.maybe_initialize(bool(cfg.get("distributed", False)))     # multi-host: before any computation
     self.cfg = cfg
     self.spec = CF.spec_from_config(cfg)

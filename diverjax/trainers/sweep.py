@@ -30,6 +30,7 @@ from flax import serialization
 from diverjax.bank import controllers as BK
 from diverjax.run import checkpoint as CK
 from diverjax.configs import bank as CF
+from diverjax.configs import checks as VAL
 from diverjax import sharding as SH
 from diverjax.run import stages as ST
 from diverjax.run.metrics import MetricsLog, read_jsonl, write_json, write_jsonl
@@ -112,7 +113,7 @@ def grid(s) -> list[Point]:
   pts = [Point(float(a), float(b), int(c)) for a in sigmas for b in betas for c in seeds]
   for p in pts:
     try:
-      CF.validate(point_config(s, p))
+      VAL.validate(point_config(s, p))
     except CF.ConfigError as e:
       raise CF.ConfigError(f"sweep point {p.name}: {e}") from None
   return pts

@@ -27,13 +27,14 @@ def run(a) -> dict:
   from diverjax.bank import online as ON
   from diverjax.run import checkpoint as CK
   from diverjax.configs import bank as CF
+  from diverjax.configs import checks as VAL
   from diverjax import sharding as SH
   from diverjax.trainers import bank as TR
   from diverjax.trainers import bank_stages as BS
   from experiments import _cli
   from flax import serialization
 
-  cfg = _cli.preset_config(CF.get, CF.validate, a.preset, a.overrides)
+  cfg = _cli.preset_config(CF.get, VAL.validate, a.preset, a.overrides)
   log = lambda m: print(f"[bench round] {m}", file=sys.stderr, flush=True)
   t0 = time.perf_counter()
   with _cli.config_errors():
