@@ -106,7 +106,7 @@ def _file_access(tree: ast.AST):
 
 
 # The config's validation checks that the paths a config names exist before anything compiles.
-ALLOWED = {"diverjax.configs.bank": {"os.path.isdir()", "os.path.isfile()"}}
+ALLOWED = {"diverjax.configs.checks": {"os.path.isdir()", "os.path.isfile()"}}
 
 
 @pytest.mark.parametrize("name", sorted(n for n in GRAPH
