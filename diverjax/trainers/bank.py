@@ -29,6 +29,7 @@ from diverjax.run.metrics import MetricsLog, log, read_jsonl, write_json
 from diverjax.run.run_clock import RunClock
 from diverjax.trainers import bank_stages as BS
 from diverjax.trainers import sobolev as SB
+from diverjax.trainers import start_from as SF
 from diverjax.trainers.setup import Setup, bank_from_state, device_name, get_setup  # noqa: F401
 
 __all__ = ["train", "finish", "export", "ship", "get_setup", "bank_from_state", "Setup"]
@@ -49,7 +50,7 @@ def train(cfg, workdir: str, progress: bool = True, progress_fn=None, stop_after
     base = jax.random.PRNGKey(int(cfg.seed))
     fp = BS.fingerprints(setup)
     if str(cfg.init.from_checkpoint):
-      BS.start_from_checkpoint(setup)          # a bad one stops here, before the collection
+      SF.start_from_checkpoint(setup)          # a bad one stops here, before the collection
     mlog = lambda keep_to, start=0: _metrics_log(setup, workdir, keep_to, start, progress, progress_fn)
 
     data, info = BS.collect(setup, workdir, jax.random.fold_in(base, 0), fp["collect"])
