@@ -367,6 +367,16 @@ def select_mode(spec: BankSpec, T_d: float) -> int:
   return fast[0] if fast else spec.modes[0]
 
 
+def from_state_dict(state: dict) -> Bank:
+  """A bank from a checkpoint's state dict (nested dicts of arrays): the one
+  reader of saved banks, whatever their number of centres or pool rows."""
+  r = state["rls"]
+  f = jnp.asarray
+  return Bank(rls=rls.RLSState(w=f(r["w"]), P=f(r["P"]), count=f(r["count"]), resets=f(r["resets"])),
+              **{k: f(state[k]) for k in ("centres", "vlo", "vhi", "ulo", "uhi", "joint", "mode", "vs",
+                                          "pool", "pool_n")})
+
+
 def strip(bank: Bank) -> Bank:
   """The bank without covariances or the data pool, for shipping."""
   C = bank.vlo.shape[0]

@@ -6,11 +6,9 @@ import logging
 import os
 
 import numpy as np
-import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from diverjax.bank import controllers as BK
-from diverjax.bank import rls
 from diverjax.configs.bank import ConfigError
 from diverjax.dive import synergies as SY
 
@@ -129,10 +127,5 @@ def load_bankset(directory: str, label: str | None = None) -> SY.BankSet:
   checkpoint raises CheckpointError, its message starting with label."""
   label = f"bank checkpoint {directory}" if label is None else label
   state, meta, _ = restore_latest(directory, label, kind="bank", kind_name="single-DOF bank checkpoint")
-  b = state["bank"]
-  r = b["rls"]
-  f = lambda x: jnp.asarray(x)
-  bank = BK.Bank(rls=rls.RLSState(w=f(r["w"]), P=f(r["P"]), count=f(r["count"]), resets=f(r["resets"])),
-                 **{k: f(b[k]) for k in ("centres", "vlo", "vhi", "ulo", "uhi", "joint", "mode", "vs",
-                                         "pool", "pool_n")})
+  bank = BK.from_state_dict(state["bank"])
   return SY.make_bankset(bank, BK.BankSpec.from_dict(meta["spec"]))

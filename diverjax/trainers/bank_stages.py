@@ -153,8 +153,7 @@ def fit(setup: SU.Setup, workdir: str, data: DS.Dataset, key, fp: ST.Key, betas=
   done = stage.finished()
   if done is not None:
     state, info = done
-    n = np.asarray(state["bank"]["centres"]).shape[-2]
-    bank = jax.tree.map(jnp.asarray, ST.from_state(setup.template(n), state["bank"]))
+    bank = BK.from_state_dict(state["bank"])
     return setup.place(bank), info
   if str(setup.cfg.init.get("from_checkpoint", "")):
     bank, info = SF.start_from(setup, data)
@@ -342,8 +341,7 @@ def online(setup: SU.Setup, workdir: str, bank, base, fp: ST.Key, make_log, stop
   got, start = stage.latest(), 0
   if got is not None:
     state, meta, start = got
-    n = np.asarray(state["bank"]["centres"]).shape[-2]
-    bank = setup.place(jax.tree.map(jnp.asarray, ST.from_state(setup.template(n), state["bank"])))
+    bank = setup.place(BK.from_state_dict(state["bank"]))
     if meta.get("done"):
       return bank
   rf = round_fn(setup, betas)

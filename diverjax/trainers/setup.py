@@ -8,12 +8,10 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import serialization
 
 from diverjax import sharding as SH
 from diverjax.bank import controllers as BK
 from diverjax.bank import evaluate as EV
-from diverjax.bank import rls
 from diverjax.configs import bank as CF
 from diverjax.configs import checks as VAL
 from diverjax.physics import decoders as dec
@@ -62,17 +60,6 @@ class Setup:
     if name not in self._jit:
       self._jit[name] = jax.jit(make())
     return self._jit[name]
-
-  def template(self, n_centres: int = 1, n_pool: int = 1) -> BK.Bank:
-    """A bank of zeros of this spec's rows: the structure a saved bank is read into."""
-    C = self.spec.n
-    z3 = jnp.zeros((C, 3))
-    st = rls.RLSState(w=jnp.zeros((C, n_centres, 3)), P=jnp.zeros((C, n_centres, n_centres)),
-                      count=jnp.zeros(C, jnp.int32), resets=jnp.zeros(C, jnp.int32))
-    return BK.Bank(rls=st, centres=jnp.zeros((C, n_centres, 3)), vlo=z3, vhi=z3, ulo=z3, uhi=z3,
-                   joint=jnp.asarray(self.table["joint"]), mode=jnp.asarray(self.table["mode"]),
-                   vs=jnp.asarray(self.table["vs"]), pool=jnp.zeros((C, n_pool, 3)),
-                   pool_n=jnp.zeros(C, jnp.int32))
 
 
 _SETUPS: dict[str, Setup] = {}
@@ -163,10 +150,8 @@ def fig7_controller(spec: BK.BankSpec) -> int:
 
 
 def bank_from_state(setup: Setup, state) -> BK.Bank:
-  """A bank read back from a checkpoint's state dict."""
-  n = np.asarray(state["centres"]).shape[1]
-  b = serialization.from_state_dict(setup.template(n), state)
-  return jax.tree.map(jnp.asarray, b)
+  """A saved bank of this setup's spec (``bank.controllers.from_state_dict``)."""
+  return BK.from_state_dict(state)
 
 
 def device_name() -> str:

@@ -43,8 +43,7 @@ def refine(setup: SU.Setup, workdir: str, bank, data: DS.Dataset, info: dict, ba
   if done is not None:
     state, row = done
     mlog.write(row)
-    n = np.asarray(state["bank"]["centres"]).shape[-2]
-    return setup.place(jax.tree.map(jnp.asarray, ST.from_state(setup.template(n), state["bank"]))), row
+    return setup.place(BK.from_state_dict(state["bank"])), row
   cfg = setup.cfg
   t0 = time.time()
   bank = BS.lean(bank)        # nothing after this stage reads a covariance
