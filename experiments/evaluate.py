@@ -62,7 +62,7 @@ def table(res) -> str:
   return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows)
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--checkpoint", required=True)
   ap.add_argument("--out", default=None)
@@ -79,8 +79,13 @@ def main(argv=None):
   ap.add_argument("--cells", default=None,
                   help="with --grid-from: a comma list of midpoint cell names "
                        "(JOINT/MODE/tdV/tauT, as in metrics.json) instead of --cell-stride")
-  a, over = _cli.parse(ap, argv)
-  q = None
+  return ap
+
+
+def _parse_query(ap, a):
+  """(query (joint, Δθ_d, Δθ̇_d, T_d) or None, v_s or None) from --query and --vs;
+  without --query, --out must be given."""
+  q = vs = None
   if a.query is not None:
     parts = a.query.split(",")
     if len(parts) != 4:
@@ -95,37 +100,68 @@ def main(argv=None):
       ap.error(f"--query T={q[3]} must be > 0")
   elif a.out is None:
     ap.error("--out is required (unless --query)")
+  return q, vs
+
+
+def _parse_sets(ap, a) -> tuple:
+  """The optional sets --sets names (() for none)."""
   sets = () if a.sets.strip() == "none" else tuple(x.strip() for x in a.sets.split(",") if x.strip())
   if any(x not in ("paper", "midpoint") for x in sets):
     ap.error(f"--sets={a.sets!r}: allowed: a comma list of paper, midpoint, or none")
-  grid = None
-  if a.grid_from is not None:
-    if q is not None:
-      ap.error("--grid-from evaluates midpoints: it does not go with --query")
-    if a.cell_stride < 1:
-      ap.error(f"--cell-stride={a.cell_stride} must be an integer >= 1")
-    if not os.path.isfile(a.grid_from):
-      _cli.fail(f"--grid-from {a.grid_from}: no such file")
-    with open(a.grid_from) as f:
-      grid = json.load(f)
-    if "per_controller" not in grid or "heldout" not in grid:
-      _cli.fail(f"--grid-from {a.grid_from}: not an evaluation's metrics.json (no per_controller/heldout)")
-    if a.cells is not None and a.cell_stride != 1:
-      ap.error("--cells and --cell-stride pick cells two ways: give one")
-  elif a.cell_stride != 1 or a.cells is not None:
-    ap.error("--cell-stride and --cells need --grid-from")
+  return sets
+
+
+def _read_grid(ap, a, q):
+  """The earlier evaluation --grid-from names (None without it), after checking
+  --cell-stride and --cells go with it."""
+  if a.grid_from is None:
+    if a.cell_stride != 1 or a.cells is not None:
+      ap.error("--cell-stride and --cells need --grid-from")
+    return None
+  if q is not None:
+    ap.error("--grid-from evaluates midpoints: it does not go with --query")
+  if a.cell_stride < 1:
+    ap.error(f"--cell-stride={a.cell_stride} must be an integer >= 1")
+  if not os.path.isfile(a.grid_from):
+    _cli.fail(f"--grid-from {a.grid_from}: no such file")
+  with open(a.grid_from) as f:
+    grid = json.load(f)
+  if "per_controller" not in grid or "heldout" not in grid:
+    _cli.fail(f"--grid-from {a.grid_from}: not an evaluation's metrics.json (no per_controller/heldout)")
+  if a.cells is not None and a.cell_stride != 1:
+    ap.error("--cells and --cell-stride pick cells two ways: give one")
+  return grid
+
+
+def main(argv=None):
+  ap = _parser()
+  a, over = _cli.parse(ap, argv)
+  q, vs = _parse_query(ap, a)
+  sets = _parse_sets(ap, a)
+  grid = _read_grid(ap, a, q)
   setup, bank, meta = load(a.checkpoint, over)
   from diverjax.bank import evaluate as EV
-  from diverjax.run import plots
   if grid is not None:
     return _midpoints_only(a, setup, bank, meta, grid, EV)
   if q is not None:
-    if q[0] not in setup.spec.joints:
-      _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(setup.spec.joints)}")
-    r = EV.fig7_query(setup.plant, bank, setup.spec, vd=q[1:], vs=vs, joint=q[0])
-    r.pop("traj")
-    print(json.dumps(r, indent=2))
-    return r
+    return _query(setup, bank, q, vs, EV)
+  return _evaluate_sets(a, setup, bank, meta, sets, EV)
+
+
+def _query(setup, bank, q, vs, EV) -> dict:
+  """--query: one movement q at v_s = vs, printed as JSON."""
+  if q[0] not in setup.spec.joints:
+    _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(setup.spec.joints)}")
+  r = EV.fig7_query(setup.plant, bank, setup.spec, vd=q[1:], vs=vs, joint=q[0])
+  r.pop("traj")
+  print(json.dumps(r, indent=2))
+  return r
+
+
+def _evaluate_sets(a, setup, bank, meta, sets, EV) -> dict:
+  """The Fig. 7 query, the held-out set and the optional sets: metrics.json and
+  plots under --out, the table and the report printed."""
+  from diverjax.run import plots
   res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, sets=sets)
   os.makedirs(os.path.join(a.out, "plots"), exist_ok=True)
   traj = res["fig7"].pop("traj") if "fig7" in res else None

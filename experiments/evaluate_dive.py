@@ -18,10 +18,7 @@ import sys
 from experiments import _cli
 
 
-def main(argv=None):
-  from diverjax.run import render
-  render.ensure_gl()
-  argv = sys.argv[1:] if argv is None else list(argv)
+def _parser() -> argparse.ArgumentParser:
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--checkpoint", required=True)
   ap.add_argument("--out", required=True)
@@ -30,17 +27,39 @@ def main(argv=None):
   ap.add_argument("--no-video", action="store_true")
   ap.add_argument("--no-render", action="store_true", help="metrics only (no filmstrip, no video)")
   ap.add_argument("--every", type=float, default=0.1, help="filmstrip spacing (s)")
+  return ap
+
+
+def main(argv=None):
+  from diverjax.run import render
+  render.ensure_gl()
+  argv = sys.argv[1:] if argv is None else list(argv)
+  ap = _parser()
   a = ap.parse_args(argv)
   if not 0.02 <= a.every <= 1.0:
     ap.error(f"--every={a.every} must be in [0.02, 1] s")
   import time
   t0 = time.time()
   import jax
-  import jax.numpy as jnp
-  import numpy as np
+  trainer, qs, meta, codes = _load(a)
+  os.makedirs(a.out, exist_ok=True)
+  res = dict(dives={}, checkpoint=dict(path=a.checkpoint, step=meta["step"]))
+  for code in codes:
+    res["dives"][code] = _evaluate_dive(a, trainer, qs, code)
+  d = jax.devices()[0]
+  res["device"] = f"{d.platform}:{getattr(d, 'device_kind', '')}"
+  res["wall_s"] = time.time() - t0
+  with open(os.path.join(a.out, "metrics.json"), "w") as f:
+    json.dump(res, f, indent=2)
+  print(f"wrote {a.out}/metrics.json and pictures in {res['wall_s']:.0f} s")
+  return res
+
+
+def _load(a):
+  """(trainer, Q state, meta, dive codes) of --checkpoint (and --bank, --dives);
+  a checkpoint or a dive code that cannot be read is a one-line error."""
   from diverjax.trainers import dive as CO
   from diverjax.dive import dives as DV
-  from diverjax.dive import episode as E
   from diverjax.configs.bank import ConfigError
   from diverjax.run.checkpoint import CheckpointError
   try:
@@ -55,37 +74,40 @@ def main(argv=None):
       codes = DV.parse_codes(a.dives)
     except ValueError as e:
       _cli.fail(f"--dives: {e}")
-  os.makedirs(a.out, exist_ok=True)
-  res = dict(dives={}, checkpoint=dict(path=a.checkpoint, step=meta["step"]))
-  for code in codes:
-    to, _ = E.takeoffs([code], 1)
-    to1 = jax.tree.map(lambda x: x[0], to)
-    ep, tr = trainer.runner.record(qs, to1, jnp.zeros(4), jax.random.PRNGKey(0))
-    epb = jax.tree.map(lambda x: np.asarray(x)[None], ep)
-    m = CO.dive_metrics(epb, 0, trainer.spec, code)
-    res["dives"][code] = m
-    t = np.asarray(tr.t)
-    qpos = np.asarray(tr.qpos)
-    t_end = m["flight_s"] if m["entered"] else float(t[-1])
-    mj = trainer.runner.plant.mj_model
-    title = (f"{code} {DV.get(code).name}: somersault {m['somersault_rev']:.3f} rev, twist "
-             f"{m['twist_rev']:.3f} rev, entry {m['entry_from_vertical_deg']:.1f}° from vertical")
-    if not a.no_render:
-      render.filmstrip(mj, t, qpos, t_end, os.path.join(a.out, f"{code}_filmstrip.png"), a.every, title)
-    if not (a.no_video or a.no_render):
-      render.mp4(mj, t, qpos, t_end, os.path.join(a.out, f"{code}.mp4"))
-    print(f"{code}: somersault {m['somersault_rev']:.3f} rev, twist {m['twist_rev']:.3f} rev, entry "
-          f"{m['entry_from_vertical_deg']:.1f} deg, hips {m['hip_error_deg']:.1f} deg, arms "
-          f"{m['arm_error_deg']:.1f} deg, tilt {m['tilt_deg_at_entry']:.1f} deg, {m['energy_J']:.0f} J, "
-          f"flight {m['flight_s']:.2f} s; targets {m['targets_met']}")
-    print("  " + " -> ".join(f"{x['action']}@{x['t']:.2f}s" for x in m["actions"]))
-  d = jax.devices()[0]
-  res["device"] = f"{d.platform}:{getattr(d, 'device_kind', '')}"
-  res["wall_s"] = time.time() - t0
-  with open(os.path.join(a.out, "metrics.json"), "w") as f:
-    json.dump(res, f, indent=2)
-  print(f"wrote {a.out}/metrics.json and pictures in {res['wall_s']:.0f} s")
-  return res
+  return trainer, qs, meta, codes
+
+
+def _evaluate_dive(a, trainer, qs, code: str) -> dict:
+  """The greedy policy's dive code: its metrics (returned and printed), and unless
+  --no-render its filmstrip and (unless --no-video) its video under --out."""
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+  from diverjax.trainers import dive as CO
+  from diverjax.dive import dives as DV
+  from diverjax.dive import episode as E
+  from diverjax.run import render
+  to, _ = E.takeoffs([code], 1)
+  to1 = jax.tree.map(lambda x: x[0], to)
+  ep, tr = trainer.runner.record(qs, to1, jnp.zeros(4), jax.random.PRNGKey(0))
+  epb = jax.tree.map(lambda x: np.asarray(x)[None], ep)
+  m = CO.dive_metrics(epb, 0, trainer.spec, code)
+  t = np.asarray(tr.t)
+  qpos = np.asarray(tr.qpos)
+  t_end = m["flight_s"] if m["entered"] else float(t[-1])
+  mj = trainer.runner.plant.mj_model
+  title = (f"{code} {DV.get(code).name}: somersault {m['somersault_rev']:.3f} rev, twist "
+           f"{m['twist_rev']:.3f} rev, entry {m['entry_from_vertical_deg']:.1f}° from vertical")
+  if not a.no_render:
+    render.filmstrip(mj, t, qpos, t_end, os.path.join(a.out, f"{code}_filmstrip.png"), a.every, title)
+  if not (a.no_video or a.no_render):
+    render.mp4(mj, t, qpos, t_end, os.path.join(a.out, f"{code}.mp4"))
+  print(f"{code}: somersault {m['somersault_rev']:.3f} rev, twist {m['twist_rev']:.3f} rev, entry "
+        f"{m['entry_from_vertical_deg']:.1f} deg, hips {m['hip_error_deg']:.1f} deg, arms "
+        f"{m['arm_error_deg']:.1f} deg, tilt {m['tilt_deg_at_entry']:.1f} deg, {m['energy_J']:.0f} J, "
+        f"flight {m['flight_s']:.2f} s; targets {m['targets_met']}")
+  print("  " + " -> ".join(f"{x['action']}@{x['t']:.2f}s" for x in m["actions"]))
+  return m
 
 
 if __name__ == "__main__":

@@ -41,6 +41,51 @@ def update_controllers(state: rls.RLSState, phi, y, ok, rcfg) -> rls.RLSState:
   return state
 
 
+def _desired_movements(bank: BK.Bank, key, K: int, frac: float, jitter: float):
+  """(v_d (C, K, 3), from the data pool (C, K)): one block of desired movements per
+  controller, uniform over its range box or, a share frac of them, from its pool."""
+  C = bank.vlo.shape[0]
+  k1, k2, k3, k4 = jax.random.split(key, 4)
+  span = (bank.vhi - bank.vlo)[:, None]
+  vd = jax.random.uniform(k1, (C, K, 3)) * span + bank.vlo[:, None]
+  if frac > 0:
+    # a share of the desired movements comes from the reachable set: kept
+    # initial outcomes, jittered (the rest is uniform over the range box)
+    idx = jax.random.randint(k2, (C, K), 0, jnp.maximum(bank.pool_n, 1)[:, None])
+    vp0 = jnp.take_along_axis(bank.pool, idx[..., None], axis=1)
+    vp0 = vp0 + jitter * span * jax.random.normal(k3, (C, K, 3))
+    vp0 = jnp.clip(vp0, bank.vlo[:, None], bank.vhi[:, None])
+    use = jax.random.uniform(k4, (C, K)) < frac
+    vd = jnp.where(use[..., None], vp0, vd)
+  else:
+    use = jnp.zeros((C, K), bool)
+  return vd, use
+
+
+def _kept(o, bank: BK.Bank, virtual: bool):
+  """(hit a limit, outcome vector v_p, kept) of a block's outcomes o: kept trials are
+  finite, in range and, without virtual error, clear of the joint limits."""
+  hit = o.overshoot > 0.0
+  vp = BK.outcome_vector(o, virtual)
+  ok = o.finite & BK.in_range(vp, bank.vlo, bank.vhi)
+  if not virtual:
+    ok = ok & ~hit
+  return hit, vp, ok
+
+
+def _block_stats(o, ok, use, hit, u_sq, vp_sq, plot_index) -> BlockStats:
+  """A block's BlockStats: means over kept trials, the counts, the plot controller's trials."""
+  n_ok = jnp.maximum(jnp.sum(ok, 1), 1)[:, None]
+  mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
+  okd = ok & use
+  mean_d = jnp.sum(jnp.where(okd[..., None], vp_sq, 0.0), 1) / jnp.maximum(jnp.sum(okd, 1), 1)[:, None]
+  nanmask = lambda x: jnp.where(ok[plot_index][..., None], x[plot_index], jnp.nan)
+  return BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), vp_sq_data=mean_d, kept=jnp.sum(ok, 1),
+                    dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
+                    limit_hits=jnp.sum(hit & o.finite, 1),
+                    plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq), plot_pool=use[plot_index])
+
+
 def make_round(simulate, spec: BK.BankSpec, table, rcfg, tcfg, plot_index, mesh=None):
   """round(bank, key, reset[, beta]) -> (bank, BlockStats stacked over blocks). Pure; jit it.
 
@@ -61,29 +106,11 @@ def make_round(simulate, spec: BK.BankSpec, table, rcfg, tcfg, plot_index, mesh=
   jitter = float(tcfg.data_jitter)
 
   def block(bank: BK.Bank, key, beta, u_clip):
-    C = bank.vlo.shape[0]
-    k1, k2, k3, k4 = jax.random.split(key, 4)
-    span = (bank.vhi - bank.vlo)[:, None]
-    vd = jax.random.uniform(k1, (C, K, 3)) * span + bank.vlo[:, None]
-    if frac > 0:
-      # a share of the desired movements comes from the reachable set: kept
-      # initial outcomes, jittered (the rest is uniform over the range box)
-      idx = jax.random.randint(k2, (C, K), 0, jnp.maximum(bank.pool_n, 1)[:, None])
-      vp0 = jnp.take_along_axis(bank.pool, idx[..., None], axis=1)
-      vp0 = vp0 + jitter * span * jax.random.normal(k3, (C, K, 3))
-      vp0 = jnp.clip(vp0, bank.vlo[:, None], bank.vhi[:, None])
-      use = jax.random.uniform(k4, (C, K)) < frac
-      vd = jnp.where(use[..., None], vp0, vd)
-    else:
-      use = jnp.zeros((C, K), bool)
+    vd, use = _desired_movements(bank, key, K, frac, jitter)
     u = BK.predict_u(bank, vd, sigma, u_clip, spec.tail, None if spec.width is None else (beta, spec.rise))
     o = simulate(BK.u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
     o, u, vd, use = by_ctrl((o, u, vd, use))
-    hit = o.overshoot > 0.0
-    vp = BK.outcome_vector(o, virtual)
-    ok = o.finite & BK.in_range(vp, bank.vlo, bank.vhi)
-    if not virtual:
-      ok = ok & ~hit
+    hit, vp, ok = _kept(o, bank, virtual)
     z = rbf.normalise(vp, bank.vlo[:, None], bank.vhi[:, None])
     phi = jnp.where(ok[..., None], BK.features(bank.centres, z, sigma, spec.tail), 0.0)
     pred = jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI)
@@ -91,15 +118,7 @@ def make_round(simulate, spec: BK.BankSpec, table, rcfg, tcfg, plot_index, mesh=
     vp_sq = (vp - vd) ** 2
     wt = FIT.sample_weight(u, beta, weighting)[..., None]
     state = update_controllers(bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok, rcfg)
-    n_ok = jnp.maximum(jnp.sum(ok, 1), 1)[:, None]
-    mean = lambda x: jnp.sum(jnp.where(ok[..., None], x, 0.0), 1) / n_ok
-    okd = ok & use
-    mean_d = jnp.sum(jnp.where(okd[..., None], vp_sq, 0.0), 1) / jnp.maximum(jnp.sum(okd, 1), 1)[:, None]
-    nanmask = lambda x: jnp.where(ok[plot_index][..., None], x[plot_index], jnp.nan)
-    st = BlockStats(u_sq=mean(u_sq), vp_sq=mean(vp_sq), vp_sq_data=mean_d, kept=jnp.sum(ok, 1),
-                    dropped=jnp.sum(o.finite & ~ok, 1), nonfinite=jnp.sum(~o.finite, 1),
-                    limit_hits=jnp.sum(hit & o.finite, 1),
-                    plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq), plot_pool=use[plot_index])
+    st = _block_stats(o, ok, use, hit, u_sq, vp_sq, plot_index)
     return bank.replace(rls=by_ctrl(state)), st
 
   def round_fn(bank: BK.Bank, key, reset, beta=None):

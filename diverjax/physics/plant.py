@@ -180,12 +180,32 @@ class SingleDofPlant:
     m = self.model(jidx)
     law = jax.tree.map(lambda x: x[jidx], self.law)
     th0 = self.theta_start[jidx]
-    dt, rise = self.dt, self.rise
     p = dec.controls_to_pulses(c[None, :], mode)                  # (1,)
-    T = dec.end_time(p, rise)[0]
+    T = dec.end_time(p, self.rise)[0]
+    d = self._start_data(jidx, th0, thetadot0)
+    step = self._step_fn(m, law, p, T, tau_ext, record)
+    z = jnp.zeros((), jnp.float32)
+    init = (d, d.qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
+    carry, rec = jax.lax.scan(step, init, jnp.arange(n_steps, dtype=jnp.float32))
+    out = self._outcome(jidx, th0, thetadot0, T, carry)
+    if record:
+      t, th, thd, tau = rec
+      return out, OneDofTraj(t=t, theta=th - th0, thetadot=thd, tau=tau)
+    return out
+
+  def _start_data(self, jidx, th0, thetadot0):
+    """The MJX data at the start of a trial: the joint at th0 moving at thetadot0, the
+    base moving so that the total momentum is zero."""
     qpos = self.d0.qpos.at[3].set(1.0).at[7].set(th0)
     qvel = jnp.concatenate([self.base_gain[jidx] * thetadot0, thetadot0[None]])
-    d = self.d0.replace(qpos=qpos, qvel=qvel)
+    return self.d0.replace(qpos=qpos, qvel=qvel)
+
+  def _step_fn(self, m, law, p, T, tau_ext, record: bool):
+    """The scan step of a trial of pulses p (end T) on model m under the joint's torque
+    law: carry (data, hold target, T reached, θ and θ̇ at T, overshoot, the limit
+    torque's first two moments before T, finite, time lag), output the recorded
+    (t, θ, θ̇, τ) where record."""
+    dt, rise = self.dt, self.rise
     active = jnp.ones((1,), jnp.float32)
     tau_e = jnp.reshape(tau_ext, (1,))
 
@@ -225,20 +245,17 @@ class SingleDofPlant:
     def dec_follow(t, q, target):
       return TQ.follow_target(t, q, p, active, target, rise)
 
-    z = jnp.zeros((), jnp.float32)
-    init = (d, qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
-    (_, _, found, q_T, qd_T, over, a1, a2, fin, _), rec = jax.lax.scan(
-        step, init, jnp.arange(n_steps, dtype=jnp.float32))
+    return step
+
+  def _outcome(self, jidx, th0, thetadot0, T, carry) -> OneDofOutcome:
+    """The OneDofOutcome of a trial's final scan carry (zeros where it is not finite)."""
+    _, _, found, q_T, qd_T, over, a1, a2, fin, _ = carry
     ie = self.i_eff[jidx]
     ok = fin & found & jnp.isfinite(q_T) & jnp.isfinite(qd_T)
     safe = lambda x: jnp.where(ok, x, 0.0)
-    out = OneDofOutcome(dtheta=safe(q_T - th0), dthetadot=safe(qd_T - thetadot0), T=T,
-                        overshoot=safe(over), virt_dtheta=safe((T * a1 - a2) / ie),
-                        virt_dthetadot=safe(a1 / ie), finite=ok)
-    if record:
-      t, th, thd, tau = rec
-      return out, OneDofTraj(t=t, theta=th - th0, thetadot=thd, tau=tau)
-    return out
+    return OneDofOutcome(dtheta=safe(q_T - th0), dthetadot=safe(qd_T - thetadot0), T=T,
+                         overshoot=safe(over), virt_dtheta=safe((T * a1 - a2) / ie),
+                         virt_dthetadot=safe(a1 / ie), finite=ok)
 
 
 def make_single_dof_rollout(plant: SingleDofPlant, t_max: float, record: bool = False):
