@@ -206,28 +206,45 @@ def smoke_run(tmp_path_factory):
   return out, res
 
 
-def test_linear_plant_coordinates_beat_the_pulse_controls(smoke_run, tmp_path):
-  # the smoke bank again with its PHM controller in linear-plant coordinates
-  # (phml), all else equal: the same random movements, a near-linear inverse map
+@pytest.fixture(scope="module")
+def least_squares_runs(tmp_path_factory):
+  """The smoke bank after least squares alone (train.rounds=0), all else equal (the
+  same random movements): in its pulse controls (phm: smoke_run's plant and compiled
+  rollouts), in linear-plant coordinates (phml), and in phml with the width output
+  the decoder's inverse of T_d (exact_width: the phml plant again)."""
   from diverjax.trainers import bank as training
-  training.train(_smoke_cfg(modes="phml"), str(tmp_path / "lin"), progress=False)
-  base = json.load(open(os.path.join(smoke_run[0], "metrics.json")))
-  lin = json.load(open(tmp_path / "lin" / "metrics.json"))
-  assert lin["heldout"]["dtheta_err_median"] < 0.5 * base["heldout"]["dtheta_err_median"], (lin, base)
-  assert lin["heldout"]["dthetadot_err_median"] < 0.5 * base["heldout"]["dthetadot_err_median"]
-  assert lin["fig7"]["mode"] == "phml" and lin["fig7"]["dtheta_err"] < 0.01
+  root = tmp_path_factory.mktemp("least_squares")
+  runs = {}
+  for name, kw in (("phm", {}), ("phml", {"modes": "phml"}), ("exact_width", {"modes": "phml", "exact_width": True})):
+    d = str(root / name)
+    runs[name] = d, training.train(_smoke_cfg(**{"train.rounds": 0, **kw}), d, progress=False)
+  return runs
 
 
-def test_exact_width_run_has_no_movement_time_error(tmp_path):
+def test_linear_plant_coordinates_beat_the_pulse_controls(least_squares_runs):
+  # the PHM controller in linear-plant coordinates (phml): a near-linear inverse map.
+  # Least squares alone, measured: held-out medians 13x (|Δθ|) and 29x (|Δθ̇|) under
+  # the pulse controls', the Fig. 7 query 0.029 rad against their 0.044
+  base, lin = (least_squares_runs[k][1] for k in ("phm", "phml"))
+  assert lin["heldout"]["n"] > 50 and base["heldout"]["n"] > 50
+  assert lin["heldout"]["dtheta_err_median"] < 0.2 * base["heldout"]["dtheta_err_median"], (lin, base)
+  assert lin["heldout"]["dthetadot_err_median"] < 0.2 * base["heldout"]["dthetadot_err_median"]
+  assert lin["fig7"]["mode"] == "phml" and base["fig7"]["mode"] == "phm"
+  assert lin["fig7"]["dtheta_err"] < min(0.05, base["fig7"]["dtheta_err"])
+
+
+def test_exact_width_run_has_no_movement_time_error(least_squares_runs):
   # the smoke bank in linear-plant coordinates with the width output the decoder's
   # inverse of T_d: held-out and Fig. 7 T errors vanish (float rounding), the
-  # bank records the option, and its position and velocity errors stay the smoke's
-  from diverjax.trainers import bank as training
-  res = training.train(_smoke_cfg(modes="phml", exact_width=True), str(tmp_path / "ew"), progress=False)
+  # bank records the option, and its position and velocity errors stay the phml run's
+  # (measured 0.0018 rad and 0.009 rad/s)
+  d, res = least_squares_runs["exact_width"]
+  lin = least_squares_runs["phml"][1]["heldout"]
   h = res["heldout"]
   assert h["n"] > 50 and h["T_err_rms"] < 1e-6 and abs(res["fig7"]["T_err"]) < 1e-6, h
+  assert lin["T_err_rms"] > 1e-4                       # the learned width's own T error
   assert h["dtheta_err_median"] < 0.01 and h["dthetadot_err_median"] < 0.05, h
-  meta = json.load(open(tmp_path / "ew" / "config.json"))
+  meta = json.load(open(os.path.join(d, "config.json")))
   assert meta["exact_width"] is True
 
 
@@ -313,8 +330,10 @@ def test_resumed_run_equals_uninterrupted_and_seed_matters(smoke_run, tmp_path):
   np.testing.assert_array_equal(np.asarray(done.rls.P), online["bank"]["rls"]["P"])
   rows = [json.loads(l) for l in open(os.path.join(a, "metrics.jsonl"))]
   assert [r["round"] for r in rows] == [1, 2, 3]
-  other = training.train(_smoke_cfg(seed=1), str(tmp_path / "b"), progress=False, evaluate=False)["bank"]
-  # another seed: other random controls, so other effective ranges
+  # another seed: other random controls, so other effective ranges (the collection
+  # sets them: no online rounds needed)
+  other = training.train(_smoke_cfg(seed=1, **{"train.rounds": 0}), str(tmp_path / "b"), progress=False,
+                         evaluate=False)["bank"]
   assert not np.allclose(np.asarray(other.vlo), ref["bank"]["vlo"])
 
 
@@ -348,7 +367,7 @@ def test_initial_dataset_in_saved_pieces_resumes_to_the_same_dataset(smoke_run, 
   whole, info = BS.collect(setup, str(tmp_path / "whole"), key, fp)
   assert info["init_trials"] == 800 * setup.spec.n
   assert not os.path.exists(ST.Stage(str(tmp_path / "whole"), "collect", fp).dir + "_scratch")
-  real, calls = setup._sim, []
+  real, calls = setup.sim, []
 
   def killed_after_one_piece(*a, **k):
     calls.append(1)
@@ -356,11 +375,11 @@ def test_initial_dataset_in_saved_pieces_resumes_to_the_same_dataset(smoke_run, 
       raise KeyboardInterrupt("killed")
     return real(*a, **k)
 
-  monkeypatch.setattr(setup, "_sim", killed_after_one_piece)
+  monkeypatch.setattr(setup, "sim", killed_after_one_piece)
   with pytest.raises(KeyboardInterrupt):
     BS.collect(setup, str(tmp_path / "cut"), key, fp)
   calls.clear()
-  monkeypatch.setattr(setup, "_sim", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+  monkeypatch.setattr(setup, "sim", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
   again, _ = BS.collect(setup, str(tmp_path / "cut"), key, fp)
   assert len(calls) == 1                               # the saved piece was read, not simulated
   for f in ("u", "v", "keep", "lo", "hi"):
@@ -370,42 +389,39 @@ def test_initial_dataset_in_saved_pieces_resumes_to_the_same_dataset(smoke_run, 
 
 
 def test_chunked_simulation_shares_one_compiled_block_across_trial_counts(smoke_run):
-  """Setup.sim runs blocks of `chunk` trials: K = 100 and K = 200 in blocks of 64
-  compile the block program once between them, give every trial the outcome
-  the same controls get in any other block layout (bit for bit), and agree with
-  one unchunked call to float32 round-off."""
+  """Setup.sim runs blocks of `chunk` trials, one compiled program per block size:
+  K = 600 and K = 1100 in blocks of 512, and K = 7 (any K up to chunk / 2 runs as
+  one padded half block), all run the block of 512 that the smoke run's collection
+  and evaluation compiled, with nothing compiled again, and every trial gets the
+  outcome the same controls get in any other block layout, bit for bit."""
   import jax
   import jax.numpy as jnp
   from diverjax.bank import controllers as BK
+  from diverjax.run.compile_time import CompileTimer
   from diverjax.trainers import bank as training
   cfg = _smoke_cfg()
   setup = training.get_setup(cfg)
   tb = setup.table
-  c, _ = BK.random_controls(jax.random.PRNGKey(3), jnp.asarray(tb["ulo"]), jnp.asarray(tb["uhi"]), 200,
+  c, _ = BK.random_controls(jax.random.PRNGKey(3), jnp.asarray(tb["ulo"]), jnp.asarray(tb["uhi"]), 1100,
                             cfg.controls.eps, setup.spec.beta, tb["mode"])
   args = (jnp.asarray(tb["joint"]), np.asarray(tb["mode"]), jnp.asarray(tb["vs"]))
-  block = setup._sim.block
-  n0 = block._cache_size()
-  a = setup.sim(c[:, :100], *args, chunk=64)              # 2 blocks, the last padded
-  b = setup.sim(c, *args, chunk=64)                       # 4 blocks
-  assert block._cache_size() == n0 + 1
-  assert np.asarray(a.dtheta).shape == (setup.spec.n, 100)
+  with CompileTimer() as ct:
+    a = setup.sim(c[:, :600], *args, chunk=512)           # 2 blocks, the last padded
+    b = setup.sim(c, *args, chunk=512)                    # 3 blocks
+    small = setup.sim(c[:, :7], *args, chunk=1024)         # K <= chunk / 2: one block of 512, padded
+    jax.block_until_ready((a, b, small))
+  assert "jit(rollout_block)" not in ct.names, ct.names   # (the compile events' name: test_compile_time.py)
+  assert np.asarray(a.dtheta).shape == (setup.spec.n, 600) and np.asarray(small.T).shape == (setup.spec.n, 7)
   for f in ("dtheta", "dthetadot", "T", "finite"):
-    np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))[:, :100])
-  whole = setup.sim(c[:, :100], *args, chunk=1024)        # K <= chunk / 2: one block of 512, padded
-  n1 = block._cache_size()
-  half = setup.sim(c[:, :7], *args, chunk=1024)            # any K that small: the same program
-  assert block._cache_size() == n1
-  np.testing.assert_array_equal(np.asarray(half.dtheta), np.asarray(whole.dtheta)[:, :7])
-  np.testing.assert_allclose(np.asarray(a.dtheta), np.asarray(whole.dtheta), atol=1e-5)
-  np.testing.assert_allclose(np.asarray(a.dthetadot), np.asarray(whole.dthetadot), atol=1e-3)
-  np.testing.assert_array_equal(np.asarray(a.finite), np.asarray(whole.finite))
+    np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f))[:, :600])
+    np.testing.assert_array_equal(np.asarray(getattr(small, f)), np.asarray(getattr(a, f))[:, :7])
+  assert np.asarray(b.finite).all() and np.ptp(np.asarray(b.dtheta)[:, 600:]) > 0     # the third block is real
 
 
 def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
   """--mode round on the smoke bank: end-to-end round time, its breakdown,
-  block-RLS FLOP/s and the steps/s-vs-batch plot (100 trials shares the
-  evaluation's compiled rollout when the smoke bank ran in this pytest process). Here,
+  block-RLS FLOP/s and the steps/s-vs-batch plot (a batch of 64 trials per
+  controller: the round's block, so one rollout program serves both). Here,
   beside smoke_run, rather than in test_bench.py: the benchmark's smoke config is
   smoke_run's, so it reuses that Setup's compiled round (pytest-xdist runs a file
   on one worker)."""
@@ -413,7 +429,7 @@ def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
   from experiments.bench import rls as bench_rls
   out = tmp_path / "round" / "round.json"
   r = bench.main(["--mode", "round", "--preset", "smoke", "--rounds", "1", "--repeats", "1",
-                  "--round-batches", "100", "--out", str(out)])
+                  "--round-batches", "64", "--out", str(out)])
   on_disk = json.loads(out.read_text())
   assert on_disk["mode"] == "round" and (out.parent / "round_steps_per_s.png").is_file()
   assert r["bank"]["controllers"] == 1 and r["bank"]["trials_per_round"] == 64 * 2
@@ -426,7 +442,7 @@ def test_bench_round_mode_times_one_round_with_breakdown(smoke_run, tmp_path):
   assert r["bank"]["features"] == r["bank"]["centres_padded"] + 10
   assert r["rls"]["flops_per_block"] == pytest.approx(bench_rls.rls_flops(1, 64, r["bank"]["features"]))
   (row,) = r["batches"]
-  assert row["batch"] == 100 and row["steps_per_s"] > 0
+  assert row["batch"] == 64 and row["steps_per_s"] > 0
   assert r["round_metrics"]["kept"] > 0
 
 
@@ -522,14 +538,33 @@ def test_batch_not_dividing_over_devices_is_refused(tmp_path):
   assert "Traceback" not in p.stderr
 
 
-def test_export_ship_roundtrip_evaluates_the_same(smoke_run, tmp_path):
-  from diverjax.trainers import bank as training
-  from experiments import evaluate
+def test_ship_carries_the_runs_provenance_and_evaluates_the_same(smoke_run, tmp_path, capsys):
+  """experiments.ship: a finished run (its compact export inside) as the checkpoint
+  that evaluate loads, with the same numbers, its metadata carrying the run's
+  command, commit, hardware and metrics. The stale-artefact check of
+  test_provenance.py finds nothing on it, and names the field once the recorded
+  command no longer gives the saved config (as after a preset's default moved)."""
+  import shutil
+  from diverjax.run import checkpoint as CK
+  from diverjax.run import provenance as PV
+  from experiments import evaluate, ship
   out, res = smoke_run
-  npz = str(tmp_path / "bank.npz")
-  training.export(out, npz)
-  training.ship(npz, str(tmp_path / "shipped"))
-  r = evaluate.main(["--checkpoint", str(tmp_path / "shipped"), "--out", str(tmp_path / "ev2")])
+  run, dest = tmp_path / "run", str(tmp_path / "shipped")
+  shutil.copytree(out, run)
+  with pytest.raises(SystemExit) as e:                  # a run without a recorded command
+    ship.main([str(run), dest])
+  assert e.value.code == 2 and "provenance.json" in capsys.readouterr().err
+  argv = ["--preset", "smoke", "--out", str(run)]
+  PV.write(str(run), PV.collect("experiments.train_grid", argv, "smoke", []))
+  prov = ship.main([str(run), dest])
+  meta = CK.read_meta(dest)
+  assert meta["provenance"] == prov and prov["command"] == "python -m experiments.train_grid " + " ".join(argv)
+  assert prov["metrics"]["heldout"]["dtheta_err_median"] == res["heldout"]["dtheta_err_median"]
+  assert prov["hardware"].startswith("CPU") and prov["versions"]["mujoco"]
+  assert ship.stale_fields(meta) == {}
+  moved = dict(meta, provenance=dict(prov, overrides=[["sigma", "0.3"]]))
+  assert ship.stale_fields(moved) == {"sigma": (0.2, 0.3)}
+  r = evaluate.main(["--checkpoint", dest, "--out", str(tmp_path / "ev2")])
   assert r["heldout"]["dtheta_err_median"] == pytest.approx(res["heldout"]["dtheta_err_median"], rel=1e-5)
   assert r["fig7"]["dtheta_err"] == pytest.approx(res["fig7"]["dtheta_err"], rel=1e-4, abs=1e-6)
 
@@ -544,19 +579,16 @@ def test_ridge_picked_per_controller_by_plant_error_is_the_fixed_fit_at_the_pick
   from diverjax.run import checkpoint as CK
   from diverjax.trainers import bank as training
   from diverjax.trainers import bank_stages as BS
-  from diverjax.trainers import setup as SU
   cands = (1.0, 10000.0)
   sel = _smoke_cfg(**{"train.rounds": 0, "rls.p0_select": "1,10000", "rls.select_fresh": 400,
                       "rls.select_n": 100})        # the smoke evaluation's shapes: its programs
-  plant_side = SU._plant_side
 
-  def unchunked_refused(*args):
-    def refuse(*_a, **_k):
-      raise AssertionError("rolled out through the unchunked simulator")
-    return dict(plant_side(*args), simulate=refuse)     # the compiled blocks keep the real one
+  def refuse(*_a, **_k):
+    raise AssertionError("rolled out through the unchunked simulator")
 
-  monkeypatch.setattr(SU, "_plant_side", unchunked_refused)
-  monkeypatch.setattr(SU, "_SETUPS", {})
+  # the run's Setup (get_setup gives every call with this config the same one) with
+  # its unchunked simulator refused; its compiled blocks (Setup.sim) keep the real one
+  monkeypatch.setattr(training.get_setup(sel), "simulate", refuse)
   training.train(sel, str(tmp_path / "sel"), progress=False)
   assert training.get_setup(sel).simulate.__name__ == "refuse"
   monkeypatch.undo()

@@ -9,6 +9,10 @@ import jax.numpy as jnp
 from diverjax.run.compile_time import CompileTimer
 
 
+def rollout_block(x):             # named as diverjax.trainers.setup names its rollout block
+  return jnp.cos(x) + 1.0
+
+
 def test_compile_timer_counts_a_compile_once_and_a_cached_call_not_at_all():
   """A jit with a nested jit compiles inside the block: the timer's seconds are
   positive and, nested spans merged, no more than the block's wall time. The
@@ -21,6 +25,11 @@ def test_compile_timer_counts_a_compile_once_and_a_cached_call_not_at_all():
     outer(x).block_until_ready()
   wall = time.perf_counter() - t0
   assert ct.compiles >= 1 and 0 < ct.seconds <= wall
+  assert len(ct.names) == ct.compiles and "jit(<lambda>)" in ct.names
+  named = jax.jit(rollout_block)
+  with CompileTimer() as nm:
+    named(x).block_until_ready()
+  assert nm.names == ["jit(rollout_block)"]
   with CompileTimer() as again:
     outer(x).block_until_ready()
   assert again.compiles == 0 and again.seconds == 0.0

@@ -19,7 +19,7 @@ def test_split_covers_every_kept_pwm_movement(tmp_path):
   from experiments import diagnose_pwm
   cfg = CF.get("smoke")
   cfg.modes = "pwm"
-  cfg.train.rounds = 1
+  cfg.train.rounds = 0             # least squares alone: the collection's compiled rollouts serve it all
   training.train(cfg, str(tmp_path), progress=False, evaluate=False)
   from experiments.evaluate import load
   setup, bank, _ = load(str(tmp_path), [])

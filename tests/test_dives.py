@@ -175,14 +175,14 @@ def scripted():
   spec = E.make_spec(["pike", "open", "throw", "catch"], {}, {"pike": (1.0, 1.4), "throw": (1.0,)},
                      (0.0, 0.16, 1.0), max_decisions=3, horizon=2.1)
   r = E.Runner(spec, bs, lambda p, y, yd, key, k, ex: p[k])
-  r._run = jax.jit(jax.vmap(r.episode, in_axes=(0, 0, 0, 0)))
+  run = jax.jit(jax.vmap(r.episode, in_axes=(0, 0, 0, 0)))      # params per episode (Runner.run shares them)
   A = {spec.action_name(a): a for a in range(spec.n_actions)}
   seq = [[A["pike(a=1.40, wait=0.16s)"], A["open(a=1.00, wait=1.00s)"], A["open(a=1.00, wait=0.00s)"]],
          [0, 0, 0],
          [A["pike(a=1.00, wait=0.00s)"], 0, 0],
          [A["throw(a=1.00, wait=0.00s)"], 0, 0]]
   to, _ = E.takeoffs(["103B"], 4)
-  ep = r.run(jnp.asarray(seq, jnp.int32), to, jnp.zeros((4, 4)), jax.random.split(jax.random.PRNGKey(0), 4))
+  ep = run(jnp.asarray(seq, jnp.int32), to, jnp.zeros((4, 4)), jax.random.split(jax.random.PRNGKey(0), 4))
   return r, to, jax.tree.map(np.asarray, ep)
 
 
@@ -229,19 +229,33 @@ def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
 
 
 # --------------------------------------------------------------------------- training loop
-def test_train_dive_resumes_to_the_same_result(tmp_path):
-  from diverjax.trainers import dive as CO
+def _smoke_dive_config():
   from diverjax.configs import dive as DC
-  from diverjax.run import checkpoint as CK
-  from diverjax.dive import qfunction as Q
   cfg = DC.get("smoke")
   cfg.bank = BANK
   cfg.train.episodes_per_dive = 4
+  return cfg
+
+
+@pytest.fixture(scope="module")
+def dive_run(tmp_path_factory):
+  """The dive trainer's smoke run (train_dive --preset smoke, 4 episodes per dive) on
+  this process's one device: (trainer, run directory, metrics)."""
+  from diverjax.trainers import dive as CO
+  cfg = _smoke_dive_config()
   tr = CO.Trainer(cfg)
-  a = CO.train(cfg, str(tmp_path / "a"), progress=False, trainer=tr)
+  d = tmp_path_factory.mktemp("dive") / "a"
+  return tr, d, CO.train(cfg, str(d), progress=False, trainer=tr)
+
+
+def test_train_dive_resumes_to_the_same_result(dive_run, tmp_path):
+  from diverjax.trainers import dive as CO
+  from diverjax.run import checkpoint as CK
+  tr, da, a = dive_run
+  cfg = tr.cfg
   assert CO.train(cfg, str(tmp_path / "b"), progress=False, stop_after=1, trainer=tr) is None
   b = CO.train(cfg, str(tmp_path / "b"), progress=False, trainer=tr)
-  sa, _, _ = CK.restore(str(tmp_path / "a" / "checkpoints"))
+  sa, _, _ = CK.restore(str(da / "checkpoints"))
   sb, _, _ = CK.restore(str(tmp_path / "b" / "checkpoints"))
   np.testing.assert_array_equal(sa["q"]["W"], sb["q"]["W"])
   assert a["dives"]["103B"] == b["dives"]["103B"]
@@ -250,7 +264,7 @@ def test_train_dive_resumes_to_the_same_result(tmp_path):
     assert math.isfinite(a["dives"]["103B"][k])
   rows = [json.loads(l) for l in open(tmp_path / "b" / "metrics.jsonl")]
   assert [r["iteration"] for r in rows] == [0, 1]
-  assert (tmp_path / "a" / "plots" / "learning_curve.png").exists()
+  assert (da / "plots" / "learning_curve.png").exists()
   # the first call compiled its programs, the resumed one found them in the trainer's cache
   assert 0 < a["compile_s"] <= a["wall_s"] and b["compile_s"] < a["compile_s"]
   # both calls on b are in its calls.json (diverjax.run.run_clock), their sum in metrics.json
@@ -259,6 +273,50 @@ def test_train_dive_resumes_to_the_same_result(tmp_path):
   assert b["calls"]["wall_s"] > b["wall_s"] and b["calls"]["compile_s"] >= b["compile_s"]
   calls = json.load(open(tmp_path / "b" / "calls.json"))
   assert [c["status"] for c in calls] == ["returned", "returned"]
+
+
+# the same smoke run on 4 simulated CPU devices (XLA_FLAGS must be set before JAX
+# starts: a subprocess), the episodes split over a 1-D mesh, the Q function replicated
+_FOUR_DEVICES = r"""
+import json, sys
+import numpy as np
+from diverjax.run import checkpoint as CK
+from diverjax.trainers import dive as CO
+from diverjax.configs import dive as DC
+c = DC.get("smoke"); c.bank = sys.argv[2]; c.train.episodes_per_dive = 4; c.devices = 4
+tr = CO.Trainer(c)
+res = CO.train(c, sys.argv[1], progress=False, trainer=tr)
+ep = tr.batch(tr.blank(), 0)
+q = CK.restore(sys.argv[1] + "/checkpoints")[0]["q"]
+print("RESULT " + json.dumps(dict(mesh=dict(tr.mesh.shape), ep_devices=len(ep.reward.sharding.device_set),
+                                  W=np.asarray(q["W"]).tolist(), b=np.asarray(q["b"]).tolist(),
+                                  dives=res["dives"])))
+"""
+
+
+def test_train_dive_four_devices_equal_one_device(dive_run, tmp_path):
+  """Whole-dive training sharded over 4 simulated CPU devices ends where the
+  1-device run ends (float32 round-off of the reductions)."""
+  import os
+  import subprocess
+  import sys
+  from diverjax.run import checkpoint as CK
+  tr, da, one = dive_run
+  root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+  p = subprocess.run([sys.executable, "-c", _FOUR_DEVICES, str(tmp_path / "d4"), BANK], capture_output=True,
+                     text=True, env=env, timeout=900, cwd=root)
+  assert p.returncode == 0, p.stderr[-3000:]
+  four = json.loads([l for l in p.stdout.splitlines() if l.startswith("RESULT ")][-1][len("RESULT "):])
+  assert dict(tr.mesh.shape) == {"batch": 1} and four["mesh"] == {"batch": 4}
+  assert four["ep_devices"] == 4                                  # the episodes really are split
+  q = CK.restore(str(da / "checkpoints"))[0]["q"]
+  for k in ("W", "b"):
+    a, b = np.asarray(q[k]), np.asarray(four[k])
+    assert np.abs(a - b).max() <= 1e-3 * np.abs(a).max(), k       # float32 round-off of the reductions
+  for code, m in one["dives"].items():
+    for key in ("somersault_rev", "twist_rev", "hip_error_deg", "flight_s"):
+      assert abs(m[key] - four["dives"][code][key]) <= 1e-3 * max(1.0, abs(m[key])), (code, key)
 
 
 def test_shipped_checkpoint_meets_103B_targets():

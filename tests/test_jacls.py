@@ -131,19 +131,21 @@ _FD_SCRIPT = textwrap.dedent("""
     n = pl.n_steps(0.075)
     def f(c, mode, v0):
       o = pl.trial(jnp.int32(0), c, mode, v0, jnp.asarray(0.4), n)
-      return BK.outcome_vector(o, False)
+      v = BK.outcome_vector(o, False)
+      return v, (v, o.finite)
     # PHM (ph1, ph2, pw) and PWM (pw1, pw2, ph): widths off the 2 ms step grid
     c = jnp.asarray([[20.0, -15.0, 0.0313], [0.0213, -0.0191, 3.0]])
     mode = jnp.asarray([0, 1])
     v0 = jnp.asarray([0.3, -0.5])
-    fwd = jax.jit(jax.vmap(jax.jacfwd(f)))(c, mode, v0)                # the sobolev stage's path
-    fv = jax.jit(jax.vmap(f))
+    # the trials and their 6 central-difference neighbours in one batch through one
+    # program: the forward-mode Jacobian (the sobolev stage's path) and the outcome beside it
     h = 1e-6
-    fd = np.stack([(np.asarray(fv(c.at[:, i].add(h), mode, v0)) - np.asarray(fv(c.at[:, i].add(-h), mode, v0)))
-                   / (2 * h) for i in range(3)], -1)
-    fin = bool(np.all(np.asarray(jax.vmap(lambda c, m, v: pl.trial(jnp.int32(0), c, m, v, jnp.asarray(0.4), n).finite)(c, mode, v0))))
+    cs = jnp.concatenate([c] + [c.at[:, i].add(s * h) for i in range(3) for s in (1, -1)])
+    J, (v, fin) = jax.jit(jax.vmap(jax.jacfwd(f, has_aux=True)))(cs, jnp.tile(mode, 7), jnp.tile(v0, 7))
+    fwd, v = J[:2], np.asarray(v).reshape(7, 2, 3)
+    fd = np.stack([(v[1 + 2 * i] - v[2 + 2 * i]) / (2 * h) for i in range(3)], -1)
     print("RESULT " + json.dumps(dict(fd=fd.tolist(), fwd=np.asarray(fwd).tolist(), dtype=str(fwd.dtype),
-                                      finite=fin)), flush=True)
+                                      finite=bool(np.all(np.asarray(fin))))), flush=True)
 """)
 
 
@@ -179,6 +181,15 @@ def _smoke(**over):
   # preset's 0.01 at sigma 0.06: on this controller h = 0.1 lowers the held-out
   # medians 2.8x and 1.9x (docs/results.md, §3.1)
   c.grad.sobolev_h = 0.1
+  # the full preset's stage: after each controller's kept trials, targets asked of the
+  # least-squares controller (one compiled stage serves every run here: its rows'
+  # shapes are the program's; the h pick of the full preset is a solve on the same rows)
+  c.grad.sobolev_targets = 256
+  # validation movements (the h pick's) at the smoke evaluation's sizes, so they run
+  # its compiled rollout block (and in every run here: the fit stage's fingerprint
+  # holds them, and the runs resume from one another's stages)
+  c.rls.select_fresh = 400
+  c.rls.select_n = 100
   c.update_from_flattened_dict(over)
   return c
 
@@ -214,9 +225,16 @@ def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
   assert st["n"] == h["n"] > 50
   assert h["dtheta_err_median"] * 1.5 < st["dtheta_err_median"]
   assert h["dthetadot_err_median"] * 1.2 < st["dthetadot_err_median"]
-  # counted: the initial trials (collected once), then the kept ones differentiated
-  assert res["trials"] == 512 * len(res["per_controller"]) + res["grad"]["trials"]
-  assert 0 < res["grad"]["trials"] <= 512 * len(res["per_controller"])
+  # config.grad.sobolev_targets: the targets fill each controller's rows after its kept
+  # trials, up to the most any controller kept + 256; each, asked of the least-squares
+  # controller and rolled out, lands near its target, so nearly all are new in-range
+  # pairs, which join the solve with their Jacobian rows
+  g, C = res["grad"], len(res["per_controller"])
+  assert g["target_trials"] == g["trials"] - g["kept"] >= 256 * C
+  assert 0.8 * g["target_trials"] < g["target_kept"] <= g["target_trials"]
+  # counted: the initial trials (collected once), then the rows differentiated
+  assert res["trials"] == 512 * C + g["trials"]
+  assert 256 * C < g["trials"] <= (512 + 256) * C
   # no online rounds follow least squares: no saved bank holds the covariances
   # (a (C, 1, 1) placeholder for P; the full bank's is ~12 GB), the data pool stays
   from diverjax.run import checkpoint as CK
@@ -274,28 +292,21 @@ def test_sobolev_solve_takes_its_own_prior():
   assert list(SB.sobolev_p0(picked, {"ls_p0": [[10.0, 1000.0]]}, 2)) == [10.0, 1000.0]
 
 
-def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, tmp_path):
-  """config.grad.sobolev_targets: desired movements drawn from each controller's
-  kept outcomes are asked of the least-squares controller and rolled out; each
-  lands near its target, so nearly all are new in-range pairs, which join the
-  solve with their Jacobian rows. config.grad.sobolev_h_select: one solve per
-  h, and each output column takes the h whose weights gave the lowest
-  validation median of the error it makes (A: |Δθ|, B: |Δθ̇|). Resumed after the
-  same fit, the stage counts both and ends under the least-squares bank and
-  under the stage at the fixed h without targets in position."""
+def test_sobolev_per_output_h_lowers_the_heldout_error(sobolev_run, tmp_path):
+  """config.grad.sobolev_h_select: one solve per h on the stage's rows, and each
+  output column takes the h whose weights gave the lowest validation median of
+  the error it makes (A: |Δθ|, B: |Δθ̇|). Resumed after the same fit, the stage
+  differentiates the same rows (targets included), counts the picks and ends under
+  the least-squares bank in position and velocity."""
   from diverjax.trainers import bank as training
   d, res = sobolev_run
   C = len(res["per_controller"])
-  e = _cut_after_fit(d, str(tmp_path / "targets"))
-  res2 = training.train(_smoke(**{"grad.sobolev_targets": 256, "grad.sobolev_h_select": "0,0.1"}), e,
-                        progress=False)
+  e = _cut_after_fit(d, str(tmp_path / "h_select"))
+  res2 = training.train(_smoke(**{"grad.sobolev_h_select": "0,0.1"}), e, progress=False)
   g = res2["grad"]
-  # the targets fill each controller's rows after its kept trials, up to the most
-  # any controller kept (the stage without them differentiates that many) + 256
-  assert g["trials"] == res["grad"]["trials"] + 256 * C and g["skipped"] == 0
-  assert g["target_trials"] == g["trials"] - g["kept"] >= 256 * C
-  assert 0.8 * g["target_trials"] < g["target_kept"] <= g["target_trials"]
-  assert res2["trials"] == res["trials"] + 256 * C
+  for k in ("trials", "target_trials", "target_kept", "kept"):
+    assert g[k] == res["grad"][k], k
+  assert g["skipped"] == 0 and res2["trials"] == res["trials"]
   assert g["h_candidates"] == [0.0, 0.1] and sum(g["h_picks_A"]) == sum(g["h_picks_B"]) == C
   row = [json.loads(l) for l in open(os.path.join(e, "metrics.jsonl")) if json.loads(l).get("stage") == "refine"][0]
   med = np.asarray(row["h_select_median"])                     # (C, 2 candidates, 2 errors)
@@ -304,8 +315,6 @@ def test_sobolev_targets_and_per_output_h_lower_the_heldout_error(sobolev_run, t
   assert res2["rls_stage"]["heldout"] == res["rls_stage"]["heldout"]
   for k in ("dtheta_err_median", "dthetadot_err_median"):
     assert res2["heldout"][k] < res2["rls_stage"]["heldout"][k], k
-  # more in-range data: position beats the fixed-h stage on the initial data alone
-  assert res2["heldout"]["dtheta_err_median"] < res["heldout"]["dtheta_err_median"]
 
 
 def test_sobolev_config_errors_name_the_field():

@@ -187,18 +187,20 @@ def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, rou
   factorises the mass matrix with MJX's own code; on a GPU with the unrolled scalar
   code (diverjax.physics.massmatrix), here traced inside MM.unrolled(). Either way
   the rollouts agree to float32 round-off."""
+  import jax
   from diverjax.physics import massmatrix as MM
   from diverjax.physics import plant as P
-  from diverjax.physics import torque as TQ
-  from diverjax.physics import dive_plant as DP
   pl, ro = one_dof
   B = ONE_DOF_BATCH
   c = np.stack([rng.uniform(-40, 40, B), rng.uniform(-40, 40, B), rng.uniform(0.02, 0.1, B)], 1)
   args = (np.zeros(B, int), c, np.zeros(B, int), rng.uniform(-2, 2, B), rng.uniform(-20, 20, B))
-  out, tr = ro(*args)
+  out, tr = ro(*args)               # one_dof's compiled batch; the other route runs its first 64
+  n = 64
+  out, tr = (jax.tree.map(lambda x: np.asarray(x)[:n], x) for x in (out, tr))
+  args = tuple(a[:n] for a in args)
   if route == "several_joints":
     po = P.SingleDofPlant(["r_elbow", "r_shoulder_abd"])
-    args_o = (np.ones(B, int),) + args[1:]
+    args_o = (np.ones(n, int),) + args[1:]
     swap = contextlib.nullcontext()
   else:
     po, args_o, swap = P.SingleDofPlant(["r_shoulder_abd"]), args, MM.unrolled()
@@ -238,10 +240,10 @@ def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(r
   for jac, m in (("sparse", sparse), ("dense", dense)):
     mx, d0 = mjx.put_model(m), mjx.make_data(m)
     f = jax.jit(jax.vmap(lambda q, v, u: mjx.forward(mx, d0.replace(qpos=q, qvel=v, ctrl=u)).qacc))
-    hlo = f.lower(q, qd, ctrl).compile().as_text()
+    compiled = f.lower(q, qd, ctrl).compile()      # inspected and run: one compile
     calls[jac] = re.findall(r'custom_call_target="([^"]*(?:potrf|trsm|cholesky|triangular)[^"]*)"',
-                            hlo, flags=re.I)
-    acc[jac] = np.asarray(f(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(ctrl)))
+                            compiled.as_text(), flags=re.I)
+    acc[jac] = np.asarray(compiled(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(ctrl)))
   assert len(calls["dense"]) >= 2 and calls["sparse"] == [], calls
   assert np.isfinite(acc["dense"]).all() and np.abs(acc["dense"]).max() > 1.0
   np.testing.assert_allclose(acc["sparse"], acc["dense"], rtol=1e-4,
@@ -274,7 +276,28 @@ def _phm_shoulder_args(rng, B):
   return (np.zeros(B, int), c, np.zeros(B, int), np.zeros(B), np.zeros(B))
 
 
-def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
+QUAD_B, QUAD_TMAX = 128, 0.3      # the quadrature comparisons: 128 PHM movements, which end by
+                                  #   2 x 0.125 + 0.004 s, inside the 0.3 s horizon
+
+
+@pytest.fixture(scope="module")
+def phm_quadrature(one_dof):
+  """QUAD_B random PHM movements (_phm_shoulder_args' first QUAD_B of one_dof's batch):
+  their arguments, their outcomes on the default plant (one_dof's compiled rollout,
+  the training quadrature) and on the same plant at a 4x finer time step (the
+  reference; hold blended over the edges, as the default)."""
+  import jax
+  from diverjax.physics import plant as P
+  pl, ro = one_dof
+  args = _phm_shoulder_args(np.random.default_rng(0), ONE_DOF_BATCH)
+  new = ro(*args)[0]
+  small = tuple(a[:QUAD_B] for a in args)
+  new = jax.tree.map(lambda x: np.asarray(x)[:QUAD_B], new)
+  ref = P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, substeps=4, exact_end=True, hold_while_moving=True)
+  return small, new, P.make_single_dof_rollout(ref, QUAD_TMAX)(*small)
+
+
+def test_step_quadrature_removes_the_time_step_aliasing(one_dof, phm_quadrature):
   """The pulse edges fall anywhere inside a 2 ms step. Sampling the torque law at
   mid-step and interpolating the state at T make the outcome a saw-tooth function
   of the widths (period dt) that no smooth network can fit; averaging the law over
@@ -285,18 +308,18 @@ def test_step_quadrature_removes_the_time_step_aliasing(one_dof, rng):
   from diverjax.physics import plant as P
   from diverjax.physics import torque as TQ
   from diverjax.physics import dive_plant as DP
-  pl, ro = one_dof                                  # the default: the training quadrature
-  B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
+  pl, _ = one_dof                                   # the default: the training quadrature
+  args, o_new, o_ref = phm_quadrature
+  B = QUAD_B
   old = P.SingleDofPlant(["r_shoulder_abd"], substeps=1, exact_end=False)
-  ref = P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, substeps=4, exact_end=True)
-  o_new = ro(*args)[0]
-  o_old = P.make_single_dof_rollout(old, ONE_DOF_TMAX)(*args)
-  o_ref = P.make_single_dof_rollout(ref, ONE_DOF_TMAX)(*args)
+  o_old = P.make_single_dof_rollout(old, QUAD_TMAX)(*args)
   ok = (np.asarray(o_ref.finite) & np.asarray(o_old.finite) & np.asarray(o_new.finite)
         & (np.asarray(o_ref.overshoot) == 0))        # no joint-limit hits (the stiff PD is its own story)
   assert ok.sum() > B // 2
   err = lambda o, f: np.median(np.abs(np.asarray(getattr(o, f)) - np.asarray(getattr(o_ref, f)))[ok])
   old_v, new_v = err(o_old, "dthetadot"), err(o_new, "dthetadot")
+  # measured on 124 trials: velocity 5.4e-3 -> 7.6e-4 rad/s (0.14x; 0.13x on 248, 0.18x on
+  # the first 62), position 1.3e-4 -> 2.7e-5 rad
   assert new_v < 0.2 * old_v, (new_v, old_v)
   assert new_v < 2e-3, new_v
   assert err(o_new, "dtheta") < 0.5 * err(o_old, "dtheta")
@@ -396,23 +419,27 @@ def test_hold_off_while_moving_leaves_only_the_pulses(rng):
     DP.DivePlant(hold_while_moving="no")
 
 
-def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(rng):
+def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(phm_quadrature):
   """Blended over the pulse edges, the hold's damping acts at the state held from
   each step's start, a saw-tooth in the widths. Switched off from t0 to T, the
   4-point plant is closer to its own 4x finer step in velocity (PHM controls)."""
   from diverjax.physics import plant as P
   from diverjax.physics import torque as TQ
   from diverjax.physics import dive_plant as DP
-  B, args = ONE_DOF_BATCH, _phm_shoulder_args(rng, ONE_DOF_BATCH)
-  errs = {}
+  args, o_blend, r_blend = phm_quadrature          # blended: the default plant and its reference
+  B, errs = QUAD_B, {}
   for hold in (True, False):
     kw = dict(substeps=4, exact_end=True, hold_while_moving=hold)
-    o = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], **kw), ONE_DOF_TMAX)(*args)
-    r = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, **kw), ONE_DOF_TMAX)(*args)
+    if hold:
+      o, r = o_blend, r_blend
+    else:
+      o = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], **kw), QUAD_TMAX)(*args)
+      r = P.make_single_dof_rollout(P.SingleDofPlant(["r_shoulder_abd"], dt=0.0005, **kw), QUAD_TMAX)(*args)
     ok = np.asarray(o.finite) & np.asarray(r.finite) & (np.asarray(r.overshoot) == 0)
     assert ok.sum() > B // 2
     errs[hold] = [np.median(np.abs(np.asarray(getattr(o, f)) - np.asarray(getattr(r, f)))[ok])
                   for f in ("dthetadot", "dtheta")]
-  # measured on 248 trials: velocity 7.3e-4 -> 3.5e-5 rad/s, position 2.5e-5 -> 2.4e-6 rad
+  # measured on 124 trials: velocity 7.6e-4 -> 3.4e-5 rad/s, position 2.7e-5 -> 2.9e-6 rad
+  # (248 trials: 7.3e-4 -> 3.5e-5, 2.5e-5 -> 2.4e-6)
   assert errs[False][0] < 0.1 * errs[True][0], errs
   assert errs[False][1] < 0.25 * errs[True][1], errs

@@ -15,8 +15,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # runs under XLA_FLAGS=--xla_force_host_platform_device_count=4: the smoke bank
 # with two joints (2 controllers: the mesh splits controllers 2 ways and trials
-# 2 ways) trained on 1 device and on all 4; then each layout-split computation
-# run on both layouts from the same inputs.
+# 2 ways) collected and fitted on 1 device and on all 4; then each layout-split
+# computation run on both layouts from the same inputs.
 #
 # Two whole runs are not compared number by number. XLA compiles one program per
 # per-device shape, and on the CPU it picks a reduction's summation order by the
@@ -44,7 +44,9 @@ from diverjax.trainers import bank as TR
 out, setups, banks = {}, {}, {}
 for nd in (1, 4):
   c = CF.get("smoke"); c.devices = nd; c.joints = "r_shoulder_abd,r_elbow"
-  c.train.rounds = 2; c.init.n_trials = 256; c.train.ckpt_every = 2
+  # the collection and the fit on this layout (the online rounds are checked below, from
+  # the same bank on both layouts)
+  c.train.rounds = 0; c.init.n_trials = 256
   res = TR.train(c, sys.argv[1] + f"/d{nd}", progress=False, evaluate=False)
   b, setup = res["bank"], TR.get_setup(c)
   setups[nd], banks[nd] = setup, b

@@ -1,7 +1,11 @@
 """The shipped full bank (trained on one GPU, docs/results.md §2.9) loads on the CPU, gives
 the Fig. 7 query result that its GPU run recorded, its two hardest controllers
 meet the per-controller bound on held-out movements drawn here, and two v_s
-midpoint cells beside them stay within twice their corners' error."""
+midpoint cells beside them stay within twice their corners' error.
+
+Both held-out checks draw N_FRESH fresh movements per row and ask up to N_HELDOUT of
+the reachable ones: each set above half a rollout block of 1024 trials and at most
+one, so every rollout here runs one compiled program (two rows, one block of 1024)."""
 import json
 
 import jax
@@ -10,6 +14,8 @@ import pytest
 
 from diverjax.bank import evaluate as EV
 from experiments import evaluate as E
+
+N_FRESH, N_HELDOUT = 1024, 600
 
 # the GPU run's evaluation of this bank (least squares, before any refinement)
 GPU_METRICS = "docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json"
@@ -50,16 +56,16 @@ def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_ba
   setup, bank, _ = full_bank
   spec = setup.spec
   cfg = setup.cfg.copy_and_resolve_references()
-  cfg.eval.n_fresh, cfg.eval.n_heldout = 2000, 500
+  cfg.eval.n_fresh, cfg.eval.n_heldout = N_FRESH, N_HELDOUT
   names = EV.controller_names(spec, setup.table)
   idx = np.array([names.index(n) for n in HARD])
   sub = jax.tree.map(lambda x: x[idx], bank)
   table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
-  _, per, _ = EV.heldout(setup.simulate, sub, table, cfg, spec, jax.random.PRNGKey(20261220), HARD)
+  _, per, _ = EV.heldout(setup.sim, sub, table, cfg, spec, jax.random.PRNGKey(20261220), HARD)
   with open(GPU_METRICS) as f:
     gpu = json.load(f)["per_controller"]
   for n in HARD:
-    assert per[n]["n"] >= 200, (n, per[n]["n"])
+    assert per[n]["n"] >= 100, (n, per[n]["n"])     # measured 154 and 226 reachable of 1024
     med = per[n]["dtheta_err_median"]
     assert med <= 0.01, (n, med)
     assert 0.67 * gpu[n]["dtheta_err_median"] <= med <= 1.5 * gpu[n]["dtheta_err_median"], (n, med)
@@ -87,14 +93,14 @@ def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, tmp
     with pytest.raises(SystemExit) as e:
       E.main(base + extra)
     assert e.value.code != 0 and msg in capsys.readouterr().err
-  res = E.main(base + ["--cells", ",".join(MID), "--config.eval.n_fresh=2000",
-                       "--config.eval.n_heldout=500"])
+  res = E.main(base + ["--cells", ",".join(MID), f"--config.eval.n_fresh={N_FRESH}",
+                       f"--config.eval.n_heldout={N_HELDOUT}"])
   with open(tmp_path / "metrics.json") as f:
     m = json.load(f)["midpoint"]
   assert m == res["midpoint"] and m["cells"] == 2 and set(m["per_cell"]) == set(MID)
   for c in MID:
     p = m["per_cell"][c]
-    assert p["n"] >= 200, (c, p["n"])
+    assert p["n"] >= 100, (c, p["n"])               # measured 169 and 228 reachable of 1024
     assert p["dtheta_err_median"] <= 0.01, (c, p)
     assert p["ratio_to_corners"] <= 2.0, (c, p)
     assert p["dthetadot_err_median"] <= 0.05, (c, p)

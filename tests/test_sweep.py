@@ -10,7 +10,10 @@ import os
 import numpy as np
 import pytest
 
-# small smoke sweep: 2 sigma x 2 beta, short training and evaluation
+# small smoke sweep: one sigma x two betas (one job: the betas of a sigma train together;
+# a second sigma would only add a second job of the same code), short training and
+# evaluation (every evaluation set <= 512 trials: the collection's compiled rollout block)
+GRID = ["--config.sigmas=0.2", "--config.betas=0.5,0.8"]
 SMALL = ["--config.base.train.rounds=2", "--config.base.eval.n_fresh=200",
          "--config.base.eval.n_heldout=50", "--config.base.eval.n_paper=50"]
 
@@ -24,17 +27,15 @@ def _rows(out):
 def smoke_sweep(tmp_path_factory):
   from experiments import sweep
   out = str(tmp_path_factory.mktemp("sweep") / "s")
-  res = sweep.main(["--preset", "smoke", "--out", out, "--no-progress",
-                    "--config.sigmas=0.2,0.3", "--config.betas=0.5,0.8"] + SMALL)
+  res = sweep.main(["--preset", "smoke", "--out", out, "--no-progress"] + GRID + SMALL)
   return out, res
 
 
 def test_smoke_sweep_one_row_and_directory_per_point(smoke_sweep):
   out, res = smoke_sweep
-  assert res["points"] == 4 and res["jobs"] == 2 and res["trained"] == 4 and res["skipped"] == 0
+  assert res["points"] == 2 and res["jobs"] == 1 and res["trained"] == 2 and res["skipped"] == 0
   rows = _rows(out)
-  assert sorted((float(r["sigma"]), float(r["beta"])) for r in rows) == [
-      (0.2, 0.5), (0.2, 0.8), (0.3, 0.5), (0.3, 0.8)]
+  assert sorted((float(r["sigma"]), float(r["beta"])) for r in rows) == [(0.2, 0.5), (0.2, 0.8)]
   for r in rows:
     d = os.path.join(out, r["dir"])
     cfg = json.load(open(os.path.join(d, "config.json")))
@@ -54,7 +55,7 @@ def test_smoke_sweep_one_row_and_directory_per_point(smoke_sweep):
   assert sw["job_calls"]["calls"] == 1 and sw["job_calls"]["cut"] == 0
   for png in ("heatmap_heldout.png", "heatmap_wall.png"):
     assert os.path.getsize(os.path.join(out, png)) > 1000
-  assert "| 0.3 | 0.8 |" in open(os.path.join(out, "summary.md")).read()
+  assert "| 0.2 | 0.8 |" in open(os.path.join(out, "summary.md")).read()
   # the betas share centres and each trains its own weights. beta only rescales
   # the network's output (u = logit(h) / beta, and least squares and RLS are linear
   # in their targets), so each beta's weights are the other's times 0.8 / 0.5
@@ -71,19 +72,18 @@ def test_smoke_sweep_one_row_and_directory_per_point(smoke_sweep):
   assert a["heldout"]["dtheta_err_median"] == pytest.approx(b["heldout"]["dtheta_err_median"], rel=1e-3)
   # the point checkpoints load in the evaluation CLI
   from experiments import evaluate
-  ev = evaluate.main(["--checkpoint", os.path.join(out, "points", "sigma0.3_beta0.8_seed0", "checkpoints"),
+  ev = evaluate.main(["--checkpoint", os.path.join(out, "points", "sigma0.2_beta0.8_seed0", "checkpoints"),
                       "--out", os.path.join(out, "ev")])
-  m = json.load(open(os.path.join(out, "points", "sigma0.3_beta0.8_seed0", "metrics.json")))
   assert ev["heldout"]["n"] > 0
+  assert ev["heldout"]["dtheta_err_median"] == pytest.approx(b["heldout"]["dtheta_err_median"], rel=1e-5)
 
 
 def test_rerun_does_no_work(smoke_sweep):
   from experiments import sweep
   out, _ = smoke_sweep
   stamp = {r["dir"]: os.path.getmtime(os.path.join(out, r["dir"], "metrics.json")) for r in _rows(out)}
-  res = sweep.main(["--preset", "smoke", "--out", out, "--no-progress",
-                    "--config.sigmas=0.2,0.3", "--config.betas=0.5,0.8"] + SMALL)
-  assert res["jobs"] == 0 and res["trained"] == 0 and res["skipped"] == 4
+  res = sweep.main(["--preset", "smoke", "--out", out, "--no-progress"] + GRID + SMALL)
+  assert res["jobs"] == 0 and res["trained"] == 0 and res["skipped"] == 2
   assert {r["dir"]: os.path.getmtime(os.path.join(out, r["dir"], "metrics.json")) for r in _rows(out)} == stamp
 
 
@@ -97,7 +97,7 @@ def test_killed_job_resumes_to_the_same_points(smoke_sweep, tmp_path):
   out, _ = smoke_sweep
   s = SWC.get("smoke")
   _cli.apply_overrides(s, [tuple(a[len("--config."):].split("=", 1)) for a in SMALL])
-  job = SW.Job(0.3, 0, (0.5, 0.8))
+  job = SW.Job(0.2, 0, (0.5, 0.8))
   new = str(tmp_path / "resumed")
   assert SW.run_job(s.to_json_best_effort(), job, new, stop_after=1) is None
   assert not any(SW.is_done(new, p) for p in job.points())
@@ -125,20 +125,27 @@ def test_changed_base_config_is_refused(smoke_sweep, capsys):
   assert len(err) == 1 and "train.rounds" in err[0]
 
 
-def test_submitit_local_executor_runs_a_new_point(smoke_sweep):
-  """--config.launcher=slurm through submitit's LocalExecutor: only the new
-  beta of sigma 0.2 runs (in a worker process); the finished points are kept."""
+def test_submitit_local_executor_runs_a_new_point(smoke_sweep, tmp_path):
+  """--config.launcher=slurm through submitit's LocalExecutor: a job runs in a worker
+  process and its point lands as a local one does (a one-point sweep of least
+  squares alone beside the fixture's: the worker loads the fixture's compiled
+  rollouts from the shared compilation cache and compiles no online round)."""
   from experiments import sweep
-  out, _ = smoke_sweep
+  out = str(tmp_path / "slurm_sweep")
   res = sweep.main(["--preset", "smoke", "--out", out, "--no-progress", "--config.sigmas=0.2",
-                    "--config.betas=0.5,0.8,1.2", "--config.launcher=slurm",
-                    "--config.slurm.executor=local", "--config.slurm.timeout_min=20"] + SMALL)
-  assert res["trained"] == 1 and res["skipped"] == 2 and res["finished"] == 3
-  d = os.path.join(out, "points", "sigma0.2_beta1.2_seed0")
+                    "--config.betas=0.5", "--config.base.train.rounds=0", "--config.launcher=slurm",
+                    "--config.slurm.executor=local", "--config.slurm.timeout_min=20"] + SMALL[1:])
+  assert res["jobs"] == 1 and res["trained"] == 1 and res["skipped"] == 0 and res["finished"] == 1
+  d = os.path.join(out, "points", "sigma0.2_beta0.5_seed0")
   m = json.load(open(os.path.join(d, "metrics.json")))
-  assert json.load(open(os.path.join(d, "config.json")))["beta"] == 1.2 and m["heldout"]["n"] > 0
+  cfg = json.load(open(os.path.join(d, "config.json")))
+  assert cfg["beta"] == 0.5 and cfg["train"]["rounds"] == 0 and m["heldout"]["n"] > 0
+  # least squares alone on the fixture point's dataset: its fit stage's bank
+  fixture = smoke_sweep[0]
+  assert m["init"]["kept"] == json.load(open(os.path.join(fixture, "points", "sigma0.2_beta0.5_seed0",
+                                                          "metrics.json")))["init"]["kept"]
   assert os.listdir(os.path.join(out, "slurm"))          # submitit's job folder and logs
-  assert len(_rows(out)) == 3
+  assert [r["dir"] for r in _rows(out)] == ["points/sigma0.2_beta0.5_seed0"]
 
 
 @pytest.mark.parametrize("args, field", [

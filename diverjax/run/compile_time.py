@@ -19,20 +19,24 @@ EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
 
 class CompileTimer:
   """``with CompileTimer() as ct: ...``; then ``ct.seconds`` (union of the
-  compile events' spans inside the block) and ``ct.compiles`` (backend compiles
-  or cache loads). ``ct.seconds`` is None where this JAX has no time-span events."""
+  compile events' spans inside the block), ``ct.compiles`` (backend compiles
+  or cache loads) and ``ct.names`` (the name of each, e.g. ``jit(f)``).
+  ``ct.seconds`` is None where this JAX has no time-span events."""
 
   def __init__(self):
     self.spans: list[tuple[float, float]] = []
     self.compiles = 0
+    self.names: list[str] = []
     self._lock = threading.Lock()
     self._ok = hasattr(jax.monitoring, "register_event_time_span_listener")
 
-  def _listen(self, event, start, end, **_):
+  def _listen(self, event, start, end, fun_name: str = "", **_):
     if event in EVENTS:
       with self._lock:
         self.spans.append((float(start), float(end)))
-        self.compiles += event == EVENTS[2]
+        if event == EVENTS[2]:
+          self.compiles += 1
+          self.names.append(str(fun_name))
 
   def __enter__(self):
     if self._ok:

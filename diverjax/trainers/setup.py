@@ -117,7 +117,10 @@ def _chunked(simulate, mesh):
   chunk // 2 runs as one half block (padded with its last control, the pad
   dropped), so an evaluation's fresh draws, its held-out and paper sets and the
   initial dataset share one program; the host loop over blocks only dispatches."""
-  block = jax.jit(lambda c, joint, mode, vs: simulate(c, joint, np.asarray(mode), vs), static_argnums=2)
+  def rollout_block(c, joint, mode, vs):          # the compile events' name: jit(rollout_block)
+    return simulate(c, joint, np.asarray(mode), vs)
+
+  block = jax.jit(rollout_block, static_argnums=2)
   take = jax.jit(lambda cp, i, n: jax.lax.dynamic_slice_in_dim(cp, i * n, n, axis=1), static_argnums=2)
 
   def run_block(c, joint, mode, vs):
@@ -135,7 +138,6 @@ def _chunked(simulate, mesh):
     outs = [run_block(cp if nch == 1 else take(cp, i, n), joint, mode, vs) for i in range(nch)]
     return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :K], *outs)
 
-  chunked.block = block                # the compiled block program (tests count its compiles)
   return chunked
 
 
