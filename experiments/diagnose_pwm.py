@@ -23,7 +23,7 @@ def split_errors(setup, bank, n: int, seed: int = 4242) -> dict:
   c, _ = BK.random_controls(jax.random.PRNGKey(seed), bank.ulo, bank.uhi, n, cfg.controls.eps, spec.beta, mode)
   o = setup.sim(c, bank.joint, mode, bank.vs)
   v = BK.outcome_vector(o, False)
-  keep = np.asarray(BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, bank.vlo, bank.vhi))
+  keep = np.asarray(BK.prune_mask(o, mode, setup.prune, spec.t_crit) & BK.in_range(v, bank.vlo, bank.vhi))
   keep = keep & (mode == dec.PWM)[:, None]
   err, ok = EV.errors(setup.sim, bank, setup.table, spec, np.asarray(v), keep)
   c, e = np.asarray(c), np.abs(err)

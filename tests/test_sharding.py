@@ -64,7 +64,7 @@ for k in ("dtheta", "dthetadot", "T", "overshoot", "finite"):
 # 2. pruning and ranges of one set of outcomes (the 1-device ones), laid out as collect lays them
 def dataset(setup):
   o = SH.put(jax.tree.map(jnp.asarray, o1), setup.mesh, SH.CTRL, SH.TRIAL)
-  f = jax.jit(lambda o, u: DS.from_outcomes(o, u, np.asarray(t["mode"]), setup.cfg.init, setup.spec.t_crit))
+  f = jax.jit(lambda o, u: DS.from_outcomes(o, u, np.asarray(t["mode"]), setup.prune, setup.cfg.init.range_pct, setup.spec.t_crit))
   return host(f(o, u))
 for nd, setup in ((1, s1), (4, s4)):
   d = dataset(setup)
@@ -85,7 +85,7 @@ def stand_in(cc, joint, mode, vs):
                          virt_dtheta=zero, virt_dthetadot=zero, finite=jnp.ones(cc.shape[:2], bool))
 for nd, setup in ((1, s1), (4, s4)):
   cfg = setup.cfg
-  rnd = jax.jit(ON.make_round(stand_in, setup.spec, t, cfg.rls, cfg.train, setup.plot_index, setup.mesh))
+  rnd = jax.jit(ON.make_round(stand_in, setup.spec, t, setup.round_options, setup.plot_index, setup.mesh))
   nb, st = rnd(setup.place(jax.tree.map(jnp.asarray, bank)), jax.random.PRNGKey(3), jnp.asarray(False))
   out[nd]["round_devices"] = len(nb.rls.P.sharding.device_set)
   nb, st = host(nb), host(st)

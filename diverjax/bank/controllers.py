@@ -202,7 +202,16 @@ def outcome_vector(o: P.OneDofOutcome, virtual: bool):
   return v
 
 
-def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
+@dataclasses.dataclass(frozen=True)
+class Prune:
+  """Which rollouts a dataset keeps: finite, no joint-limit hit, |Δθ̇| <= vel_max
+  (where vel_prune), and T on its family's side of t_crit within t_margin."""
+  vel_prune: bool
+  vel_max: float        # rad/s
+  t_margin: float       # s
+
+
+def prune_mask(o: P.OneDofOutcome, mode, prune: Prune, t_crit):
   """Initial-dataset pruning: finite, no joint-limit hit, velocity and T windows.
 
   Per trial, with no reduction across trials. Its thresholds (and in_range's)
@@ -211,15 +220,15 @@ def prune_mask(o: P.OneDofOutcome, mode, init_cfg, t_crit):
   shape), so a trial that close to a threshold can be kept on one layout and
   dropped on another: no tolerance band avoids that, a band has edges too."""
   keep = o.finite & (o.overshoot <= 0.0)
-  if init_cfg.vel_prune:
-    keep = keep & (jnp.abs(o.dthetadot) <= init_cfg.vel_max)
+  if prune.vel_prune:
+    keep = keep & (jnp.abs(o.dthetadot) <= prune.vel_max)
   m = jnp.asarray(mode)[:, None]
-  tw = jnp.where(dec.is_fast(m), o.T <= t_crit + init_cfg.t_margin, o.T >= t_crit - init_cfg.t_margin)
+  tw = jnp.where(dec.is_fast(m), o.T <= t_crit + prune.t_margin, o.T >= t_crit - prune.t_margin)
   return keep & tw
 
 
 def fresh_outcomes(simulate, key, n: int, joint, mode, vs, ulo, uhi, vlo, vhi, eps, beta,
-                   init_cfg, t_crit):
+                   prune: Prune, t_crit):
   """Outcomes of n new random controls per row (R, n, 3) and the mask (R, n) of
   those that pass the initial-dataset pruning and lie in [vlo, vhi]: the
   reachable movements a held-out set (or a fresh refinement target) is drawn
@@ -227,7 +236,7 @@ def fresh_outcomes(simulate, key, n: int, joint, mode, vs, ulo, uhi, vlo, vhi, e
   c, _ = random_controls(key, ulo, uhi, n, eps, beta, mode)
   o = simulate(c, joint, mode, vs)
   v = outcome_vector(o, False)
-  keep = prune_mask(o, mode, init_cfg, t_crit) & in_range(v, vlo, vhi)
+  keep = prune_mask(o, mode, prune, t_crit) & in_range(v, vlo, vhi)
   return v, keep
 
 

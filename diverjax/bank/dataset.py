@@ -34,14 +34,14 @@ class Dataset:
     return jnp.sum(self.keep, axis=1)
 
 
-def from_outcomes(o, u, mode, init, t_crit: float) -> Dataset:
+def from_outcomes(o, u, mode, prune: BK.Prune, range_pct: float, t_crit: float) -> Dataset:
   """The dataset of rollouts ``o`` (C, K) of controls with targets ``u``: pruned
-  (finite, no joint-limit hit, the velocity and T windows of ``init``), then the
-  [pct, 100 - pct] percentile range of what was kept, and the trials outside it
-  dropped."""
+  (``BK.Prune``: finite, no joint-limit hit, the velocity and T windows), then the
+  [range_pct, 100 - range_pct] percentile range of what was kept, and the trials
+  outside it dropped."""
   v = BK.outcome_vector(o, False)
-  keep = BK.prune_mask(o, mode, init, t_crit)
-  lo, hi = BK.effective_range(v, keep, init.range_pct)
+  keep = BK.prune_mask(o, mode, prune, t_crit)
+  lo, hi = BK.effective_range(v, keep, range_pct)
   keep = keep & BK.in_range(v, lo, hi)
   return Dataset(u=u, v=v, keep=keep, lo=lo, hi=hi, nonfinite=jnp.sum(~o.finite, 1))
 

@@ -3,6 +3,8 @@ desired movements per controller, asked of the bank, rolled out and fed back
 as (outcome, control) rows, all controllers in one jitted call."""
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +17,26 @@ from diverjax.bank import fit as FIT
 from diverjax.bank import rls
 
 _HI = jax.lax.Precision.HIGHEST
+
+
+@dataclasses.dataclass(frozen=True)
+class RoundOptions:
+  """An online round's settings: ``blocks_per_round`` blocks of ``block`` desired
+  movements per controller, a share ``data_frac`` of them drawn from the data pool
+  (jittered by ``data_jitter`` of the range), rows weighted by ``weighting``
+  (bank.fit.sample_weight), the joint-limit's effect taken out where
+  ``virtual_error``; the RLS forgetting factor ``lam``, and the guard that resets a
+  covariance to ``reset_p0`` I when its trace passes ``max_trace`` or it loses
+  positive definiteness."""
+  block: int
+  blocks_per_round: int
+  lam: float
+  reset_p0: float
+  max_trace: float
+  weighting: str
+  virtual_error: bool
+  data_frac: float
+  data_jitter: float
 
 
 @struct.dataclass
@@ -32,12 +54,12 @@ class BlockStats:
   plot_pool: jax.Array   # (K,) the plot controller's v_d came from the data pool
 
 
-def update_controllers(state: rls.RLSState, phi, y, ok, rcfg) -> rls.RLSState:
+def update_controllers(state: rls.RLSState, phi, y, ok, opt: RoundOptions) -> rls.RLSState:
   """One block RLS update of every controller (leading axis), then the guard that
-  resets a covariance that lost positive definiteness (``rcfg``: lam, reset_p0,
+  resets a covariance that lost positive definiteness (``opt``: lam, reset_p0,
   max_trace)."""
-  state = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, rcfg.lam))(state, phi, y, ok)
-  state, _ = jax.vmap(lambda s: rls.guard(s, rcfg.reset_p0, rcfg.max_trace))(state)
+  state = jax.vmap(lambda s, f, yy, m: rls.update_block(s, f, yy, m, opt.lam))(state, phi, y, ok)
+  state, _ = jax.vmap(lambda s: rls.guard(s, opt.reset_p0, opt.max_trace))(state)
   return state
 
 
@@ -86,24 +108,19 @@ def _block_stats(o, ok, use, hit, u_sq, vp_sq, plot_index) -> BlockStats:
                     plot_u_sq=nanmask(u_sq), plot_vp_sq=nanmask(vp_sq), plot_pool=use[plot_index])
 
 
-def make_round(simulate, spec: BK.BankSpec, table, rcfg, tcfg, plot_index, mesh=None):
+def make_round(simulate, spec: BK.BankSpec, table, opt: RoundOptions, plot_index, mesh=None):
   """round(bank, key, reset[, beta]) -> (bank, BlockStats stacked over blocks). Pure; jit it.
 
   beta (a traced scalar, default spec.beta) lets sweeps vmap one round over
   several squashing slopes; the |u| clip scales with it (same eps). plot_index
   may be an int or an int array (then the plot fields get a leading axis).
   With a mesh, the RLS step runs with controllers split over all devices."""
-  K = int(rcfg.block)
+  K, virtual, frac, jitter = opt.block, opt.virtual_error, opt.data_frac, opt.data_jitter
   mode_np = np.asarray(table["mode"])
   sigma = spec.sigma
   plot_index = plot_index if np.ndim(plot_index) == 0 else np.asarray(plot_index)
   rls_axes = SH.ctrl_axes(mesh, spec.n)
   by_ctrl = lambda x: SH.constrain(x, mesh, rls_axes)
-  virtual = bool(tcfg.virtual_error)
-
-  frac = float(tcfg.data_frac)
-  weighting = str(rcfg.weighting)
-  jitter = float(tcfg.data_jitter)
 
   def block(bank: BK.Bank, key, beta, u_clip):
     vd, use = _desired_movements(bank, key, K, frac, jitter)
@@ -116,17 +133,17 @@ def make_round(simulate, spec: BK.BankSpec, table, rcfg, tcfg, plot_index, mesh=
     pred = jnp.einsum("ckn,cno->cko", phi, bank.rls.w, precision=_HI)
     u_sq = (u - pred) ** 2
     vp_sq = (vp - vd) ** 2
-    wt = FIT.sample_weight(u, beta, weighting)[..., None]
-    state = update_controllers(bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok, rcfg)
+    wt = FIT.sample_weight(u, beta, opt.weighting)[..., None]
+    state = update_controllers(bank.rls, phi * wt, jnp.where(ok[..., None], u * wt, 0.0), ok, opt)
     st = _block_stats(o, ok, use, hit, u_sq, vp_sq, plot_index)
     return bank.replace(rls=by_ctrl(state)), st
 
   def round_fn(bank: BK.Bank, key, reset, beta=None):
     beta, u_clip = (spec.beta, spec.u_clip) if beta is None else (beta, spec.u_clip * spec.beta / beta)
-    keys = jax.random.split(key, int(tcfg.blocks_per_round))
+    keys = jax.random.split(key, opt.blocks_per_round)
     bank, stats = jax.lax.scan(lambda b, k: block(b, k, beta, u_clip), bank, keys)
     # covariance reset (after the round) where requested
-    fresh = jax.vmap(lambda s: rls.reset_covariance(s, rcfg.reset_p0))(bank.rls)
+    fresh = jax.vmap(lambda s: rls.reset_covariance(s, opt.reset_p0))(bank.rls)
     state = jax.tree.map(lambda a, b: jnp.where(reset, a, b), fresh, bank.rls)
     return bank.replace(rls=state), stats
 

@@ -103,7 +103,7 @@ def collect_data(setup: SU.Setup, key, stage: ST.Stage | None = None):
   o = _simulate_pieces(setup, c, min(piece, K) if stage is not None else K, stage)
   mode = np.asarray(table["mode"])
   data = setup.jitted(("collect", K), lambda: lambda o, u: DS.from_outcomes(
-      o, u, mode, cfg.init, spec.t_crit))(o, u)
+      o, u, mode, setup.prune, float(cfg.init.range_pct), spec.t_crit))(o, u)
   kept = np.asarray(data.kept)
   if kept.min() < cfg.init.min_kept:
     bad = int(np.argmin(kept))
@@ -315,8 +315,8 @@ def round_fn(setup: SU.Setup, betas=None):
   (vmapped on one device; ``lax.map`` on several, where a vmapped round hangs
   in a collective on simulated CPU devices)."""
   cfg, spec = setup.cfg, setup.spec
-  make = lambda: ON.make_round(setup.simulate, spec, setup.table, cfg.rls, cfg.train, setup.plot_index,
-                               setup.mesh)
+  make = lambda: ON.make_round(setup.simulate, spec, setup.table, setup.round_options,
+                               setup.plot_index, setup.mesh)
   if betas is None:
     return setup.jitted("round", make)
   b = jnp.asarray(betas, jnp.float32)

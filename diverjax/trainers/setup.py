@@ -12,6 +12,7 @@ import numpy as np
 from diverjax import sharding as SH
 from diverjax.bank import controllers as BK
 from diverjax.bank import evaluate as EV
+from diverjax.bank import online as ON
 from diverjax.configs import bank as CF
 from diverjax.configs import checks as VAL
 from diverjax.physics import decoders as dec
@@ -44,6 +45,7 @@ class Setup:
     shared = _plant_side(cfg, self.spec, self.table)
     self.plant, self.simulate, self._sim, self.mesh = (shared[k] for k in ("plant", "simulate", "sim", "mesh"))
     self.plot_index = fig7_controller(self.spec)
+    self.prune, self.round_options = prune_options(cfg), round_options(cfg)
     self._jit = {}
 
   def sim(self, c, joint, mode, vs, chunk: int = 1024):
@@ -84,6 +86,21 @@ def get_setup(cfg) -> Setup:
 
 
 _PLANT_SIDE: dict[str, dict] = {}
+
+
+def prune_options(cfg) -> BK.Prune:
+  """The dataset pruning of ``config.init``."""
+  i = cfg.init
+  return BK.Prune(vel_prune=bool(i.vel_prune), vel_max=float(i.vel_max), t_margin=float(i.t_margin))
+
+
+def round_options(cfg) -> ON.RoundOptions:
+  """An online round's settings, from ``config.rls`` and ``config.train``."""
+  r, t = cfg.rls, cfg.train
+  return ON.RoundOptions(block=int(r.block), blocks_per_round=int(t.blocks_per_round), lam=float(r.lam),
+                         reset_p0=float(r.reset_p0), max_trace=float(r.max_trace), weighting=str(r.weighting),
+                         virtual_error=bool(t.virtual_error), data_frac=float(t.data_frac),
+                         data_jitter=float(t.data_jitter))
 
 
 def plant_key(cfg, spec) -> dict:

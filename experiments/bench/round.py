@@ -168,7 +168,7 @@ def _time_rls(setup, cfg, bank, kc, repeats: int, round_s: float) -> dict:
     return by_ctrl(BK.features(bank.centres, z, spec.sigma, spec.tail))
 
   def update_only(state, phi, y, ok):
-    return by_ctrl(ON.update_controllers(state, phi, y, ok, cfg.rls))
+    return by_ctrl(ON.update_controllers(state, phi, y, ok, setup.round_options))
 
   def rls_step(state, z, y, ok):
     """Features and update fused, as a round runs them."""
