@@ -5,7 +5,11 @@ STAMP  := $(VENV)/.installed
 PRESET ?= default
 OUT    ?= runs/train_grid_$(PRESET)
 
-.PHONY: setup lock train test demo bench clean
+.PHONY: setup lock train test demo bench clean ship-fig7 ship-dive-bank ship-dives
+
+# The shipped artefacts, each trained by today's code and shipped with its provenance
+# (experiments.ship). checkpoints/bank_full is trained on a GPU: docs/gpu.md.
+SHIP_RUNS ?= runs/ship
 
 # constraints.txt pins every package to the versions the tests ran on; `make lock` rewrites it.
 $(STAMP): pyproject.toml constraints.txt
@@ -38,6 +42,18 @@ demo: setup
 
 bench: setup
 	$(PY) -m experiments.bench
+
+ship-fig7: setup
+	$(PY) -m experiments.train_grid --preset fig7 --out $(SHIP_RUNS)/bank_fig7 --no-progress
+	$(PY) -m experiments.ship $(SHIP_RUNS)/bank_fig7 checkpoints/bank_fig7
+
+ship-dive-bank: setup
+	$(PY) -m experiments.train_grid --preset dive --out $(SHIP_RUNS)/bank_dive --no-progress
+	$(PY) -m experiments.ship $(SHIP_RUNS)/bank_dive checkpoints/bank_dive
+
+ship-dives: setup
+	$(PY) -m experiments.train_dive --preset default --out $(SHIP_RUNS)/dives --no-progress
+	$(PY) -m experiments.ship $(SHIP_RUNS)/dives checkpoints/dives
 
 clean:
 	rm -rf runs .pytest_cache

@@ -95,7 +95,9 @@ def parse(ap: argparse.ArgumentParser, argv=None):
   by ap (see parse_args: flag values may start with a negative number)."""
   argv = sys.argv[1:] if argv is None else list(argv)
   rest, over = split_overrides(argv)
-  return parse_args(ap, rest), over
+  a = parse_args(ap, rest)
+  a.argv, a.overrides = argv, over          # the command as given, for the run's provenance
+  return a, over
 
 
 @contextlib.contextmanager
@@ -128,9 +130,13 @@ def train_parser(doc: str, out_help: str) -> argparse.ArgumentParser:
   return ap
 
 
-def run_training(train, cfg, out: str, a: argparse.Namespace):
+def run_training(train, cfg, out: str, a: argparse.Namespace, module: str):
   """train(cfg, out, progress=..., stop_after=...) with a ConfigError as a one-line
-  exit; None (after saying how to resume) when stopped early by --stop-after."""
+  exit; None (after saying how to resume) when stopped early by --stop-after. The
+  call's command (``python -m module ...``), commit and hardware go to
+  ``out/provenance.json`` (diverjax.run.provenance) first."""
+  from diverjax.run import provenance
+  provenance.write(out, provenance.collect(module, a.argv, a.preset, a.overrides))
   with config_errors():
     res = train(cfg, out, progress=not a.no_progress, stop_after=a.stop_after)
   if res is None:

@@ -22,7 +22,7 @@ def main(argv=None):
   cfg = _cli.preset_config(DC.get, DC.validate, a.preset, over)
   out = a.out or f"runs/dives_{a.preset}"
   from diverjax.trainers import dive as CO
-  res = _cli.run_training(CO.train, cfg, out, a)
+  res = _cli.run_training(CO.train, cfg, out, a, "experiments.train_dive")
   if res is None:
     return None
   print(report(res))

@@ -32,7 +32,7 @@ def main(argv=None):
   cfg = _cli.preset_config(CF.get, VAL.validate, a.preset, over)
   out = a.out or f"runs/train_grid_{a.preset}"
   from diverjax.trainers import bank as training
-  res = _cli.run_training(training.train, cfg, out, a)
+  res = _cli.run_training(training.train, cfg, out, a, "experiments.train_grid")
   if res is None:
     return None
   print(report(res))

@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 
 import numpy as np
 import orbax.checkpoint as ocp
@@ -63,6 +64,20 @@ def save(mngr: ocp.CheckpointManager, step: int, state, meta: dict) -> None:
   mngr.wait_until_finished()
 
 
+def replace(directory: str, step: int, state, meta: dict) -> None:
+  """``directory`` holding this one checkpoint only (written beside, then swapped in)."""
+  directory = os.path.abspath(directory)
+  new = directory + ".new"
+  shutil.rmtree(new, ignore_errors=True)
+  save(manager(new, 1), step, state, meta)
+  old = directory + ".old"
+  shutil.rmtree(old, ignore_errors=True)
+  if os.path.exists(directory):
+    os.replace(directory, old)
+  os.replace(new, directory)
+  shutil.rmtree(old, ignore_errors=True)
+
+
 def restore(directory: str, step: int | None = None, label: str | None = None):
   """(state as nested dicts of numpy arrays, meta dict, step) of the latest or given step.
 
@@ -83,6 +98,23 @@ def restore(directory: str, step: int | None = None, label: str | None = None):
   if not isinstance(state, dict) or not isinstance(meta, dict):
     raise CheckpointError(f"{label}: step {step} is not a diverjax checkpoint (no state and meta items)")
   return state, dict(meta), step
+
+
+def read_meta(path: str, label: str | None = None) -> dict:
+  """The meta item alone of the latest checkpoint under path (see resolve): what a
+  checkpoint says of itself, without reading its arrays."""
+  directory = os.path.abspath(resolve(path))
+  label = path if label is None else label
+  if not os.path.isdir(directory):
+    raise CheckpointNotFound(f"{label}: no checkpoint found (no such directory)")
+  with _reading(directory, label) as mngr:
+    step = mngr.latest_step()
+    if step is None:
+      raise CheckpointNotFound(f"{label}: no checkpoint found")
+    meta = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+  if not isinstance(meta, dict):
+    raise CheckpointError(f"{label}: step {step} is not a diverjax checkpoint (no meta item)")
+  return dict(meta, step=step)
 
 
 def latest_step(directory: str, label: str | None = None):

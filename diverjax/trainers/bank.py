@@ -24,6 +24,7 @@ from diverjax.bank import evaluate as EV
 from diverjax.configs import bank as CF
 from diverjax.run import checkpoint as CK
 from diverjax.run import plots
+from diverjax.run import provenance as PV
 from diverjax.run.compile_time import CompileTimer
 from diverjax.run.metrics import MetricsLog, log, read_jsonl, write_json
 from diverjax.run.run_clock import RunClock
@@ -207,17 +208,20 @@ def p0_counts(picks) -> dict:
 
 # --------------------------------------------------------------------------- ship
 def export(workdir: str, path: str) -> str:
-  """The latest bank of a run as one compact .npz (its meta JSON inside)."""
+  """The latest bank of a run as one compact .npz, its meta JSON inside with the
+  run's provenance and metrics (``run.provenance.of_run``)."""
   state, meta, step = CK.restore(os.path.join(workdir, "checkpoints"))
-  setup = get_setup(CF.from_saved(meta["config"]))
-  arrays = BK.export_arrays(bank_from_state(setup, state["bank"]), setup.spec)
-  np.savez_compressed(path, meta=np.frombuffer(json.dumps(dict(meta, step=step)).encode(), np.uint8), **arrays)
+  spec = BK.BankSpec.from_dict(meta["spec"])
+  arrays = BK.export_arrays(BK.from_state_dict(state["bank"]), spec)
+  meta = dict(meta, step=step, provenance=PV.of_run(workdir))
+  np.savez_compressed(path, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
   return path
 
 
 def ship(npz_path: str, directory: str) -> None:
-  """An exported .npz as the Orbax checkpoint directory that evaluate and the dives load."""
+  """An exported .npz as the Orbax checkpoint directory that evaluate and the dives
+  load (one step; whatever the directory held before is replaced)."""
   a = dict(np.load(npz_path))
   meta = json.loads(bytes(a.pop("meta")).decode())
   bank = BK.import_arrays(a, BK.BankSpec.from_dict(meta["spec"]))
-  CK.save(CK.manager(directory, 1), int(meta["step"]), {"bank": serialization.to_state_dict(bank)}, meta)
+  CK.replace(directory, int(meta["step"]), {"bank": serialization.to_state_dict(bank)}, meta)

@@ -20,6 +20,7 @@ import numpy as np
 from flax import serialization
 
 from diverjax.run import checkpoint as CK
+from diverjax.run import provenance as PV
 from diverjax.run.compile_time import CompileTimer
 from diverjax.run.run_clock import RunClock
 from diverjax.run.loop import host_loop
@@ -179,15 +180,15 @@ def save(mngr, trainer: Trainer, qs: Q.QState, it: int):
 def ship(workdir: str, directory: str) -> str:
   """Copy a run's latest Q state into a small checkpoint for evaluation only:
   the RLS information matrices (the bulk) become size-1 placeholders, and
-  training cannot resume from it."""
+  training cannot resume from it. Its meta carries the run's provenance and
+  metrics (``run.provenance.of_run``); the directory's old steps are replaced."""
   state, meta, step = CK.restore(CK.resolve(workdir))
   q = dict(state["q"])
   n = np.asarray(q["G"]).shape[0]
   q["G"] = np.zeros((n, 1, 1), np.float32)
   q["b"] = np.zeros((n, 1), np.float32)
-  meta = dict(meta, stripped=True)
-  mngr = CK.manager(directory, 1)
-  CK.save(mngr, step, {"q": q}, meta)
+  meta = dict(meta, stripped=True, provenance=PV.of_run(workdir))
+  CK.replace(directory, step, {"q": q}, meta)
   return directory
 
 
