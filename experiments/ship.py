@@ -45,6 +45,21 @@ def saved_config(meta: dict):
   return importlib.import_module(mod).from_saved(meta["config"])
 
 
+def stale_fields(meta: dict) -> dict:
+  """{field: (saved, today)} where a checkpoint's config differs from the one its
+  recorded command gives under today's code (empty: the artefact is current)."""
+  cfg, _ = config_of(meta["provenance"])
+  saved, today = _flat(saved_config(meta).to_dict()), _flat(cfg.to_dict())
+  return {k: (saved.get(k), today.get(k)) for k in sorted(set(saved) | set(today)) if saved.get(k) != today.get(k)}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+  out = {}
+  for k, v in d.items():
+    out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+  return out
+
+
 def main(argv=None):
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("source", help="bank or dive run directory, or a bank .npz")

@@ -44,23 +44,13 @@ def test_shipped_checkpoint_is_what_its_command_makes_today(shipped):
   """A stale artefact fails here: its saved config differs from what its recorded
   preset and overrides give under today's code (the field named)."""
   name, meta = shipped
+  assert meta.get("provenance") is not None, f"checkpoints/{name} has no provenance: ship it with experiments.ship"
   cfg, kind = ship.config_of(meta["provenance"])
   assert kind == meta["kind"], (name, kind, meta["kind"])
-  saved = _flat(ship.saved_config(meta).to_dict())
-  today = _flat(cfg.to_dict())
-  diff = {k: (saved.get(k), today.get(k)) for k in sorted(set(saved) | set(today)) if saved.get(k) != today.get(k)}
+  diff = ship.stale_fields(meta)
   assert not diff, f"checkpoints/{name} is stale (saved, today): {diff}"
   if kind == "bank":
     from diverjax.bank import controllers as BK
     from diverjax.configs import bank as CF
     assert BK.BankSpec.from_dict(meta["spec"]) == CF.spec_from_config(cfg), name
 
-
-def _flat(d, p=""):
-  out = {}
-  for k, v in d.items():
-    if isinstance(v, dict):
-      out.update(_flat(v, p + k + "."))
-    else:
-      out[p + k] = v
-  return out
