@@ -27,14 +27,15 @@ import os
 from experiments import _cli
 
 
-def load(checkpoint: str, over=()):
-  """(Setup, bank, meta) from a run directory or a checkpoint directory."""
+def load(checkpoint: str, over=(), flag: str = "--checkpoint"):
+  """(Setup, bank, meta) from a run directory or a checkpoint directory; flag names
+  the option in the one-line error of a checkpoint that is not a bank."""
   import ml_collections
   from diverjax.run import checkpoint as CK
   from diverjax.configs import bank as CF
   from diverjax.trainers import bank as training
   try:
-    state, meta, step = CK.restore_latest(checkpoint, f"--checkpoint {checkpoint}", kind="bank",
+    state, meta, step = CK.restore_latest(checkpoint, f"{flag} {checkpoint}", kind="bank",
                                           kind_name="single-DOF bank checkpoint")
   except CK.CheckpointError as e:      # missing, unreadable or another kind: one line
     _cli.fail(str(e))

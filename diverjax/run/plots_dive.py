@@ -43,3 +43,26 @@ def learning_curve(rows, path: str, baseline: dict | None = None) -> None:
   fig.tight_layout()
   fig.savefig(path, dpi=100)
   plt.close(fig)
+
+
+def flight_figure(flight, path: str) -> str:
+  """The flight's series against time (a dive: each diver's Yeadon somersault, tilt
+  and twist), each synergy's span shaded; the PNG the viewer's panel shows live."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  fig, ax = plt.subplots(figsize=(9, 4))
+  colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+  for k, (lab, t0, t1) in enumerate(flight.spans):
+    ax.axvspan(t0, t1, alpha=0.15, color=colors[k % len(colors)], label=lab)
+  for lab, y in flight.series:
+    ax.plot(flight.t, y, label=lab)
+  ax.set_xlabel("t (s)")
+  ax.set_ylabel(flight.unit)
+  ax.set_title(flight.title, fontsize=8)
+  ax.grid(alpha=0.3)
+  ax.legend(fontsize=6, ncol=2)
+  fig.tight_layout()
+  fig.savefig(path, dpi=100)
+  plt.close(fig)
+  return path
