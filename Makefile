@@ -17,6 +17,11 @@ $(STAMP): pyproject.toml constraints.txt
 	  if [ "$$(id -u)" = 0 ]; then (apt-get update -qq && apt-get install -y -qq libosmesa6) >/dev/null 2>&1 \
 	    || echo "warning: could not install libosmesa6; rendering will be unavailable"; \
 	  else echo "note: install libosmesa6 (apt) for offscreen rendering"; fi; fi
+	@# the viewer's browser test (tests/test_view.py) drives Debian's chromium through Playwright
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ]; then (apt-get update -qq && apt-get install -y -qq chromium chromium-driver) >/dev/null 2>&1 \
+	    || echo "warning: could not install chromium; tests/test_view.py will fail"; \
+	  else echo "note: install chromium (apt) for tests/test_view.py"; fi; fi
 	touch $(STAMP)
 
 setup: $(STAMP)
