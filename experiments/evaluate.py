@@ -17,18 +17,31 @@ the midpoints (every --cell-stride-th cell, or the --cells named):
     --config.eval.midpoints=True --config.eval.n_fresh=2000 --config.eval.n_heldout=500
 
 --query runs one movement (joint, Δθ_d, Δθ̇_d, T_d) at v_s = (θ̇_0, τ) and prints the result.
+
+--joints, --modes and --controllers (names as in metrics.json's per_controller) pick
+the controllers evaluated, --sample N takes N held-out (and paper-style) movements per
+controller; both evaluate rows and prefixes of the whole evaluation's sets, and
+metrics.json's "subset" says which. Phases and a progress bar go to stderr. Run as a
+command, compiled programs are kept in JAX's persistent cache (JAX_COMPILATION_CACHE_DIR,
+default ~/.cache/diverjax/jax), so a second run skips the compiles:
+
+  python -m experiments.evaluate --checkpoint checkpoints/bank_full --out runs/hip \
+    --joints r_hip --modes pwml --sample 100
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import sys
+import time
 
 from experiments import _cli
 
 
-def load(checkpoint: str, over=()):
-  """(Setup, bank, meta) from a run directory or a checkpoint directory."""
+def load(checkpoint: str, over=(), check=None):
+  """(Setup, bank, meta) from a run directory or a checkpoint directory;
+  check(cfg), where given, runs on the config before the plant is built."""
   import ml_collections
   from diverjax.run import checkpoint as CK
   from diverjax.configs import bank as CF
@@ -43,6 +56,8 @@ def load(checkpoint: str, over=()):
   bad = [k for k, _ in over if not k.startswith("eval.")]
   if bad:
     _cli.fail(f"--config.{bad[0]}: only eval.* fields can be changed at evaluation")
+  if check is not None:
+    check(cfg)
   with _cli.config_errors():
     setup = training.get_setup(cfg)
   bank = training.bank_from_state(setup, state["bank"])
@@ -79,7 +94,73 @@ def _parser() -> argparse.ArgumentParser:
   ap.add_argument("--cells", default=None,
                   help="with --grid-from: a comma list of midpoint cell names "
                        "(JOINT/MODE/tdV/tauT, as in metrics.json) instead of --cell-stride")
+  ap.add_argument("--joints", default=None, help="a comma list of joints: evaluate their controllers only")
+  ap.add_argument("--modes", default=None, help="a comma list of modes (e.g. phml,pwml): their controllers only")
+  ap.add_argument("--controllers", default=None,
+                  help="a comma list of controller names (JOINT/MODE/tdV/tauT, as in metrics.json)")
+  ap.add_argument("--sample", type=int, default=None,
+                  help="N held-out and paper-style movements per controller, from the first "
+                       "N x n_fresh / n_heldout fresh draws (1 <= N <= config.eval.n_heldout)")
+  ap.add_argument("--no-progress", action="store_true", help="no progress bar (phases are still said)")
   return ap
+
+
+def _names(text):
+  return [x.strip() for x in text.split(",") if x.strip()] if text is not None else None
+
+
+def _pick(what: str, want, allowed) -> None:
+  """A one-line exit where want (a list from a comma flag) names something not allowed."""
+  if want is not None and (not want or any(w not in allowed for w in want)):
+    bad = next((w for w in want if w not in allowed), "")
+    shown = ", ".join(allowed) if len(allowed) <= 12 else f"e.g. {allowed[0]}; {len(allowed)} in all"
+    _cli.fail(f"--{what}: {bad!r} is not one of this bank's {what}; allowed: {shown}")
+
+
+def select_rows(a, cfg):
+  """The controller rows --joints, --modes and --controllers pick (None: all), and
+  --sample checked against cfg, before anything is built or compiled."""
+  import numpy as np
+  from diverjax.bank import controllers as BK
+  from diverjax.bank import evaluate as EV
+  from diverjax.configs import bank as CF
+  from diverjax.physics import decoders as dec
+  with _cli.config_errors():
+    spec = CF.spec_from_config(cfg)
+  table = BK.controller_table(spec, cfg.controls)
+  names = EV.controller_names(spec, table)
+  joints, modes, ctrls = _names(a.joints), _names(a.modes), _names(a.controllers)
+  _pick("joints", joints, list(spec.joints))
+  _pick("modes", modes, [dec.MODES[m] for m in spec.modes])
+  _pick("controllers", ctrls, names)
+  n_h = int(cfg.eval.n_heldout)
+  if a.sample is not None and not 1 <= a.sample <= n_h:
+    _cli.fail(f"--sample={a.sample} must be in [1, {n_h}] (config.eval.n_heldout)")
+  sel = np.ones(spec.n, bool)
+  if joints is not None:
+    sel &= np.isin(table["joint"], [spec.joints.index(j) for j in joints])
+  if modes is not None:
+    sel &= np.isin(table["mode"], [dec.MODES.index(m) for m in modes])
+  if ctrls is not None:
+    sel &= np.isin(np.arange(spec.n), [names.index(c) for c in ctrls])
+  if not sel.any():
+    _cli.fail("--joints, --modes and --controllers together pick no controller")
+  return None if sel.all() else np.flatnonzero(sel)
+
+
+class _Phases:
+  """One stderr line per phase, with the time since the start; tqdm bars over blocks."""
+
+  def __init__(self, bars: bool):
+    self.t0, self.bars = time.time(), bars
+
+  def __call__(self, line: str) -> None:
+    print(f"[evaluate {time.time() - self.t0:6.1f}s] {line}", file=sys.stderr, flush=True)
+
+  def bar(self, total: int, desc):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="block", file=sys.stderr, disable=not self.bars,
+                dynamic_ncols=True, leave=False)
 
 
 def _parse_query(ap, a):
@@ -139,30 +220,63 @@ def main(argv=None):
   q, vs = _parse_query(ap, a)
   sets = _parse_sets(ap, a)
   grid = _read_grid(ap, a, q)
-  setup, bank, meta = load(a.checkpoint, over)
+  picks = any(x is not None for x in (a.joints, a.modes, a.controllers, a.sample))
+  if picks and (q is not None or grid is not None):
+    ap.error("--joints, --modes, --controllers and --sample pick what a whole evaluation covers: "
+             "not with --query or --grid-from")
+  say = _Phases(bars=not a.no_progress)
+  picked = {}
+
+  def check(cfg):
+    if q is not None:
+      from diverjax.configs import bank as CF
+      with _cli.config_errors():
+        joints = CF.spec_from_config(cfg).joints
+      if q[0] not in joints:
+        _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(joints)}")
+    picked["rows"] = select_rows(a, cfg) if grid is None and q is None else None
+
+  setup, bank, meta = load(a.checkpoint, over, check)
+  say(f"loaded {a.checkpoint} (step {meta['step']}, {setup.spec.n} controllers) and built its plant")
+  setup.block_sim.progress = say.bar
   from diverjax.bank import evaluate as EV
   if grid is not None:
     return _midpoints_only(a, setup, bank, meta, grid, EV)
   if q is not None:
-    return _query(setup, bank, q, vs, EV)
-  return _evaluate_sets(a, setup, bank, meta, sets, EV)
+    return _query(setup, bank, q, vs, EV, say)
+  return _evaluate_sets(a, setup, bank, meta, sets, EV, picked["rows"], say)
 
 
-def _query(setup, bank, q, vs, EV) -> dict:
-  """--query: one movement q at v_s = vs, printed as JSON."""
-  if q[0] not in setup.spec.joints:
-    _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(setup.spec.joints)}")
-  r = EV.fig7_query(setup.plant, bank, setup.spec, vd=q[1:], vs=vs, joint=q[0])
-  r.pop("traj")
+def _query(setup, bank, q, vs, EV, say) -> dict:
+  """--query: one movement q at v_s = vs, printed as JSON (stdout holds it alone)."""
+  say(f"query {q[0]} {q[1:]} at v_s {vs}")
+  r = EV.query(setup.block_sim, bank, setup.spec, q[1:], vs, q[0])
   print(json.dumps(r, indent=2))
   return r
 
 
-def _evaluate_sets(a, setup, bank, meta, sets, EV) -> dict:
-  """The Fig. 7 query, the held-out set and the optional sets: metrics.json and
-  plots under --out, the table and the report printed."""
+def _subset(setup, rows, sample, EV) -> dict:
+  """What an evaluation covered: its joints, modes, controller count and set sizes."""
+  import numpy as np
+  from diverjax.physics import decoders as dec
+  spec, t = setup.spec, setup.table
+  idx = np.arange(spec.n) if rows is None else rows
+  n_f, n_h, n_p = EV.sizes(setup.cfg, sample)
+  return dict(all=rows is None, controllers=int(len(idx)),
+              joints=[spec.joints[j] for j in sorted(set(t["joint"][idx].tolist()))],
+              modes=[dec.MODES[m] for m in sorted(set(t["mode"][idx].tolist()))],
+              sample=sample, n_fresh=n_f, n_heldout=n_h, n_paper=n_p)
+
+
+def _evaluate_sets(a, setup, bank, meta, sets, EV, rows, say) -> dict:
+  """The Fig. 7 query, the held-out set and the optional sets (of the controllers
+  rows, None: all): metrics.json and plots under --out, the table and the report printed."""
   from diverjax.run import plots
-  res = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, sets=sets)
+  t0 = time.time()
+  res = EV.evaluate(setup.plant, setup.block_sim, bank, setup.table, setup.spec, setup.cfg, sets=sets,
+                    rows=rows, sample=a.sample, say=say)
+  res["subset"] = _subset(setup, rows, a.sample, EV)
+  say(f"evaluated {res['subset']['controllers']} controllers in {time.time() - t0:.1f} s")
   os.makedirs(os.path.join(a.out, "plots"), exist_ok=True)
   traj = res["fig7"].pop("traj") if "fig7" in res else None
   if traj is not None:
@@ -207,7 +321,7 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   mid = {k: np.asarray(v)[sel] for k, v in mid.items()}
   k_mid = EV.eval_keys(cfg)[2]   # the key evaluate() gives its midpoint set
   corner = {n: p["dtheta_err_median"] for n, p in grid["per_controller"].items()}
-  m = EV.midpoint_set(setup.sim, bank, setup.table, spec, cfg, k_mid, mid, corner,
+  m = EV.midpoint_set(setup.block_sim, bank, setup.table, spec, cfg, k_mid, mid, corner,
                       grid["heldout"]["dtheta_err_median"])
   from diverjax.trainers.bank import device_name
   res = dict(midpoint=m, grid_from=a.grid_from, cell_stride=a.cell_stride, cells=a.cells,
@@ -225,5 +339,18 @@ def _midpoints_only(a, setup, bank, meta, grid, EV):
   return res
 
 
+def _compile_cache() -> None:
+  """JAX's persistent compilation cache at JAX_COMPILATION_CACHE_DIR (default
+  ~/.cache/diverjax/jax; an empty value turns it off): the rollout programs take
+  tens of seconds to compile on a CPU and load from there in a second."""
+  d = os.environ.get("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache",
+                                                                "diverjax", "jax"))
+  if d:
+    import jax
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 if __name__ == "__main__":
+  _compile_cache()
   main()

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import spatial
 
 from diverjax.bank import controllers as BK
+from diverjax.bank import rollouts as RO
 from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 from diverjax.bank import features as rbf
@@ -52,26 +55,52 @@ def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None,
 def first_k(v, keep, k):
   """The first k kept rows per controller: (R, k, 3) and a (R, k) mask."""
   v, keep = np.asarray(v), np.asarray(keep)
-  R = v.shape[0]
-  out = np.zeros((R, k, 3), np.float32)
+  R, K = keep.shape
+  order = np.argsort(~keep, axis=1, kind="stable")[:, :k]      # kept ones first, in draw order
   m = np.zeros((R, k), bool)
-  for r in range(R):
-    idx = np.nonzero(keep[r])[0][:k]
-    out[r, :len(idx)] = v[r, idx]
-    m[r, :len(idx)] = True
+  m[:, :order.shape[1]] = np.take_along_axis(keep, order, 1)
+  out = np.zeros((R, k, 3), np.float32)
+  out[:, :order.shape[1]] = np.take_along_axis(v, order[..., None], 1)
+  out[~m] = 0.0
   return out, m
 
 
-def errors(simulate, bank, table, spec, vd, mask, joint=None, mode=None, vs=None, controls=None):
+def fresh_draws(simulate, bank, table, cfg, spec, key, rows, n: int, desc: str = "fresh draws"):
+  """reachable_sets of the controllers ``rows`` from the first n of their
+  cfg.eval.n_fresh random controls: the controls are drawn for the whole bank at
+  the configured count, so a subset or a smaller sample evaluates rows and
+  prefixes of the whole evaluation's sets. With a simulator that skips trials
+  (``rollouts.make_block_simulator``), the controls whose end time T (known before
+  the rollout) fails the pruning's T window or the effective range are not rolled out."""
+  mode = np.asarray(table["mode"])
+  c, _ = BK.random_controls(key, bank.ulo, bank.uhi, int(cfg.eval.n_fresh), cfg.controls.eps, spec.beta, mode)
+  c, mode = np.asarray(c)[rows, :n], mode[rows]
+  lo, hi = np.asarray(bank.vlo)[rows], np.asarray(bank.vhi)[rows]
+  kw = {}
+  if getattr(simulate, "skips", False):
+    T, tol = RO.end_times(c, mode, spec.rise), 1e-5     # tol: T here and in the rollout agree to round-off
+    tw = np.where(dec.is_fast(mode)[:, None], T <= spec.t_crit + cfg.init.t_margin + tol,
+                  T >= spec.t_crit - cfg.init.t_margin - tol)
+    kw = dict(need=tw & (T >= lo[:, None, 2] - tol) & (T <= hi[:, None, 2] + tol), desc=desc)
+  o = simulate(c, np.asarray(bank.joint)[rows], mode, np.asarray(bank.vs)[rows], **kw)
+  v = BK.outcome_vector(o, False)
+  keep = BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, jnp.asarray(lo), jnp.asarray(hi))
+  return np.asarray(v), np.asarray(keep)
+
+
+def errors(simulate, bank, table, spec, vd, mask, joint=None, mode=None, vs=None, controls=None,
+           desc: str = "rollouts"):
   """Plant-output errors for desired vd (R, K, 3) through the bank's controllers
-  (or through the given scaled controls)."""
+  (or through the given scaled controls); a simulator that skips trials rolls out
+  only those in mask."""
   joint = bank.joint if joint is None else joint
   mode = np.asarray(table["mode"]) if mode is None else mode
   vs = bank.vs if vs is None else vs
   c = controls
   if c is None:
     c = BK.u_to_controls(bank, BK.predict_rows_clipped(bank, jnp.asarray(vd), spec), spec.beta)
-  o = simulate(c, joint, mode, vs)
+  kw = dict(need=np.asarray(mask), desc=desc) if getattr(simulate, "skips", False) else {}
+  o = simulate(c, joint, mode, vs, **kw)
   vp = np.asarray(BK.outcome_vector(o, False))
   ok = np.asarray(mask) & np.asarray(o.finite)
   return vp - np.asarray(vd), ok
@@ -129,15 +158,33 @@ def fig7_query(plant, bank, spec, vd=FIG7_VD, vs=FIG7_VS, joint=FIG7_JOINT, t_ma
   from diverjax.physics import plant as P
   ro = _fig7_rollout(plant, t_max)
   out, tr = ro(np.array([j]), np.asarray(c), np.array([mode]), np.array([vs[0]]), np.array([vs[1]]))
-  vp = np.array([float(out.dtheta[0]), float(out.dthetadot[0]), float(out.T[0])])
-  p = dec.controls_to_pulses(c[0], mode)
+  r = _query_result(vd, out, mode, c)
+  r["traj"] = dict(t=np.asarray(tr.t[0]).tolist(), theta=np.asarray(tr.theta[0]).tolist(),
+                   thetadot=np.asarray(tr.thetadot[0]).tolist(), tau=np.asarray(tr.tau[0]).tolist())
+  return r
+
+
+def _query_result(vd, out, mode: int, c) -> dict:
+  """The figures of one queried movement vd from its outcome out (first entry)."""
+  first = lambda x: float(np.asarray(x).reshape(-1)[0])
+  vp = np.array([first(out.dtheta), first(out.dthetadot), first(out.T)])
   return dict(dtheta_err=float(abs(vp[0] - vd[0])), dthetadot_err=float(abs(vp[1] - vd[1])),
               T_err=float(abs(vp[2] - vd[2])), v_d=list(vd), v_p=vp.tolist(),
               mode=dec.MODES[mode], controls=np.asarray(c[0]).tolist(),
-              finite=bool(out.finite[0]),
-              traj=dict(t=np.asarray(tr.t[0]).tolist(), theta=np.asarray(tr.theta[0]).tolist(),
-                        thetadot=np.asarray(tr.thetadot[0]).tolist(),
-                        tau=np.asarray(tr.tau[0]).tolist()))
+              finite=bool(np.asarray(out.finite).reshape(-1)[0]))
+
+
+_INTERP = jax.jit(BK.interp_controls, static_argnums=(1, 2, 3))
+
+
+def query(simulate, bank, spec, vd, vs, joint: str) -> dict:
+  """One movement vd = (Δθ_d, Δθ̇_d, T_d) of joint at v_s = vs through the bank
+  (bilinear in v_s), rolled out by simulate: fig7_query's figures, no trajectory."""
+  j = spec.joints.index(joint)
+  mode = BK.select_mode(spec, vd[2])
+  c, _ = _INTERP(bank, spec, j, mode, jnp.asarray(vs, jnp.float32), jnp.asarray([vd], jnp.float32))
+  o = simulate(np.asarray(c)[None], np.array([j]), np.array([mode]), np.asarray([vs], np.float32))
+  return _query_result(vd, o, mode, c)
 
 
 _FIG7_CACHE = {}
@@ -184,28 +231,42 @@ def midpoint_names(spec, mid):
   return row_names(spec, mid["joint"], mid["mode"], mid["vs"])
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4))
 def _reachable(zp, zf, keep, reach_tol: float, n_sub: int = 1000):
   """Which paper-style targets zp (C, n, 3) lie near the fresh kept outcomes zf (C, K, 3).
 
   The fresh outcomes sample the reachable set with some spacing (the median
   nearest-neighbour distance among the first n_sub kept ones, scaled to all of
   them): a target counts as reachable if it is closer to them than about two
-  spacings, and never less than reach_tol. One controller at a time (lax.map)."""
-  def one(args):
-    p, f, k = args
-    n = jnp.sum(k)
-    d2 = jnp.min(jnp.where(k[None, :], jnp.sum((p[:, None] - f[None]) ** 2, -1), jnp.inf), 1)
-    sub = f[jnp.argsort(~k, stable=True)[:n_sub]]
-    ok = jnp.arange(sub.shape[0]) < n
-    dd = jnp.sum((sub[:, None] - sub[None]) ** 2, -1)
-    dd = jnp.where(ok[None, :] & ok[:, None] & ~jnp.eye(sub.shape[0], dtype=bool), dd, jnp.inf)
-    nn = jnp.where(ok, jnp.sqrt(jnp.min(dd, 1)), jnp.nan)
-    m = jnp.minimum(n, sub.shape[0])
-    spacing = jnp.nanmedian(nn) * (m / jnp.maximum(n, 1)) ** (1.0 / 3.0)
-    tol = jnp.maximum(reach_tol, 2.0 * spacing)
-    return (d2 <= tol ** 2) & (n > 1)
-  return jax.lax.map(one, (zp, zf, keep))
+  spacings, and never less than reach_tol. All controllers in one k-d tree each
+  for the targets' and the spacing's neighbours: a fourth coordinate, the
+  controller's index times a distance larger than any within a controller, keeps
+  every neighbour inside its own controller."""
+  zp, zf, keep = np.asarray(zp, np.float64), np.asarray(zf, np.float64), np.asarray(keep, bool)
+  C, K = keep.shape
+  n = keep.sum(1)
+  if not n.any():
+    return np.zeros(zp.shape[:2], bool)
+  far = 10.0 * (1.0 + np.abs(zf[keep]).max() + np.abs(zp).max())
+  tag = lambda x: np.concatenate([x, far * np.broadcast_to(np.arange(C)[:, None, None], x.shape[:2] + (1,))], -1)
+  d, _ = spatial.cKDTree(tag(zf)[keep]).query(tag(zp).reshape(-1, 4))
+  d = d.reshape(zp.shape[:2])
+  order = np.argsort(~keep, axis=1, kind="stable")[:, :n_sub]    # the first n_sub kept ones
+  ok = np.take_along_axis(keep, order, 1)
+  sub = tag(np.take_along_axis(zf, order[..., None], 1))
+  nn = np.full(ok.shape, np.nan)
+  if ok.any():
+    dd, _ = spatial.cKDTree(sub[ok]).query(sub[ok], k=2)
+    nn[ok] = np.where(dd[:, 1] < far, dd[:, 1], np.inf)        # a lone point has no neighbour
+  spacing = _masked_median(nn, ok) * (np.minimum(n, order.shape[1]) / np.maximum(n, 1)) ** (1.0 / 3.0)
+  tol = np.maximum(reach_tol, 2.0 * spacing)
+  return (d <= tol[:, None]) & (n[:, None] > 1)
+
+
+def _masked_median(x, ok):
+  """Row medians of x (R, M) over ok (R, M) (NaN where a row has none)."""
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore", RuntimeWarning)        # a row with none is NaN, as asked
+    return np.nanmedian(np.where(ok, x, np.nan), axis=1)
 
 
 def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, grid_median):
@@ -244,8 +305,18 @@ def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, gri
   return pm
 
 
+def sizes(cfg, sample: int | None = None) -> tuple[int, int, int]:
+  """(fresh draws, held-out, paper-style) movements per controller: the config's,
+  or for a sample of N held-out movements N of each set from the configured
+  fresh draws' first N x n_fresh / n_heldout (the same share of draws per movement)."""
+  f, h, p = int(cfg.eval.n_fresh), int(cfg.eval.n_heldout), int(cfg.eval.n_paper)
+  if sample is None:
+    return f, h, p
+  return min(f, -(-f * int(sample) // h)), int(sample), min(p, int(sample))
+
+
 def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("paper", "midpoint"),
-             memo: dict | None = None):
+             memo: dict | None = None, rows=None, sample: int | None = None, say=None):
   """All metrics of a bank (the keys of metrics.json, minus run bookkeeping).
 
   sets: the optional sets besides the held-out one and the Fig. 7 query
@@ -253,45 +324,72 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
   held-out set's fresh outcomes (v, keep) of an earlier evaluation of a bank
   with the same ranges (e.g. before its refinement), they are reused, not
   simulated again (two thirds of an evaluation's rollouts); otherwise they are
-  drawn and stored there."""
+  drawn and stored there. rows: the controllers evaluated (default all), sample:
+  held-out movements per controller (``sizes``); both give rows and prefixes of
+  the whole evaluation's sets. say(line): told each phase as it starts."""
+  say = say or (lambda line: None)
+  rows = np.arange(spec.n) if rows is None else np.asarray(rows)
+  n_f, n_h, n_p = sizes(cfg, sample)
   k_fresh, k_paper, k_mid = eval_keys(cfg)
-  names = controller_names(spec, table)
+  names = [controller_names(spec, table)[i] for i in rows]
+  sub = bank if len(rows) == spec.n else jax.tree.map(lambda x: x[rows], bank)
+  subt = {k: np.asarray(v)[rows] for k, v in table.items()}
   fresh = None if memo is None else memo.get("fresh")
-  pooled, per, (v, keep) = heldout(simulate, bank, table, cfg, spec, k_fresh, names, fresh=fresh)
+  if fresh is None:
+    say(f"fresh draws: {len(rows)} controllers x {n_f} random controls")
+    fresh = fresh_draws(simulate, bank, table, cfg, spec, k_fresh, rows, n_f)
   if memo is not None:
-    memo["fresh"] = (np.asarray(v), np.asarray(keep))
+    memo["fresh"] = (np.asarray(fresh[0]), np.asarray(fresh[1]))
+  v, keep = fresh
+  say(f"held-out set: {len(rows)} controllers x up to {n_h} reachable movements")
+  vd, mask = first_k(v, keep, n_h)
+  err, ok = errors(simulate, sub, subt, spec, vd, mask, desc="held-out set")
+  pooled, per = summarise(err, ok, names)
   res = dict(heldout=pooled, per_controller=per)
   res["heldout"]["worst_controller_dtheta_median"] = float(np.nanmax(
       [p["dtheta_err_median"] for p in per.values()]))
-  # paper-style set: Δθ̇_d = 0, Δθ_d and T_d uniform over the effective range
   if "paper" in sets:
-    C = spec.n
-    n = int(cfg.eval.n_paper)
-    r = jax.random.uniform(k_paper, (C, n, 2))
-    lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
-    vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
-                    lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
-    zf = rbf.normalise(v, bank.vlo[:, None], bank.vhi[:, None])
-    zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
-    # host arrays in: one layout whether the bank is placed on a mesh or not (jit
-    # keys its cache on input shardings)
-    reach = np.array(_reachable(np.asarray(zp), np.asarray(zf), np.asarray(keep), float(cfg.eval.reach_tol)))
-    inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
-    reach &= inr[..., 0]
-    errp, okp = errors(simulate, bank, table, spec, vdp, reach)
-    pp, _ = summarise(errp, okp, names)
-    pp["unreachable_share"] = float(1.0 - reach.mean())
-    res["paper_set"] = pp
-  # midpoints between grid points (bilinear blends of the neighbours)
+    say(f"paper-style set: {len(rows)} controllers x {n_p} movements (the reachable ones)")
+    res["paper_set"] = paper_set(simulate, sub, subt, spec, cfg, k_paper, rows, n_p, v, keep, names)
+  # midpoints between grid points (bilinear blends of the neighbours) whose corners are all evaluated
   mid = midpoint_rows(spec, table, bank) if cfg.eval.midpoints and "midpoint" in sets else None
+  if mid is not None and len(rows) < spec.n:
+    inside = np.all(np.isin(mid["idx"], rows), axis=1)
+    mid = {k: np.asarray(x)[inside] for k, x in mid.items()} if inside.any() else None
   if mid is not None:
+    say(f"v_s midpoints: {len(mid['joint'])} cells")
     res["midpoint"] = midpoint_set(simulate, bank, table, spec, cfg, k_mid, mid,
                                    {n: p["dtheta_err_median"] for n, p in per.items()},
                                    pooled["dtheta_err_median"])
   # the Fig. 7 movement is a PHM one (T_d = 0.15 s): a bank without PHM has no answer
-  f7 = fig7_query(plant, bank, spec) if BK.select_mode(spec, FIG7_VD[2]) in dec.FAST else None
-  if f7 is not None:
+  mode7 = BK.select_mode(spec, FIG7_VD[2])
+  asked = FIG7_JOINT in spec.joints and np.any((subt["joint"] == spec.joints.index(FIG7_JOINT))
+                                               & (subt["mode"] == mode7))
+  if mode7 in dec.FAST and asked:
+    say("Fig. 7 query")
+    f7 = fig7_query(plant, bank, spec)
     if not with_traj:
       f7.pop("traj")
     res["fig7"] = f7
   return res
+
+
+def paper_set(simulate, bank, table, spec, cfg, key, rows, n: int, v, keep, names) -> dict:
+  """The paper-style set of the controllers rows (bank and table already theirs):
+  Δθ̇_d = 0, Δθ_d and T_d uniform over the effective range (the first n of the
+  configured cfg.eval.n_paper draws), the targets near the fresh outcomes (v, keep)
+  asked of the bank."""
+  r = np.asarray(jax.random.uniform(key, (spec.n, int(cfg.eval.n_paper), 2)))[rows, :n]
+  lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
+  C = len(rows)
+  vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
+                  lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
+  zf = rbf.normalise(jnp.asarray(v), bank.vlo[:, None], bank.vhi[:, None])
+  zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
+  reach = _reachable(zp, zf, keep, float(cfg.eval.reach_tol))
+  inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
+  reach &= inr[..., 0]
+  errp, okp = errors(simulate, bank, table, spec, vdp, reach, desc="paper-style set")
+  pp, _ = summarise(errp, okp, names)
+  pp["unreachable_share"] = float(1.0 - reach.mean())
+  return pp

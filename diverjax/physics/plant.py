@@ -177,7 +177,34 @@ class SingleDofPlant:
 
   def trial(self, jidx, c, mode, thetadot0, tau_ext, n_steps: int, record: bool = False):
     """One trial: scaled controls c (3,) in mode on joint jidx; pure, vmap it."""
-    m = self.model(jidx)
+    step, init, th0, T = self._trial_start(self.model(jidx), jidx, c, mode, thetadot0, tau_ext, record)
+    carry, rec = jax.lax.scan(step, init, jnp.arange(n_steps, dtype=jnp.float32))
+    out = self._outcome(jidx, th0, thetadot0, T, carry)
+    if record:
+      t, th, thd, tau = rec
+      return out, OneDofTraj(t=t, theta=th - th0, thetadot=thd, tau=tau)
+    return out
+
+  def trial_steps(self, jidx, c, mode, thetadot0, tau_ext, n_steps):
+    """``trial`` with a traced step count n_steps (a ``fori_loop``, not a scan), on
+    the model of joint jidx gathered once: vmap it over trials with jidx, mode and
+    n_steps unbatched, and the trials share one model, while one compiled program
+    serves every joint, mode and horizon. The outcome is ``trial``'s at the same
+    n_steps; one cut below the horizon but past T (``end_steps``) gives the same
+    outcome, except that the state's finiteness is checked only up to the cut."""
+    m = jax.tree.map(lambda x: x[jidx], self.mx)
+    step, init, th0, T = self._trial_start(m, jidx, c, mode, thetadot0, tau_ext, False)
+    body = lambda k, carry: step(carry, k.astype(jnp.float32))[0]
+    carry = jax.lax.fori_loop(0, n_steps, body, init)
+    return self._outcome(jidx, th0, thetadot0, T, carry)
+
+  def end_steps(self, T: float) -> int:
+    """The step count that takes a trial of end time T (s) past T: the last step
+    crosses T (its start is before T), one more is kept for the rounding of T / dt."""
+    return int(math.ceil(float(T) / self.dt)) + 1
+
+  def _trial_start(self, m, jidx, c, mode, thetadot0, tau_ext, record: bool):
+    """(scan step, initial carry, start angle, end time T) of a trial on model m."""
     law = jax.tree.map(lambda x: x[jidx], self.law)
     th0 = self.theta_start[jidx]
     p = dec.controls_to_pulses(c[None, :], mode)                  # (1,)
@@ -186,12 +213,7 @@ class SingleDofPlant:
     step = self._step_fn(m, law, p, T, tau_ext, record)
     z = jnp.zeros((), jnp.float32)
     init = (d, d.qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
-    carry, rec = jax.lax.scan(step, init, jnp.arange(n_steps, dtype=jnp.float32))
-    out = self._outcome(jidx, th0, thetadot0, T, carry)
-    if record:
-      t, th, thd, tau = rec
-      return out, OneDofTraj(t=t, theta=th - th0, thetadot=thd, tau=tau)
-    return out
+    return step, init, th0, T
 
   def _start_data(self, jidx, th0, thetadot0):
     """The MJX data at the start of a trial: the joint at th0 moving at thetadot0, the

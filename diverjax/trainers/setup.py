@@ -12,6 +12,7 @@ import numpy as np
 from diverjax import sharding as SH
 from diverjax.bank import controllers as BK
 from diverjax.bank import evaluate as EV
+from diverjax.bank import rollouts as RO
 from diverjax.configs import bank as CF
 from diverjax.configs import checks as VAL
 from diverjax.physics import decoders as dec
@@ -45,6 +46,16 @@ class Setup:
     self.plant, self.simulate, self._sim, self.mesh = (shared[k] for k in ("plant", "simulate", "sim", "mesh"))
     self.plot_index = fig7_controller(self.spec)
     self._jit = {}
+    self._block = shared
+
+  @property
+  def block_sim(self):
+    """Rollouts in fixed blocks of trials (``bank.rollouts``): one compiled program
+    for every controller, mode and movement count, trials skipped where not needed;
+    the evaluation CLI's simulator. Shared by the Setups of one plant side."""
+    if "block_sim" not in self._block:
+      self._block["block_sim"] = RO.make_block_simulator(self.plant, self.spec, self.cfg.controls)
+    return self._block["block_sim"]
 
   def sim(self, c, joint, mode, vs, chunk: int = 1024):
     """Rollouts in jitted blocks of ``chunk`` trials (``_plant_side``)."""
