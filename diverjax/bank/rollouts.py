@@ -49,25 +49,29 @@ def block_program(plant: P.SingleDofPlant):
   return _PROGRAMS[k][1]
 
 
-def plan_blocks(joint, mode, T, need, block: int):
+def plan_blocks(joint, mode, T, need, block: int, small: int):
   """(r, k, blocks): the needed (row, trial) pairs ordered by joint, mode and T, and
-  the (start, stop) of each block in that order (a block never mixes joints or modes)."""
+  per block (start, stop, size) in that order. A block never mixes joints or modes;
+  a group's trials fill blocks of ``block`` and the rest, where it is at most half
+  a block, blocks of ``small`` (two programs: little padding for small groups)."""
   r, k = np.nonzero(need)
   order = np.lexsort((T[r, k], mode[r], joint[r]))
   r, k = r[order], k[order]
   group = joint[r].astype(np.int64) * 64 + mode[r]
   starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]]) if len(r) else np.zeros(0, int)
-  ends = np.r_[starts[1:], len(r)]
-  cuts = [np.arange(a, b, block) for a, b in zip(starts, ends)]
-  lo = np.concatenate(cuts) if cuts else np.zeros(0, int)
-  hi = np.minimum(lo + block, np.repeat(ends, [len(x) for x in cuts]))
-  return r, k, np.stack([lo, hi], 1)
+  out = []
+  for a, e in zip(starts, np.r_[starts[1:], len(r)]):      # groups: at most joints x modes
+    full = (e - a) // block if (e - a) % block <= block // 2 else -(-(e - a) // block)
+    lo = np.r_[a + block * np.arange(full), np.arange(a + block * full, e, small)].astype(int)
+    size = np.r_[np.full(full, block), np.full(len(lo) - full, small)]
+    out.append(np.stack([lo, np.minimum(lo + size, e), size], 1))
+  return r, k, np.concatenate(out) if out else np.zeros((0, 3), int)
 
 
 def make_block_simulator(plant: P.SingleDofPlant, spec: BK.BankSpec, controls, block: int = 1024,
                          early_stop: bool = True, small: int = 64):
   """simulate(c, joint, mode, vs, need=None, desc=None) in blocks of ``block`` trials
-  (of ``small`` trials where a call needs no more: a single query).
+  and ``small`` (``plan_blocks``).
 
   early_stop: a block runs until its last trial is past T (``plant.end_steps``), not
   to its mode's horizon; the outcomes are those of the full horizon except where a
@@ -85,11 +89,10 @@ def make_block_simulator(plant: P.SingleDofPlant, spec: BK.BankSpec, controls, b
     R, K = c.shape[:2]
     T = end_times(c, mode, spec.rise)
     need = np.ones((R, K), bool) if need is None else np.asarray(need, bool)
-    B = small if need.sum() <= small else block
-    r, k, blocks = plan_blocks(joint, mode, T, need, B)
+    r, k, blocks = plan_blocks(joint, mode, T, need, block, small)
     bar = simulate.progress(len(blocks), desc) if simulate.progress is not None else None
     outs = []
-    for a, b in blocks:                      # the host loop only dispatches blocks
+    for a, b, B in blocks:                   # the host loop only dispatches blocks
       sel = np.r_[np.arange(a, b), np.full(B - (b - a), b - 1)]
       rr, kk = r[sel], k[sel]
       m = int(mode[rr[0]])
@@ -116,7 +119,8 @@ def _scatter(outs, blocks, r, k, T):
   full = {f: np.zeros(T.shape, bool if f == "finite" else np.float32) for f in FIELDS}
   full["T"] = T.astype(np.float32)
   if outs:
-    take = np.concatenate([np.arange(b - a) + i * (outs[0].T.shape[0]) for i, (a, b) in enumerate(blocks)])
+    take = np.concatenate([np.arange(b - a) + off for (a, b, _), off in
+                           zip(blocks, np.r_[0, np.cumsum(blocks[:, 2])[:-1]])])
     for f in FIELDS:
       x = np.concatenate([np.asarray(getattr(o, f)) for o in outs])[take]
       full[f][r, k] = x
