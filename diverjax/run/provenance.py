@@ -64,6 +64,16 @@ def collect(module: str, argv: list[str], preset: str, overrides: list[tuple[str
               date=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"))
 
 
+def resolved(prov: dict | None) -> dict | None:
+  """prov with an abbreviated commit (``DIVERJAX_COMMIT=819b4b6a``) expanded to the
+  full hash where this repository knows it; unchanged otherwise."""
+  c = None if prov is None else prov.get("commit")
+  if not c or len(c) == 40:
+    return prov
+  full = _git("rev-parse", "--verify", "--quiet", f"{c}^{{commit}}")
+  return dict(prov, commit=full) if full else prov
+
+
 def write(workdir: str, prov: dict) -> str:
   """prov as ``workdir/provenance.json``; the first call's command is kept under
   ``first_command`` when a resumed call ran with other arguments."""

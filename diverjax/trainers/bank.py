@@ -223,5 +223,7 @@ def ship(npz_path: str, directory: str) -> None:
   load (one step; whatever the directory held before is replaced)."""
   a = dict(np.load(npz_path))
   meta = json.loads(bytes(a.pop("meta")).decode())
+  if "provenance" in meta:
+    meta["provenance"] = PV.resolved(meta["provenance"])
   bank = BK.import_arrays(a, BK.BankSpec.from_dict(meta["spec"]))
   CK.replace(directory, int(meta["step"]), {"bank": serialization.to_state_dict(bank)}, meta)
