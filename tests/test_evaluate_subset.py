@@ -8,7 +8,8 @@ import pytest
 
 from experiments import evaluate as E
 
-GPU_METRICS = "docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json"
+from diverjax.run import checkpoint as CK
+
 BASE = ["--checkpoint", "checkpoints/bank_full", "--no-progress"]
 
 
@@ -25,8 +26,7 @@ def test_one_joint_one_mode_sample_matches_the_recorded_metrics(tmp_path, capsys
   sub = m["subset"]
   assert sub["joints"] == ["r_hip"] and sub["modes"] == ["pwml"] and sub["controllers"] == 25
   assert sub["sample"] == 6 and sub["n_heldout"] == 6 and sub["n_fresh"] == 24 and not sub["all"]
-  with open(GPU_METRICS) as f:
-    gpu = json.load(f)["per_controller"]
+  gpu = CK.read_meta("checkpoints/bank_full")["provenance"]["metrics"]["per_controller"]
   want = sorted(n for n in gpu if n.startswith("r_hip/pwml/"))
   assert sorted(m["per_controller"]) == want and len(want) == 25
   assert "fig7" not in m and "paper_set" not in m          # not a PHM shoulder, --sets none
@@ -34,7 +34,7 @@ def test_one_joint_one_mode_sample_matches_the_recorded_metrics(tmp_path, capsys
   assert m["heldout"]["n"] >= 60, m["heldout"]
   ref = float(np.median([gpu[n]["dtheta_err_median"] for n in want]))
   assert 0.5 * ref <= m["heldout"]["dtheta_err_median"] <= 2.0 * ref, (m["heldout"], ref)
-  assert m["heldout"]["dtheta_err_median"] <= 0.01
+  assert m["heldout"]["dtheta_err_median"] <= 0.001
   err = capsys.readouterr().err
   assert "fresh draws: 25 controllers x 24" in err and "held-out set" in err
 

@@ -1,58 +1,66 @@
-"""The shipped full bank (trained on one GPU, docs/results.md §2.9) loads on the CPU, gives
-the Fig. 7 query result that its GPU run recorded, its two hardest controllers
-meet the per-controller bound on held-out movements drawn here, and two v_s
-midpoint cells beside them stay within twice their corners' error.
+"""The shipped full bank (trained on one GPU, docs/results.md §3.1) loads on the CPU, gives
+the Fig. 7 query result that its GPU run recorded (the metrics in its provenance), its
+hardest controllers meet the per-controller bound on held-out movements drawn here,
+near what the GPU run measured for them, and two v_s midpoint cells beside them stay
+within twice their corners' error.
 
 Both held-out checks draw N_FRESH fresh movements per row and ask up to N_HELDOUT of
 the reachable ones: each set above half a rollout block of 1024 trials and at most
 one, so every rollout here runs one compiled program (two rows, one block of 1024)."""
 import json
+import os
 
 import jax
 import numpy as np
 import pytest
 
 from diverjax.bank import evaluate as EV
+from diverjax.run import checkpoint as CK
 from experiments import evaluate as E
 
 N_FRESH, N_HELDOUT = 1024, 600
-
-# the GPU run's evaluation of this bank (least squares, before any refinement)
-GPU_METRICS = "docs/results/full_bank_lin8k_rlsstage_h200_2026-12-20.json"
+BANK = "checkpoints/bank_full"
 
 
 @pytest.fixture(scope="module")
 def full_bank():
-  return E.load("checkpoints/bank_full", [])
+  return E.load(BANK, [])
 
 
-def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu(full_bank):
+@pytest.fixture(scope="module")
+def recorded():
+  """The GPU run's evaluation of the shipped bank, as its provenance carries it."""
+  return CK.read_meta(BANK)["provenance"]["metrics"]
+
+
+def test_full_bank_reproduces_its_gpu_fig7_query_on_cpu(full_bank, recorded):
   setup, bank, meta = full_bank
   spec = setup.spec
   assert spec.n == 500 and len(spec.joints) == 10 and spec.modes == (3, 4)   # PHM and polar PWM in linear-plant coordinates
   assert len(spec.thetadot0) == 5 and len(spec.tau_accel) == 5 and spec.sigma == 0.06
   assert spec.tail == "quadratic" and bank.rls.w.shape[1] == bank.centres.shape[1] + 10
   assert bank.rls.w.shape[0] == 500 and bool(np.all(np.isfinite(np.asarray(bank.rls.w))))
-  with open(GPU_METRICS) as f:
-    gpu = json.load(f)["fig7"]
+  gpu = recorded["fig7"]
   r = EV.fig7_query(setup.plant, bank, spec)
   # the same query, rolled out on the CPU, lands where the GPU put it
-  assert abs(r["dtheta_err"] - gpu["dtheta_err"]) < 1e-4
-  assert abs(r["dthetadot_err"] - gpu["dthetadot_err"]) < 1e-3
-  assert abs(r["T_err"] - gpu["T_err"]) < 1e-4
-  # and meets the Fig. 7 targets of docs/results.md §2.9 (paper: 0.098 rad, 0.132 rad/s)
+  assert abs(r["dtheta_err"] - gpu["dtheta_err"]) < 2e-5
+  assert abs(r["dthetadot_err"] - gpu["dthetadot_err"]) < 2e-4
+  assert abs(r["T_err"] - gpu["T_err"]) < 1e-5
+  # and meets 0.001 rad and 0.01 rad/s (the paper's controller: 0.098 rad, 0.132 rad/s)
   assert r["mode"] == "phml"
-  assert r["dtheta_err"] <= 0.005 and r["dthetadot_err"] <= 0.02 and r["T_err"] <= 0.002
+  assert r["dtheta_err"] <= 0.001 and r["dthetadot_err"] <= 0.01 and r["T_err"] <= 1e-4
 
 
-# the GPU run's worst controller, and a hard slow-mode shoulder flexion at the grid's edge
-HARD = ("r_hip/pwml/td-2.00/tau-10.00", "l_shoulder_flex/pwml/td+2.00/tau+2.25")
+# a slow-mode hip at the grid's corner, beside the GPU run's worst controller
+EDGE = "r_hip/pwml/td-2.00/tau-10.00"
 
 
-def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_bank):
-  """Two slow-mode controllers, on held-out movements drawn afresh on the CPU (not
-  the GPU run's set): each median |Δθ error| is under the 0.01 rad per-controller bound and
-  near what the GPU evaluation recorded for it."""
+def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_bank, recorded):
+  """The GPU run's worst controller and a slow-mode hip at the grid's corner, on
+  held-out movements drawn afresh on the CPU (not the GPU run's set): each median
+  |Δθ error| is under 0.001 rad and near what the GPU evaluation recorded for it."""
+  gpu = recorded["per_controller"]
+  HARD = (max(gpu, key=lambda n: gpu[n]["dtheta_err_median"]), EDGE)
   setup, bank, _ = full_bank
   spec = setup.spec
   cfg = setup.cfg.copy_and_resolve_references()
@@ -62,21 +70,19 @@ def test_full_bank_hardest_controllers_meet_the_bound_on_fresh_movements(full_ba
   sub = jax.tree.map(lambda x: x[idx], bank)
   table = {k: np.asarray(v)[idx] for k, v in setup.table.items()}
   _, per, _ = EV.heldout(setup.sim, sub, table, cfg, spec, jax.random.PRNGKey(20261220), HARD)
-  with open(GPU_METRICS) as f:
-    gpu = json.load(f)["per_controller"]
   for n in HARD:
-    assert per[n]["n"] >= 100, (n, per[n]["n"])     # measured 154 and 226 reachable of 1024
+    assert per[n]["n"] >= 100, (n, per[n]["n"])
     med = per[n]["dtheta_err_median"]
-    assert med <= 0.01, (n, med)
+    assert med <= 0.001, (n, med)
     assert 0.67 * gpu[n]["dtheta_err_median"] <= med <= 1.5 * gpu[n]["dtheta_err_median"], (n, med)
-    assert per[n]["dthetadot_err_median"] <= 0.05, (n, per[n])
+    assert per[n]["dthetadot_err_median"] <= 0.01, (n, per[n])
 
 
 # v_s-midpoint cells next to those controllers: each blends four slow-mode corners
 MID = ("r_hip/pwml/td-1.50/tau-7.50", "l_shoulder_flex/pwml/td+1.50/tau+1.69")
 
 
-def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, tmp_path, capsys):
+def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, recorded, tmp_path, capsys):
   """Half way between grid points in v_s (both axes), the bilinear blend of the four
   corner controllers keeps the median |Δθ error| under twice its corners' (their
   GPU medians) and under the per-controller bound, on movements drawn here
@@ -85,8 +91,10 @@ def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, tmp
   mid = EV.midpoint_rows(setup.spec, setup.table, bank)
   cells = EV.midpoint_names(setup.spec, mid)
   assert len(cells) == 10 * 2 * 4 * 4 and len(set(cells)) == len(cells) and set(MID) <= set(cells)
-  base = ["--checkpoint", "checkpoints/bank_full", "--out", str(tmp_path), "--grid-from", GPU_METRICS,
-          "--config.eval.midpoints=True"]
+  grid = os.path.join(tmp_path, "recorded.json")
+  with open(grid, "w") as f:
+    json.dump(recorded, f)
+  base = ["--checkpoint", BANK, "--out", str(tmp_path / "mid"), "--grid-from", grid, "--config.eval.midpoints=True"]
   # bad requests stop in one line, before any rollout
   for extra, msg in ((["--cells", "r_hip/pwml/td+0.00/tau+0.00"], "not a midpoint cell"),
                      (["--cells", MID[0], "--cell-stride", "2"], "give one")):
@@ -95,12 +103,12 @@ def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, tmp
     assert e.value.code != 0 and msg in capsys.readouterr().err
   res = E.main(base + ["--cells", ",".join(MID), f"--config.eval.n_fresh={N_FRESH}",
                        f"--config.eval.n_heldout={N_HELDOUT}"])
-  with open(tmp_path / "metrics.json") as f:
+  with open(tmp_path / "mid" / "metrics.json") as f:
     m = json.load(f)["midpoint"]
   assert m == res["midpoint"] and m["cells"] == 2 and set(m["per_cell"]) == set(MID)
   for c in MID:
     p = m["per_cell"][c]
-    assert p["n"] >= 100, (c, p["n"])               # measured 169 and 228 reachable of 1024
-    assert p["dtheta_err_median"] <= 0.01, (c, p)
+    assert p["n"] >= 100, (c, p["n"])
+    assert p["dtheta_err_median"] <= 0.001, (c, p)
     assert p["ratio_to_corners"] <= 2.0, (c, p)
-    assert p["dthetadot_err_median"] <= 0.05, (c, p)
+    assert p["dthetadot_err_median"] <= 0.01, (c, p)
