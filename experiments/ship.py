@@ -68,15 +68,19 @@ def main(argv=None):
   if not os.path.exists(a.source):
     _cli.fail(f"{a.source}: no such run directory or .npz")
   from diverjax.run import checkpoint as CK
+  from diverjax.run import provenance as PV
   from diverjax.trainers import bank as BT
   from diverjax.trainers import dive as DT
   try:
     if a.source.endswith(".npz"):
+      if "provenance" not in BT.exported_meta(a.source):
+        raise ValueError(f"{a.source}: exported from a run without provenance.json")
       BT.ship(a.source, a.dest)
       kind = "bank"
     else:
       _, meta, _ = CK.restore_latest(os.path.join(a.source, "checkpoints"), f"{a.source}/checkpoints")
       kind = meta.get("kind")
+      PV.of_run(a.source)                     # a finished run with its recorded command, or one line
       if kind == "bank":
         with tempfile.TemporaryDirectory() as tmp:
           BT.ship(BT.export(a.source, os.path.join(tmp, "bank.npz")), a.dest)

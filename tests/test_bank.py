@@ -551,6 +551,8 @@ def test_ship_carries_the_runs_provenance_and_evaluates_the_same(smoke_run, tmp_
   out, res = smoke_run
   run, dest = tmp_path / "run", str(tmp_path / "shipped")
   shutil.copytree(out, run)
+  if os.path.exists(run / "provenance.json"):           # written by the CLI tests that resume smoke_run
+    os.remove(run / "provenance.json")
   with pytest.raises(SystemExit) as e:                  # a run without a recorded command
     ship.main([str(run), dest])
   assert e.value.code == 2 and "provenance.json" in capsys.readouterr().err

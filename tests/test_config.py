@@ -24,13 +24,16 @@ def test_shipped_fig7_bank_config_validates():
   assert c.joints == "r_shoulder_abd" and c.sigma == 0.06
 
 
-def test_shipped_full_bank_config_of_version_1_migrates_and_validates():
-  """The shipped full bank's config is of version 1: Gauss-Newton refinement of a
-  subset (method rls+grad, grad.optimizer=gn), fields version 2 removed. migrate
-  drops them and reads the removed refinement as least squares (the checkpoint is
-  its least-squares bank); the result validates and keeps the bank's own values."""
-  _, meta, _ = CK.restore("checkpoints/bank_full")
-  saved = meta["config"]
+def test_full_bank_config_of_version_1_migrates_and_validates():
+  """A full bank's config of version 1 (tests/data: the one a shipped bank carried):
+  Gauss-Newton refinement of a subset (method rls+grad, grad.optimizer=gn), fields
+  version 2 removed. migrate drops them and reads the removed refinement as least
+  squares (that checkpoint was its least-squares bank); the result validates and
+  keeps the bank's own values."""
+  import json
+  import os
+  with open(os.path.join(os.path.dirname(__file__), "data", "bank_full_config_v1.json")) as f:
+    saved = json.load(f)
   assert "version" not in saved and saved["grad"]["optimizer"] == "gn" and saved["method"] == "rls+grad"
   d = MG.migrate(saved)
   assert d["version"] == MG.CONFIG_VERSION and d["method"] == "rls"

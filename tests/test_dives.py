@@ -191,8 +191,8 @@ def test_episode_ends_at_the_water(scripted):
   r, to, ep = scripted
   spec = r.spec
   # the dive plant uses the step quadrature the bank was trained on (the shipped
-  # bank's spec names no substeps: 1 point, the mid-step sample)
-  assert r.plant.substeps == r.bs.spec.substeps == 1
+  # dive bank's: the torque law averaged at 4 points per step)
+  assert r.plant.substeps == r.bs.spec.substeps == 4
   assert ep.entered.all() and ep.finite.all()
   # ~1.76 s to hand entry from a 3 m/s take-off (reference table 2.2)
   assert np.all((ep.flight > 1.6) & (ep.flight < 1.95))

@@ -209,13 +209,21 @@ def p0_counts(picks) -> dict:
 # --------------------------------------------------------------------------- ship
 def export(workdir: str, path: str) -> str:
   """The latest bank of a run as one compact .npz, its meta JSON inside with the
-  run's provenance and metrics (``run.provenance.of_run``)."""
+  run's provenance and metrics (``run.provenance.of_run``) where it has them."""
   state, meta, step = CK.restore(os.path.join(workdir, "checkpoints"))
   spec = BK.BankSpec.from_dict(meta["spec"])
   arrays = BK.export_arrays(BK.from_state_dict(state["bank"]), spec)
-  meta = dict(meta, step=step, provenance=PV.of_run(workdir))
+  meta = dict(meta, step=step)
+  if PV.read(workdir) is not None and os.path.isfile(os.path.join(workdir, "metrics.json")):
+    meta["provenance"] = PV.of_run(workdir)
   np.savez_compressed(path, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
   return path
+
+
+def exported_meta(npz_path: str) -> dict:
+  """The meta JSON of an exported .npz."""
+  with np.load(npz_path) as a:
+    return json.loads(bytes(a["meta"]).decode())
 
 
 def ship(npz_path: str, directory: str) -> None:
