@@ -216,3 +216,21 @@ def test_taken_default_port_moves_on():
     s.listen()
     port, note = V.pick_port(None)
   assert port > V.DEFAULT_PORT and note == f"port {V.DEFAULT_PORT} is in use; serving on {port}"
+
+
+def test_a_browser_that_leaves_is_not_reported_as_an_error(caplog):
+  """A payload still being sent when a page closes ends in websockets' ConnectionClosed,
+  which asyncio reports with a traceback: the viewer drops that report and keeps every
+  other one."""
+  import logging
+  from websockets.exceptions import ConnectionClosedOK
+  from diverjax.run import view as V
+  log = logging.getLogger("asyncio")
+  log.addFilter(V._BROWSER_GONE)
+  try:
+    for exc in (ConnectionClosedOK(None, None), ValueError("a real one")):
+      with caplog.at_level(logging.ERROR, logger="asyncio"):
+        log.error("Task exception was never retrieved", exc_info=(type(exc), exc, None))
+  finally:
+    log.removeFilter(V._BROWSER_GONE)
+  assert [r.exc_info[0] for r in caplog.records] == [ValueError]

@@ -18,6 +18,7 @@ the port (a given one or the first free one from 8080).
 """
 from __future__ import annotations
 
+import logging
 import socket
 import time
 
@@ -36,6 +37,20 @@ from mujoco.studio import viewer_protocol
 DEFAULT_PORT = 8080
 PORT_SCAN = 64
 PANEL = "Flight angles"
+
+
+class _BrowserGone(logging.Filter):
+  """Drops asyncio's report of a payload the web server was still sending when a
+  browser closed its page (websockets' ConnectionClosed): a tab that went away,
+  not an error of the viewer."""
+
+  def filter(self, record: logging.LogRecord) -> bool:
+    from websockets.exceptions import ConnectionClosed
+    exc = record.exc_info[1] if record.exc_info else None
+    return not isinstance(exc, ConnectionClosed)
+
+
+_BROWSER_GONE = _BrowserGone()
 
 
 class PortError(RuntimeError):
@@ -230,6 +245,7 @@ def launch(flight, port: int, public: bool = False, start: float = 0.0, play: bo
   cfg = viewer_protocol.ViewerConfig(gfx="web", http_port=int(port), private=not public,
                                      title=title)
   plugins = [studio_app.App(), Replay(flight.t, flight.qpos, start, play), SeriesPanel(flight)]
+  logging.getLogger("asyncio").addFilter(_BROWSER_GONE)
   handle = launch_web.launch(cfg, plugins=plugins)
   handle.set_model(flight.model)
   return handle, f"http://localhost:{port}/"
