@@ -18,6 +18,7 @@ the port (a given one or the first free one from 8080).
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import socket
 import time
@@ -254,9 +255,8 @@ def launch(flight, port: int, public: bool = False, start: float = 0.0, play: bo
 def run(handle) -> None:
   """The sim loop until the viewer closes or Ctrl-C; the viewer is closed after."""
   try:
-    while handle.is_running():
-      handle.sync()
-  except KeyboardInterrupt:
-    pass
+    with contextlib.suppress(KeyboardInterrupt):     # Ctrl-C is the way to stop it
+      while handle.is_running():
+        handle.sync()
   finally:
     handle.close()
