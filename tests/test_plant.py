@@ -180,15 +180,15 @@ def test_plant_demo_cli(tmp_path, capsys, demo):
   assert "--seconds" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("route", ["several_joints", "unrolled_factorisation"])
+@pytest.mark.parametrize("route", ["several_joints", "gpu_route"])
 def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, route):
   """The one-joint plant takes its one model whole into the program; a plant of
   several joints gathers each trial's model from the stacked ones. On the CPU a step
-  factorises the mass matrix with MJX's own code; on a GPU with the unrolled scalar
-  code (diverjax.physics.massmatrix), here traced inside MM.unrolled(). Either way
-  the rollouts agree to float32 round-off."""
+  factorises the mass matrix with MJX's own code and traces RK4's later stages as one
+  loop body (diverjax.physics.rk4); on a GPU it factorises with the unrolled scalar
+  code (diverjax.physics.massmatrix) and keeps MJX's unrolled stages, here traced so
+  on the CPU. Either way the rollouts agree to float32 round-off."""
   import jax
-  from diverjax.physics import massmatrix as MM
   from diverjax.physics import plant as P
   pl, ro = one_dof
   B = ONE_DOF_BATCH
@@ -201,11 +201,11 @@ def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, rou
   if route == "several_joints":
     po = P.SingleDofPlant(["r_elbow", "r_shoulder_abd"])
     args_o = (np.ones(n, int),) + args[1:]
-    swap = contextlib.nullcontext()
   else:
-    po, args_o, swap = P.SingleDofPlant(["r_shoulder_abd"]), args, MM.unrolled()
-  with swap:                       # the rollout is traced at its first call
-    out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args_o)
+    po, args_o = P.SingleDofPlant(["r_shoulder_abd"]), args
+    po.factor, po.rk4 = P.mass_factor("gpu"), P.RK.stages("gpu")
+    assert (po.factor, po.rk4) != (pl.factor, pl.rk4)
+  out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args_o)
   assert np.asarray(out.finite).all() and np.abs(np.asarray(out.dtheta)).max() > 0.05
   np.testing.assert_array_equal(np.asarray(out.finite), np.asarray(out_o.finite))
   for f, tol in (("dtheta", 1e-5), ("dthetadot", 1e-4), ("T", 1e-7), ("overshoot", 1e-5)):
@@ -258,11 +258,13 @@ def test_both_plants_are_sparse_and_factorise_per_platform(one_dof):
   from diverjax.physics import torque as TQ
   from diverjax.physics import dive_plant as DP
   assert P.mass_factor("gpu") == "unrolled" and P.mass_factor("cpu") == "mjx"
+  assert P.RK.stages("cpu") == "rolled" and P.RK.stages("gpu") == "unrolled"
   pl, _ = one_dof
   dp = DP.default_dive_plant()
   for plant, m in ((pl, pl.mj_models[0]), (dp, dp.mj_model)):
     assert plant.jacobian == "sparse" and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
     assert plant.factor == P.mass_factor(jax.default_backend())
+    assert plant.rk4 == P.RK.stages(jax.default_backend())
 
 
 def _phm_shoulder_args(rng, B):
@@ -443,3 +445,44 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(phm_quadrature):
   # (248 trials: 7.3e-4 -> 3.5e-5, 2.5e-5 -> 2.4e-6)
   assert errs[False][0] < 0.1 * errs[True][0], errs
   assert errs[False][1] < 0.25 * errs[True][1], errs
+
+
+def test_rolled_rk4_stages_trace_one_stage_body_and_step_the_same(one_dof, rng):
+  """Inside RK.rolled() the RK4 step of MJX lowers with one loop body for the three
+  later stages (half the forward passes of MJX's unrolled scan) and steps to the
+  same state; mjx's own module is back after the context, after an error and
+  after nested use."""
+  import jax
+  import jax.numpy as jnp
+  from mujoco import mjx
+  from mujoco.mjx._src import forward as F
+  from diverjax.physics import rk4 as RK
+  pl, _ = one_dof
+  m = pl.mj_models[0]
+  mx, d0 = mjx.put_model(m, impl="jax"), mjx.make_data(m, impl="jax")
+  qvel = jnp.asarray(rng.uniform(-2, 2, m.nv), jnp.float32)
+
+  def step(q):
+    return mjx.step(mx, d0.replace(qpos=d0.qpos.at[3].set(1.0).at[7].set(q), qvel=qvel, ctrl=jnp.ones(1)))
+
+  q = jnp.asarray(0.3, jnp.float32)
+  own = jax.jit(step).lower(q)
+  with RK.rolled():
+    with RK.rolled():
+      assert F.jax is RK._ROLLED
+    rolled = jax.jit(lambda q: step(q)).lower(q)
+  assert F.jax is jax
+  with pytest.raises(RuntimeError, match="inside"):
+    with RK.rolled():
+      raise RuntimeError("inside")
+  assert F.jax is jax
+  # MJX's scan of 3 stages at unroll=3 leaves no loop: each stage is inlined
+  loops = lambda lo: lo.as_text().count("stablehlo.while")
+  assert loops(rolled) == loops(own) + 1
+  own, rolled = own.compile(), rolled.compile()
+  size = lambda co: len(co.as_text())            # the optimised program XLA compiled
+  assert size(rolled) < 0.7 * size(own), (size(rolled), size(own))
+  a, b = own(q), rolled(q)
+  np.testing.assert_allclose(np.asarray(b.qpos), np.asarray(a.qpos), rtol=1e-6, atol=1e-7)
+  np.testing.assert_allclose(np.asarray(b.qvel), np.asarray(a.qvel), rtol=1e-6, atol=1e-6)
+  assert np.abs(np.asarray(a.qvel) - np.asarray(qvel)).max() > 1e-4     # the step moved the state

@@ -247,6 +247,7 @@ class Runner:
               stopped=jnp.array(False), prev_angles=st.track.total,
               ys=jnp.zeros((K + 1, NY), jnp.float32), acts=jnp.zeros(K, jnp.int32),
               dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32))
+    c = P.batched_like(c, to.L)           # under vmap: the ticks' body is batched once
 
     def tick(c: Carry, _):
       c = self._decide(c, params, to, explore, key, cont)

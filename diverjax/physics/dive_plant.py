@@ -58,7 +58,7 @@ class DivePlant:
   def __init__(self, dt: float = 0.002, rise: float = 0.004, substeps: int = P.SUBSTEPS,
                hold_while_moving: bool = P.HOLD_WHILE_MOVING):
     dec.validate_rise(rise, dt)
-    self.jacobian, self.factor = P.JACOBIAN, P.mass_factor()
+    self.jacobian, self.factor, self.rk4 = P.JACOBIAN, P.mass_factor(), P.RK.stages()
     self.substeps = P._check_substeps(substeps)
     self.hold_while_moving = P._check_bool(hold_while_moving, "hold_while_moving")
     self.dt, self.rise = float(dt), float(rise)
@@ -118,7 +118,7 @@ class DivePlant:
       tau, _ = TQ.step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
                            tau_ext, law, rise, self.hold_while_moving)  # 1 point: TQ.joint_torque at tl
       z0 = self.lowest_z(d)
-      with P._stepping(self.factor):
+      with P._stepping(self.factor, self.rk4):
         d = mjx.step(m, d.replace(ctrl=tau))
       t1 = st.t + dt
       R = enc.quat_to_mat(d.qpos[3:7])

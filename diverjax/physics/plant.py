@@ -26,6 +26,7 @@ from diverjax.physics import joints as J
 from diverjax.physics import massmatrix as MM
 from diverjax.physics import model as M
 from diverjax.physics import momentum as MO
+from diverjax.physics import rk4 as RK
 from diverjax.physics import torque as TQ
 
 
@@ -93,9 +94,32 @@ def mass_factor(platform: str | None = None) -> str:
   return "unrolled" if platform == "gpu" else "mjx"
 
 
-def _stepping(factor: str):
-  """The context an MJX step is traced in: MM.unrolled() swaps the factorisation in."""
-  return MM.unrolled() if factor == "unrolled" else contextlib.nullcontext()
+@contextlib.contextmanager
+def _stepping(factor: str, stages: str):
+  """The context an MJX step is traced in: MM.unrolled() swaps the factorisation
+  in, RK.rolled() traces RK4's later stages as one loop body (diverjax.physics.rk4)."""
+  with contextlib.ExitStack() as stack:
+    if factor == "unrolled":
+      stack.enter_context(MM.unrolled())
+    if stages == "rolled":
+      stack.enter_context(RK.rolled())
+    yield
+
+
+def batched_like(tree, x):
+  """tree with every leaf tied to the array x by adding a zero made from it (an OR
+  with a False for booleans). Under ``vmap`` a loop's carry is then batched from its
+  first step on, so JAX batches the loop's body once; a carry that starts partly
+  unbatched (zeros, the model's constant fields) is batched a second time once the
+  first pass finds the step's outputs batched. Values are unchanged for finite x."""
+  zero = x * 0
+
+  def tie(a):
+    a = jnp.asarray(a)
+    if a.dtype == jnp.bool_:
+      return a | (zero != 0)
+    return a + zero.astype(a.dtype)
+  return jax.tree.map(tie, tree)
 
 
 def _stack(trees):
@@ -115,7 +139,7 @@ class SingleDofPlant:
                hold_while_moving: bool = HOLD_WHILE_MOVING):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
-    self.jacobian, self.factor = JACOBIAN, mass_factor()
+    self.jacobian, self.factor, self.rk4 = JACOBIAN, mass_factor(), RK.stages()
     self.substeps = _check_substeps(substeps)
     self.exact_end = _check_bool(exact_end, "exact_end")
     self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")
@@ -213,7 +237,7 @@ class SingleDofPlant:
     step = self._step_fn(m, law, p, T, tau_ext, record)
     z = jnp.zeros((), jnp.float32)
     init = (d, d.qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
-    return step, init, th0, T
+    return step, batched_like(init, c[0]), th0, T
 
   def _start_data(self, jidx, th0, thetadot0):
     """The MJX data at the start of a trial: the joint at th0 moving at thetadot0, the
@@ -247,7 +271,7 @@ class SingleDofPlant:
       target = dec_follow(t + 0.5 * h, q, target)
       tau, tlim = law_mean(t, h, q, qd, target)
       ms = m.replace(opt=m.opt.replace(timestep=h)) if self.exact_end else m
-      with _stepping(self.factor):
+      with _stepping(self.factor, self.rk4):
         d = mjx.step(ms, d.replace(ctrl=tau))
       q1, qd1 = d.qpos[7], d.qvel[6]
       a = 1.0 if self.exact_end else jnp.clip((T - t) / dt, 0.0, 1.0)
