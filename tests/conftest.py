@@ -41,3 +41,15 @@ def demo():
 @pytest.fixture
 def rng():
   return np.random.default_rng(0)
+
+
+# pytest-xdist (--dist loadfile) hands whole files to the workers in collection
+# order; the files that compile the most go first, so the last file to start is a
+# short one and the workers finish together (longest first).
+HEAVY_FIRST = ("test_plant.py", "test_bank.py", "test_dives.py", "test_jacls.py", "test_view.py",
+               "test_sharding.py", "test_sweep.py", "test_shipped_banks.py")
+
+
+def pytest_collection_modifyitems(config, items):
+  rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+  items.sort(key=lambda it: rank.get(os.path.basename(str(it.fspath)), len(rank)))

@@ -210,21 +210,21 @@ def smoke_run(tmp_path_factory):
 def least_squares_runs(tmp_path_factory):
   """The smoke bank after least squares alone (train.rounds=0), all else equal (the
   same random movements): in its pulse controls (phm: smoke_run's plant and compiled
-  rollouts), in linear-plant coordinates (phml), and in phml with the width output
-  the decoder's inverse of T_d (exact_width: the phml plant again)."""
+  rollouts), and in linear-plant coordinates (phml) with the width output the
+  decoder's inverse of T_d (exact_width, the full preset's): the width does not
+  enter the position and velocity outputs' fit."""
   from diverjax.trainers import bank as training
   root = tmp_path_factory.mktemp("least_squares")
   runs = {}
-  for name, kw in (("phm", {}), ("phml", {"modes": "phml"}), ("exact_width", {"modes": "phml", "exact_width": True})):
+  for name, kw in (("phm", {}), ("phml", {"modes": "phml", "exact_width": True})):
     d = str(root / name)
     runs[name] = d, training.train(_smoke_cfg(**{"train.rounds": 0, **kw}), d, progress=False)
   return runs
 
 
 def test_linear_plant_coordinates_beat_the_pulse_controls(least_squares_runs):
-  # the PHM controller in linear-plant coordinates (phml): a near-linear inverse map.
-  # Least squares alone, measured: held-out medians 13x (|Δθ|) and 29x (|Δθ̇|) under
-  # the pulse controls', the Fig. 7 query 0.029 rad against their 0.044
+  # the PHM controller in linear-plant coordinates (phml, its width output the
+  # decoder's inverse of T_d): a near-linear inverse map. Least squares alone
   base, lin = (least_squares_runs[k][1] for k in ("phm", "phml"))
   assert lin["heldout"]["n"] > 50 and base["heldout"]["n"] > 50
   assert lin["heldout"]["dtheta_err_median"] < 0.2 * base["heldout"]["dtheta_err_median"], (lin, base)
@@ -236,13 +236,13 @@ def test_linear_plant_coordinates_beat_the_pulse_controls(least_squares_runs):
 def test_exact_width_run_has_no_movement_time_error(least_squares_runs):
   # the smoke bank in linear-plant coordinates with the width output the decoder's
   # inverse of T_d: held-out and Fig. 7 T errors vanish (float rounding), the
-  # bank records the option, and its position and velocity errors stay the phml run's
-  # (measured 0.0018 rad and 0.009 rad/s)
-  d, res = least_squares_runs["exact_width"]
-  lin = least_squares_runs["phml"][1]["heldout"]
+  # bank records the option, and its position and velocity errors stay small
+  # (measured 0.0018 rad and 0.009 rad/s with a learned width)
+  d, res = least_squares_runs["phml"]
+  learned = least_squares_runs["phm"][1]["heldout"]
   h = res["heldout"]
   assert h["n"] > 50 and h["T_err_rms"] < 1e-6 and abs(res["fig7"]["T_err"]) < 1e-6, h
-  assert lin["T_err_rms"] > 1e-4                       # the learned width's own T error
+  assert learned["T_err_rms"] > 1e-4                   # a learned width's own T error
   assert h["dtheta_err_median"] < 0.01 and h["dthetadot_err_median"] < 0.05, h
   meta = json.load(open(os.path.join(d, "config.json")))
   assert meta["exact_width"] is True

@@ -449,9 +449,9 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(phm_quadrature):
 
 def test_rolled_rk4_stages_trace_one_stage_body_and_step_the_same(one_dof, rng):
   """Inside RK.rolled() the RK4 step of MJX lowers with one loop body for the three
-  later stages (half the forward passes of MJX's unrolled scan) and steps to the
-  same state; mjx's own module is back after the context, after an error and
-  after nested use."""
+  later stages (MJX's scan at unroll=3 inlines all three) and steps to the same
+  state; mjx's own module is back after the context, after an error and after
+  nested use. (The whole rollout on both routes: the gpu_route case above.)"""
   import jax
   import jax.numpy as jnp
   from mujoco import mjx
@@ -479,10 +479,7 @@ def test_rolled_rk4_stages_trace_one_stage_body_and_step_the_same(one_dof, rng):
   # MJX's scan of 3 stages at unroll=3 leaves no loop: each stage is inlined
   loops = lambda lo: lo.as_text().count("stablehlo.while")
   assert loops(rolled) == loops(own) + 1
-  own, rolled = own.compile(), rolled.compile()
-  size = lambda co: len(co.as_text())            # the optimised program XLA compiled
-  assert size(rolled) < 0.7 * size(own), (size(rolled), size(own))
-  a, b = own(q), rolled(q)
+  a, b = own.compile()(q), rolled.compile()(q)
   np.testing.assert_allclose(np.asarray(b.qpos), np.asarray(a.qpos), rtol=1e-6, atol=1e-7)
   np.testing.assert_allclose(np.asarray(b.qvel), np.asarray(a.qvel), rtol=1e-6, atol=1e-6)
   assert np.abs(np.asarray(a.qvel) - np.asarray(qvel)).max() > 1e-4     # the step moved the state

@@ -62,6 +62,9 @@ NOTES = [
     "both plants' models store the mass matrix sparse (mass_matrix), for MJX and native "
     "alike; MJX factorises it with diverjax.physics.massmatrix's unrolled code on a GPU and "
     "with its own code elsewhere (mass_factor: plant.mass_factor).",
+    "rk4_stages: rolled traces MJX's RK4 stages 2-4 as one loop body (diverjax.physics.rk4, "
+    "the plants' choice on the CPU), unrolled keeps MJX's scan at unroll=3 (their choice "
+    "elsewhere); it changes compile_s, not the arithmetic.",
     "single_dof: the MJX rollout of make_single_dof_rollout (trial outcomes only, "
     "no trajectories), random PHM controls on one joint, whose model the compiled program "
     "takes whole; native uses plant.mj_models[0] (one actuator) from the same start state.",
@@ -140,8 +143,10 @@ class Case:
   finite: Callable[[Any], float]         # MJX output -> fraction of finite worlds
 
 
-def single_dof_case(joint: str, t_max: float, seed: int, substeps: int = P.SUBSTEPS) -> Case:
+def single_dof_case(joint: str, t_max: float, seed: int, substeps: int = P.SUBSTEPS,
+                    rk4: str | None = None) -> Case:
   plant = P.SingleDofPlant([joint], substeps=substeps)
+  plant.rk4 = rk4 or plant.rk4
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
   tm = np.asarray([J.JOINTS[i].torque_max for i in plant.idx])
@@ -163,8 +168,9 @@ def single_dof_case(joint: str, t_max: float, seed: int, substeps: int = P.SUBST
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
-def dive_case(n_steps: int, seed: int, substeps: int = P.SUBSTEPS) -> Case:
+def dive_case(n_steps: int, seed: int, substeps: int = P.SUBSTEPS, rk4: str | None = None) -> Case:
   plant = DP.DivePlant(substeps=substeps)
+  plant.rk4 = rk4 or plant.rk4
   nj = plant.nj
   tm = J.table_arrays()["torque_max"]
   active = jnp.ones(nj, jnp.float32)
@@ -197,8 +203,8 @@ def dive_case(n_steps: int, seed: int, substeps: int = P.SUBSTEPS) -> Case:
 
 def make_case(name: str, a: argparse.Namespace) -> Case:
   if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, a.substeps)
-  return dive_case(a.dive_steps, a.seed, a.substeps)
+    return single_dof_case(a.joint, a.t_max, a.seed, a.substeps, a.rk4_stages)
+  return dive_case(a.dive_steps, a.seed, a.substeps, a.rk4_stages)
 
 
 # --------------------------------------------------------------------------- timing
@@ -306,6 +312,7 @@ def run(a: argparse.Namespace) -> dict:
       device=io.device_info(), host_cores=os.cpu_count(), native_threads=a.native_threads,
       jax_version=jax.__version__, mujoco_version=mujoco.__version__,
       date=io.utc_now(), mass_matrix=P.JACOBIAN, mass_factor=P.mass_factor(),
+      rk4_stages=a.rk4_stages or P.RK.stages(),
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, substeps=a.substeps,
