@@ -44,11 +44,11 @@ def test_unrolled_factor_and_solve_equal_mjx_and_solve_the_system(rng, which):
   x_new = jax.jit(jax.vmap(lambda d, b: MM.solve_m(mx, d, b)))(new, b)
   scale = np.abs(np.asarray(x_ref)).max()
   np.testing.assert_allclose(x_new, x_ref, rtol=1e-4, atol=1e-5 * scale)
-  Mx = jax.vmap(lambda d, x: mjx.mul_m(mx, d, x))(new, x_new)
+  Mx = jax.jit(jax.vmap(lambda d, x: mjx.mul_m(mx, d, x)))(new, x_new)     # jitted: one compile, not one per op
   np.testing.assert_allclose(Mx, b, rtol=1e-3, atol=1e-4)
   w = jnp.asarray(rng.normal(size=mj.nv), jnp.float32)
-  g_ref = jax.grad(lambda b: jnp.dot(S.solve_m(mx, jax.tree.map(lambda x: x[0], ref), b), w))(b[0])
-  g_new = jax.grad(lambda b: jnp.dot(MM.solve_m(mx, jax.tree.map(lambda x: x[0], new), b), w))(b[0])
+  g_ref = jax.jit(jax.grad(lambda b: jnp.dot(S.solve_m(mx, jax.tree.map(lambda x: x[0], ref), b), w)))(b[0])
+  g_new = jax.jit(jax.grad(lambda b: jnp.dot(MM.solve_m(mx, jax.tree.map(lambda x: x[0], new), b), w)))(b[0])
   np.testing.assert_allclose(g_new, g_ref, rtol=1e-4, atol=1e-5 * np.abs(np.asarray(g_ref)).max())
 
 
