@@ -4,8 +4,8 @@
 ``lax.scan`` with ``unroll=3``: the compiled step then holds four copies of the
 forward dynamics (the step's own ``forward`` and three stage bodies). ``rolled()``
 makes that scan a loop of one body while a step is traced, so the program holds two
-copies. The arithmetic and its order are the same, so the outcomes are the same bits
-(tests/test_plant.py).
+copies. The arithmetic and its order are the same; the outcomes agree to float32
+round-off (tests/test_plant.py).
 
 On the CPU it takes about a third off every plant program's XLA compile, at the same
 rollout speed from 1,024 trials on (docs/results.md, §7), and compiling is most of
