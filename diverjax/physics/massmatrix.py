@@ -23,14 +23,13 @@ one-joint trials, so the plants use it on a GPU only (``plant.mass_factor``).
 """
 from __future__ import annotations
 
-import contextlib
-import threading
-
 import jax.numpy as jnp
 import numpy as np
 from mujoco.mjx._src import smooth as _smooth
 from mujoco.mjx._src import support as _support
 from mujoco.mjx._src.types import ModelJAX
+
+from diverjax.physics import swap as SW
 
 # the largest tree unrolled: the number of scalar updates grows with the square of
 # the depth; above this MJX's own level-by-level code is kept
@@ -38,8 +37,6 @@ MAX_NV = 64
 
 _MJX_FACTOR_M = _smooth.factor_m
 _MJX_SOLVE_M = _smooth.solve_m
-_lock = threading.RLock()
-_depth_in_use = 0
 
 
 def applies(m) -> bool:
@@ -116,22 +113,15 @@ def solve_m(m, d, x):
   return jnp.stack(xs)
 
 
-@contextlib.contextmanager
-def unrolled():
-  """While open, MJX's factor_m and solve_m are this module's (trace mjx.step in it).
+def _swap_in():
+  _smooth.factor_m, _smooth.solve_m = factor_m, solve_m
 
-  The swap is process-wide while any such context is open (it nests), so a step that
-  must keep MJX's own code should not be traced in another thread at the same time.
-  Programs traced before or after are unaffected: the choice is fixed at trace time."""
-  global _depth_in_use
-  with _lock:
-    if _depth_in_use == 0:
-      _smooth.factor_m, _smooth.solve_m = factor_m, solve_m
-    _depth_in_use += 1
-  try:
-    yield
-  finally:
-    with _lock:
-      _depth_in_use -= 1
-      if _depth_in_use == 0:
-        _smooth.factor_m, _smooth.solve_m = _MJX_FACTOR_M, _MJX_SOLVE_M
+
+def _swap_out():
+  _smooth.factor_m, _smooth.solve_m = _MJX_FACTOR_M, _MJX_SOLVE_M
+
+
+# unrolled(): while open, MJX's factor_m and solve_m are this module's (trace mjx.step in
+# it). The swap is process-wide while any such context is open (it nests), so a step
+# that must keep MJX's own code should not be traced in another thread at the same time.
+unrolled = SW.NestedSwap(_swap_in, _swap_out)

@@ -14,14 +14,10 @@ unrolled stages, which XLA fuses across (``stages``).
 """
 from __future__ import annotations
 
-import contextlib
-import threading
-
 import jax
 from mujoco.mjx._src import forward as _forward
 
-_lock = threading.RLock()
-_depth_in_use = 0
+from diverjax.physics import swap as SW
 
 
 class _Lax:
@@ -54,20 +50,14 @@ def stages(platform: str | None = None) -> str:
   return "rolled" if platform == "cpu" else "unrolled"
 
 
-@contextlib.contextmanager
-def rolled():
-  """While open, mjx's rungekutta4 traces its stages as a rolled scan (trace
-  ``mjx.step`` in it). Process-wide while any such context is open (it nests);
-  programs traced outside it are unaffected: the choice is fixed at trace time."""
-  global _depth_in_use
-  with _lock:
-    if _depth_in_use == 0:
-      _forward.jax = _ROLLED
-    _depth_in_use += 1
-  try:
-    yield
-  finally:
-    with _lock:
-      _depth_in_use -= 1
-      if _depth_in_use == 0:
-        _forward.jax = jax
+def _swap_in():
+  _forward.jax = _ROLLED
+
+
+def _swap_out():
+  _forward.jax = jax
+
+
+# rolled(): while open, mjx's rungekutta4 traces its stages as a rolled scan (trace
+# mjx.step in it); process-wide while any such context is open, and it nests.
+rolled = SW.NestedSwap(_swap_in, _swap_out)
