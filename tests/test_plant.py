@@ -184,10 +184,10 @@ def test_plant_demo_cli(tmp_path, capsys, demo):
 def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, route):
   """The one-joint plant takes its one model whole into the program; a plant of
   several joints gathers each trial's model from the stacked ones. On the CPU a step
-  factorises the mass matrix with MJX's own code and traces RK4's later stages as one
-  loop body (diverjax.physics.rk4); on a GPU it factorises with the unrolled scalar
-  code (diverjax.physics.massmatrix) and keeps MJX's unrolled stages, here traced so
-  on the CPU. Either way the rollouts agree to float32 round-off."""
+  factorises the mass matrix with MJX's own code; on a GPU with the unrolled scalar
+  code (diverjax.physics.massmatrix), here traced so on the CPU, and with MJX's own
+  unrolled RK4 stages (the benchmark's other choice, diverjax.physics.rk4). Either
+  way the rollouts agree to float32 round-off."""
   import jax
   from diverjax.physics import plant as P
   pl, ro = one_dof
@@ -203,7 +203,7 @@ def test_one_joint_plant_gives_the_rollout_of_its_other_routes(one_dof, rng, rou
     args_o = (np.ones(n, int),) + args[1:]
   else:
     po, args_o = P.SingleDofPlant(["r_shoulder_abd"]), args
-    po.factor, po.rk4 = P.mass_factor("gpu"), P.RK.stages("gpu")
+    po.factor, po.rk4 = P.mass_factor("gpu"), "unrolled"
     assert (po.factor, po.rk4) != (pl.factor, pl.rk4)
   out_o, tr_o = P.make_single_dof_rollout(po, ONE_DOF_TMAX, record=True)(*args_o)
   assert np.asarray(out.finite).all() and np.abs(np.asarray(out.dtheta)).max() > 0.05
@@ -252,19 +252,19 @@ def test_sparse_dive_model_has_the_dense_dynamics_without_linear_algebra_calls(r
 
 def test_both_plants_are_sparse_and_factorise_per_platform(one_dof):
   """Both plants' models store the mass matrix sparse; it is factorised by the
-  unrolled code on a GPU and by MJX's own elsewhere (plant.mass_factor)."""
+  unrolled code on a GPU and by MJX's own elsewhere (plant.mass_factor). Both trace
+  RK4's later stages as one loop body on every platform (diverjax.physics.rk4)."""
   import jax
   from diverjax.physics import plant as P
   from diverjax.physics import torque as TQ
   from diverjax.physics import dive_plant as DP
   assert P.mass_factor("gpu") == "unrolled" and P.mass_factor("cpu") == "mjx"
-  assert P.RK.stages("cpu") == "rolled" and P.RK.stages("gpu") == "unrolled"
   pl, _ = one_dof
   dp = DP.default_dive_plant()
   for plant, m in ((pl, pl.mj_models[0]), (dp, dp.mj_model)):
     assert plant.jacobian == "sparse" and m.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
     assert plant.factor == P.mass_factor(jax.default_backend())
-    assert plant.rk4 == P.RK.stages(jax.default_backend())
+    assert plant.rk4 == P.RK.STAGES == "rolled"
 
 
 def _phm_shoulder_args(rng, B):

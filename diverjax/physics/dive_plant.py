@@ -58,7 +58,7 @@ class DivePlant:
   def __init__(self, dt: float = 0.002, rise: float = 0.004, substeps: int = P.SUBSTEPS,
                hold_while_moving: bool = P.HOLD_WHILE_MOVING):
     dec.validate_rise(rise, dt)
-    self.jacobian, self.factor, self.rk4 = P.JACOBIAN, P.mass_factor(), P.RK.stages()
+    self.jacobian, self.factor, self.rk4 = P.JACOBIAN, P.mass_factor(), P.RK.STAGES
     self.substeps = P._check_substeps(substeps)
     self.hold_while_moving = P._check_bool(hold_while_moving, "hold_while_moving")
     self.dt, self.rise = float(dt), float(rise)

@@ -139,7 +139,7 @@ class SingleDofPlant:
                hold_while_moving: bool = HOLD_WHILE_MOVING):
     if len(joints) == 0:
       raise ValueError("joints must name at least one joint")
-    self.jacobian, self.factor, self.rk4 = JACOBIAN, mass_factor(), RK.stages()
+    self.jacobian, self.factor, self.rk4 = JACOBIAN, mass_factor(), RK.STAGES
     self.substeps = _check_substeps(substeps)
     self.exact_end = _check_bool(exact_end, "exact_end")
     self.hold_while_moving = _check_bool(hold_while_moving, "hold_while_moving")

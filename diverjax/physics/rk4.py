@@ -9,8 +9,9 @@ round-off (tests/test_plant.py).
 
 On the CPU it takes about a third off every plant program's XLA compile, at the same
 rollout speed from 1,024 trials on (docs/results.md, §7), and compiling is most of
-what a CPU run of this library's presets does. On a GPU the plants keep MJX's
-unrolled stages, which XLA fuses across (``stages``).
+what a CPU run of this library's presets does. On an H200 it compiles the plants in
+about half the time and runs the whole diver faster (§1.4). The plants trace with it
+on every platform (``STAGES``); the benchmark can trace MJX's own stages beside it.
 """
 from __future__ import annotations
 
@@ -43,11 +44,9 @@ class _Jax:
 _ROLLED = _Jax()
 
 
-def stages(platform: str | None = None) -> str:
-  """How the plants trace RK4's later stages on platform (default: jax's default
-  backend): "rolled" (one loop body) on the CPU, "unrolled" (MJX's own) elsewhere."""
-  platform = jax.default_backend() if platform is None else platform
-  return "rolled" if platform == "cpu" else "unrolled"
+# How the plants trace RK4's later stages: "rolled" (one loop body) or "unrolled"
+# (MJX's own scan at unroll=3, which only the benchmark's --rk4-stages picks).
+STAGES = "rolled"
 
 
 def _swap_in():

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "1 is the mid-step sample)")
   ap.add_argument("--rk4-stages", default=None, choices=("rolled", "unrolled"),
                   help="throughput mode: how the plants trace RK4's later stages (default: the "
-                       "plants' choice for this platform, diverjax.physics.rk4.stages)")
+                       "plants' choice, diverjax.physics.rk4.STAGES)")
   ap.add_argument("--preset", default="full", help="round mode: train_grid preset of the bank")
   ap.add_argument("--rounds", default="3", help="round mode: timed rounds (median), after one warm-up")
   ap.add_argument("--rls-shape", default="50,2457,256",

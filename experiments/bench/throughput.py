@@ -63,8 +63,7 @@ NOTES = [
     "alike; MJX factorises it with diverjax.physics.massmatrix's unrolled code on a GPU and "
     "with its own code elsewhere (mass_factor: plant.mass_factor).",
     "rk4_stages: rolled traces MJX's RK4 stages 2-4 as one loop body (diverjax.physics.rk4, "
-    "the plants' choice on the CPU), unrolled keeps MJX's scan at unroll=3 (their choice "
-    "elsewhere); the arithmetic is the same, the compiled program smaller (compile_s), and "
+    "the plants' choice), unrolled keeps MJX's scan at unroll=3; the arithmetic is the same, the compiled program smaller (compile_s), and "
     "the rate may differ (docs/results.md, §1.4).",
     "single_dof: the MJX rollout of make_single_dof_rollout (trial outcomes only, "
     "no trajectories), random PHM controls on one joint, whose model the compiled program "
@@ -313,7 +312,7 @@ def run(a: argparse.Namespace) -> dict:
       device=io.device_info(), host_cores=os.cpu_count(), native_threads=a.native_threads,
       jax_version=jax.__version__, mujoco_version=mujoco.__version__,
       date=io.utc_now(), mass_matrix=P.JACOBIAN, mass_factor=P.mass_factor(),
-      rk4_stages=a.rk4_stages or P.RK.stages(),
+      rk4_stages=a.rk4_stages or P.RK.STAGES,
       config=dict(plants=a.plants, batches=a.batches, repeats=a.repeats,
                   dive_steps=a.dive_steps, native_max_batch=a.native_max_batch,
                   joint=a.joint, t_max=a.t_max, seed=a.seed, substeps=a.substeps,
