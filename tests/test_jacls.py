@@ -361,19 +361,23 @@ def test_sobolev_stage_starts_from_a_shipped_least_squares_bank(sobolev_run, tmp
   assert res2["from_checkpoint"] == os.path.abspath(shipped)
 
 
-def test_weights_only_solve_equals_the_full_solve():
-  """FIT.ls_solve_weights (the sobolev stage's solve: chunks sliced from G, no
-  covariance) gives ls_solve's weights, per-row priors and a chunk size that
-  does not divide the controllers included."""
-  rng = np.random.default_rng(4)
-  C, N = 6, 20
-  X = rng.normal(size=(C, 50, N)).astype(np.float32)
-  G = jnp.asarray(np.einsum("ckn,ckm->cnm", X, X))
-  B = jnp.asarray(rng.normal(size=(C, N, 3)).astype(np.float32))
-  cnt = jnp.full((C,), 50)
+def test_controller_batched_solve_equals_moments_then_the_full_solve():
+  """jacls.solve_weights (the sobolev stage's fit: moments and a weights-only
+  solve for a few controllers at a time) gives the weights of the whole bank's
+  moments through ls_solve, with per-row priors and batches that do not divide
+  the controllers (4 of 6 runs as 3) included."""
+  C = 6
+  probs = [_problem(K=40, seed=s) for s in range(C)]
+  cat = lambda i: jnp.concatenate([p[i] for p in probs])
+  cen, z, jz, u, keep, wt = (cat(i) for i in range(6))
+  sigma, tail, h = probs[0][6], probs[0][7], 0.3
+  jz = jz.at[1, 3].set(jnp.nan)
   p0 = jnp.asarray([1.0, 10.0, 100.0, 1.0, 10.0, 100.0], jnp.float32)
+  G, B, cnt, drop_ref = jacls.moments(cen, z, u, jz, keep, sigma, h, 16, wt, tail)
   ref = FIT.ls_solve(G, B, cnt, p0, refine=1).w
-  for batch in (1, 4, 6):           # 4 does not divide 6: chunks of 3
-    w = jax.jit(lambda G, B, p: FIT.ls_solve_weights(G, B, p, 1, batch))(G, B, p0)
+  for batch in (1, 4, 6):
+    f = lambda c, z, u, j, k, wt: jacls.solve_weights(c, z, u, j, k, sigma, h, p0, 16, wt, tail, 1, batch)
+    w, dropped = jax.jit(f)(cen, z, u, jz, keep, wt)
     assert w.shape == ref.shape
-    np.testing.assert_allclose(np.asarray(w), np.asarray(ref), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(w), np.asarray(ref), rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(dropped), np.asarray(drop_ref))

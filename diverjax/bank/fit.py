@@ -93,24 +93,6 @@ def ls_solve(G, B, cnt, p0, refine: int = 0, solve_batch: int = 50) -> rls.RLSSt
                      batch_size=max(1, min(int(solve_batch), C)))
 
 
-def ls_solve_weights(G, B, p0, refine: int = 0, solve_batch: int = 50):
-  """The weights of ls_solve alone, (C, N, n_out): ``solve_batch`` controllers
-  at a time (at most; a divisor of C), each chunk sliced from G in place, so the
-  working memory beside G is two chunk-sized copies and no covariance is formed.
-  The sobolev refinement's solve of the `full` bank through ls_solve needs a
-  17 GiB buffer beside the moments, more than an 80 GB GPU has left."""
-  C = G.shape[0]
-  b = max(d for d in range(1, max(1, min(int(solve_batch), C)) + 1) if C % d == 0)
-  p0 = jnp.broadcast_to(jnp.asarray(p0, G.dtype), (C,))
-
-  def chunk(i):
-    sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * b, b, 0)
-    return jax.vmap(lambda g, y, p: rls.weights_from_moments(g, y, p, refine))(sl(G), sl(B), sl(p0))
-
-  w = jax.lax.map(chunk, jnp.arange(C // b))
-  return w.reshape((C,) + w.shape[2:])
-
-
 def ls_init(centres, z, u, keep, sigma: float, p0, chunk: int = 1024, weight=None,
             tail: str = "none", refine: int = 0, solve_batch: int = 50):
   """Least-squares initial RLS states from the kept initial data, per controller

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 
 from diverjax.bank import controllers as BK
 from diverjax.bank import features as rbf
+from diverjax.bank import rls
 
 _HI = jax.lax.Precision.HIGHEST
 
@@ -79,6 +80,29 @@ def moments(centres, z, u, jz, keep, sigma: float, h: float, chunk: int = 256, w
   B0 = jnp.zeros((C, N, 3), jnp.float32)
   (G, B), _ = jax.lax.scan(body, (G0, B0), jnp.arange(nch))
   return G, B, jnp.sum(keep, axis=1), jnp.sum(keep & ~jok, axis=1)
+
+
+def solve_weights(centres, z, u, jz, keep, sigma: float, h: float, p0, chunk: int = 256,
+                  weight=None, tail: str = "none", refine: int = 0, batch: int = 50):
+  """The weights of the value and derivative rows' least squares, (C, N, 3), and
+  the trials whose derivative rows were dropped (C,): ``moments`` and the solve
+  (ridge 1/p0 per row, p0 (C,)) for ``batch`` controllers at a time (at most; a
+  divisor of C), so only a batch's moments are alive. For the `full` bank the
+  moments of all 500 controllers at once are 10 GB, and the program that made
+  them and solved needed about 35 GB of working memory (XLA's buffer plan)."""
+  C = z.shape[0]
+  b = max(d for d in range(1, max(1, min(int(batch), C)) + 1) if C % d == 0)
+  wt = jnp.ones(keep.shape, z.dtype) if weight is None else weight
+  p0 = jnp.broadcast_to(jnp.asarray(p0, jnp.float32), (C,))
+
+  def one(i):
+    sl = lambda x: jax.lax.dynamic_slice_in_dim(x, i * b, b, 0)
+    G, B, _, dropped = moments(sl(centres), sl(z), sl(u), sl(jz), sl(keep), sigma, h, chunk, sl(wt), tail)
+    w = jax.vmap(lambda g, y, p: rls.weights_from_moments(g, y, p, refine))(G, B, sl(p0))
+    return w, dropped
+
+  w, dropped = jax.lax.map(one, jnp.arange(C // b))
+  return w.reshape((C,) + w.shape[2:]), dropped.reshape(C)
 
 
 def residuals(centres, z, jz, keep, w, sigma: float, tail: str = "none", chunk: int = 256):

@@ -125,8 +125,8 @@ def _solve(setup: SU.Setup, bank, rows: dict, info: dict, key):
 
   def fit(bank, u, z, jz, keep, hh, p0):
     wt = FIT.sample_weight(u, spec.beta, cfg.rls.weighting)
-    G, B, cnt, dropped = jacls.moments(bank.centres, z, u, jz, keep, spec.sigma, hh, jchunk, wt, spec.tail)
-    w = FIT.ls_solve_weights(G, B, p0, int(cfg.rls.ls_refine))
+    w, dropped = jacls.solve_weights(bank.centres, z, u, jz, keep, spec.sigma, hh, p0, jchunk, wt,
+                                     spec.tail, int(cfg.rls.ls_refine))
     ok = jnp.all(jnp.isfinite(w), axis=(1, 2))
     return jnp.where(ok[:, None, None], w, bank.rls.w), ok, dropped
 
