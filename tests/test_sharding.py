@@ -15,8 +15,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # runs under XLA_FLAGS=--xla_force_host_platform_device_count=4: the smoke bank
 # with two joints (2 controllers: the mesh splits controllers 2 ways and trials
-# 2 ways) collected and fitted on 1 device and on all 4; then each layout-split
-# computation run on both layouts from the same inputs.
+# 2 ways) collected and fitted on all 4 devices; then each layout-split
+# computation run on 1 device and on 4 from the same inputs.
 #
 # Two whole runs are not compared number by number. XLA compiles one program per
 # per-device shape, and on the CPU it picks a reduction's summation order by the
@@ -41,18 +41,18 @@ from diverjax.bank import online as ON
 from diverjax.bank import dataset as DS
 from diverjax.physics import plant as P
 from diverjax.trainers import bank as TR
-out, setups, banks = {}, {}, {}
+out, setups = {}, {}
 for nd in (1, 4):
   c = CF.get("smoke"); c.devices = nd; c.joints = "r_shoulder_abd,r_elbow"
-  # the collection and the fit on this layout (the online rounds are checked below, from
-  # the same bank on both layouts)
   c.train.rounds = 0; c.init.n_trials = 256
-  res = TR.train(c, sys.argv[1] + f"/d{nd}", progress=False, evaluate=False)
-  b, setup = res["bank"], TR.get_setup(c)
-  setups[nd], banks[nd] = setup, b
-  out[nd] = dict(mesh=dict(setup.mesh.shape), bank_devices=len(b.rls.P.sharding.device_set),
-                 bank_spec=str(b.rls.P.sharding.spec))
+  setups[nd] = TR.get_setup(c)
+  out[nd] = dict(mesh=dict(setups[nd].mesh.shape))
 s1, s4 = setups[1], setups[4]
+# the collection and the fit on all 4 devices (the online rounds are checked below, from
+# this bank on both layouts)
+bank4 = TR.train(s4.cfg, sys.argv[1] + "/d4", progress=False, evaluate=False)["bank"]
+out[4].update(bank_devices=len(bank4.rls.P.sharding.device_set), bank_spec=str(bank4.rls.P.sharding.spec))
+out[1]["bank_devices"] = len(s1.place(bank4).rls.P.sharding.device_set)
 t = s1.table
 host = lambda x: jax.tree.map(np.asarray, x)
 save = {}
@@ -74,7 +74,7 @@ for nd, setup in ((1, s1), (4, s4)):
 # 3. one online round from the same bank, through a stand-in plant: elementwise in
 # the controls (the same bits on any layout), landing 10 % of the span inside the
 # range box, and every eighth trial (by index) half a span outside it
-bank = host(banks[1])
+bank = host(bank4)
 vlo, vhi, ulo, uhi = (jnp.asarray(getattr(bank, k)) for k in ("vlo", "vhi", "ulo", "uhi"))
 def stand_in(cc, joint, mode, vs):
   z = (cc - ulo[:, None]) / (uhi - ulo)[:, None]

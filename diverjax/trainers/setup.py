@@ -76,6 +76,16 @@ class Setup:
       self._jit[name] = jax.jit(make())
     return self._jit[name]
 
+  def shared_jitted(self, name, make):
+    """``jitted`` for a function of the plant side, the spec and ``name`` alone: made
+    once for every Setup that shares them (configs that differ only in a later
+    stage's settings, e.g. the h candidates, trace it once)."""
+    key = (name, json.dumps(self.spec.to_dict(), sort_keys=True))
+    progs = self._block.setdefault("jitted", {})
+    if key not in progs:
+      progs[key] = jax.jit(make())
+    return progs[key]
+
 
 # The most trials one rollout block runs per device. A trial's MJX data and RK4
 # stages take about 60 KB of device memory (a block of 500 x 1,024 trials asked an

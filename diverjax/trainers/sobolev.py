@@ -107,7 +107,7 @@ def _rows(setup: SU.Setup, bank, data: DS.Dataset, key) -> dict:
     r0 = jacls.residuals(bank.centres, z, jz, keep, bank.rls.w, spec.sigma, spec.tail, jchunk)
     return (u, z, jz, keep), r0, n_t, kept_t
 
-  (u, z, jz, keep), r0, n_t, kept_t = setup.jitted(
+  (u, z, jz, keep), r0, n_t, kept_t = setup.shared_jitted(
       ("sobolev", tuple(bank.centres.shape), jchunk, kmax, nt, jit_t), lambda: stage)(
       bank, u_k, z_k, keep_k, v_k, key)
   return dict(u=u, z=z, jz=jz, keep=keep, r0=r0, trials=int(C * (kmax + nt)),
