@@ -59,10 +59,8 @@ class Setup:
       self._block["block_sim"] = RO.make_block_simulator(self.plant, self.spec, self.cfg.controls)
     return self._block["block_sim"]
 
-  def sim(self, c, joint, mode, vs, chunk: int | None = None):
-    """Rollouts in jitted blocks of ``chunk`` trials per row (``_plant_side``;
-    default ``block_chunk``)."""
-    chunk = block_chunk(np.shape(c)[0], self.mesh.size) if chunk is None else chunk
+  def sim(self, c, joint, mode, vs, chunk: int = 1024):
+    """Rollouts in jitted blocks of ``chunk`` trials (``_plant_side``)."""
     return self._sim(c, joint, tuple(int(x) for x in np.asarray(mode)), vs, int(chunk))
 
   def place(self, bank):
@@ -85,22 +83,6 @@ class Setup:
     if key not in progs:
       progs[key] = jax.jit(make())
     return progs[key]
-
-
-# The most trials one rollout block runs per device. A trial's MJX data and RK4
-# stages take about 60 KB of device memory (a block of 500 x 1,024 trials asked an
-# H100 for 30 GiB, docs/results.md §1.4), so a block stays near 8 GB; a GPU's
-# rollout rate has reached its plateau at this size.
-MAX_BLOCK_TRIALS = 1 << 17
-
-
-def block_chunk(rows: int, devices: int = 1, most: int = 1024) -> int:
-  """Trials per row of one rollout block: ``most``, halved while rows x chunk
-  passes MAX_BLOCK_TRIALS per device (at least 64)."""
-  chunk = most
-  while chunk > 64 and rows * chunk > MAX_BLOCK_TRIALS * devices:
-    chunk //= 2
-  return chunk
 
 
 _SETUPS: dict[str, Setup] = {}
