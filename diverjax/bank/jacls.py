@@ -89,8 +89,8 @@ def solve_weights(centres, z, u, jz, keep, sigma: float, h: float, p0, chunk: in
   (ridge 1/p0 per row, p0 (C,)) for ``batch`` controllers at a time (at most; a
   divisor of C), so only a batch's moments are alive. For the `full` bank the
   moments of all 500 controllers at once are 9.6 GiB, and the program that made
-  them and solved planned 35.5 GiB of working memory (XLA's buffer plan; 3.9 GiB
-  50 at a time: docs/results.md, §3.1)."""
+  them and solved planned 30 GiB of working memory on an H100 (XLA's buffer plan;
+  4.8 GiB 50 at a time: docs/results.md, §3.1)."""
   C = z.shape[0]
   b = max(d for d in range(1, max(1, min(int(batch), C)) + 1) if C % d == 0)
   wt = jnp.ones(keep.shape, z.dtype) if weight is None else weight
