@@ -44,21 +44,21 @@ def test_interpolation_exact_at_grid_points_and_bilinear_between():
   spec = _spec()
   bank = _toy_bank(spec)
   v = jnp.asarray(np.random.default_rng(1).uniform(-0.5, 1.5, (7, 3)), jnp.float32)
+  interp = jax.jit(lambda vs, j, m: BK.interp_controls(bank, spec, j, m, vs, v)[1], static_argnums=(1, 2))
+  one = jax.jit(lambda c: BK.controller_u(bank, c, v, spec.sigma))
   for j in range(2):
     taus = spec.tau_values(j)
     for m in spec.modes:
       for a, v0 in enumerate(spec.thetadot0):
         for b, tau in enumerate(taus):
           c = spec.index(j, m, a, b)
-          _, u = BK.interp_controls(bank, spec, j, m, jnp.array([v0, tau], jnp.float32), v)
-          np.testing.assert_allclose(np.asarray(u), np.asarray(BK.controller_u(bank, c, v, spec.sigma)),
-                                     rtol=1e-5, atol=1e-5)
+          u = interp(jnp.array([v0, tau], jnp.float32), j, m)
+          np.testing.assert_allclose(np.asarray(u), np.asarray(one(c)), rtol=1e-5, atol=1e-5)
   # midway between two grid points along θ̇_0: the mean of the two outputs
   j, m = 1, 1
   tau = spec.tau_values(j)[2]
-  _, u = BK.interp_controls(bank, spec, j, m, jnp.array([0.5 * (spec.thetadot0[0] + spec.thetadot0[1]), tau]), v)
-  u0 = BK.controller_u(bank, spec.index(j, m, 0, 2), v, spec.sigma)
-  u1 = BK.controller_u(bank, spec.index(j, m, 1, 2), v, spec.sigma)
+  u = interp(jnp.array([0.5 * (spec.thetadot0[0] + spec.thetadot0[1]), tau], jnp.float32), j, m)
+  u0, u1 = one(spec.index(j, m, 0, 2)), one(spec.index(j, m, 1, 2))
   np.testing.assert_allclose(np.asarray(u), 0.5 * np.asarray(u0 + u1), rtol=1e-5, atol=1e-5)
 
 
@@ -121,18 +121,23 @@ def test_exact_width_output_ends_every_movement_at_its_desired_time():
   v = rng.uniform(-1.0, 2.0, (C, 13, 3))
   v[..., 2] = rng.uniform(t_lo[:, None], t_hi[:, None], (C, 13))
   v = jnp.asarray(v, jnp.float32)
+  @jax.jit
+  def _ends(ulo, uhi, mode, u):
+    c = BK.u_to_controls(bank.replace(ulo=ulo, uhi=uhi), u, spec.beta)
+    return dec.end_time(dec.controls_to_pulses(c, mode[:, None]), spec.rise)
+
   def ends(u, rows):           # the time (after t0) at which the decoded pulses of u end
-    c = BK.u_to_controls(bank.replace(ulo=bank.ulo[rows], uhi=bank.uhi[rows]), u, spec.beta)
-    return np.asarray(dec.end_time(dec.controls_to_pulses(c, bank.mode[rows][:, None]), spec.rise))
+    return np.asarray(_ends(bank.ulo[rows], bank.uhi[rows], bank.mode[rows], u))
   u = BK.predict_rows_clipped(bank, v, spec, batch=7)
   ref = BK.predict_rows_clipped(bank, v, plain, batch=7)
   np.testing.assert_allclose(np.asarray(u[..., :2]), np.asarray(ref[..., :2]), rtol=1e-6)
   np.testing.assert_allclose(ends(u, np.arange(C)), np.asarray(v[..., 2]), atol=2e-6)
   assert np.median(np.abs(ends(ref, np.arange(C)) - np.asarray(v[..., 2]))) > 1e-3   # the toy net's own widths
-  np.testing.assert_allclose(np.asarray(BK.predict_u(bank, v, spec.sigma, spec.u_clip, spec.tail, spec.width)),
-                             np.asarray(u), rtol=1e-5, atol=1e-6)
+  pu = jax.jit(lambda b, v: BK.predict_u(b, v, spec.sigma, spec.u_clip, spec.tail, spec.width))
+  np.testing.assert_allclose(np.asarray(pu(bank, v)), np.asarray(u), rtol=1e-5, atol=1e-6)
+  interp = jax.jit(lambda b, vs, v, j, m: BK.interp_controls(b, spec, j, m, vs, v), static_argnums=(3, 4))
   for j, m in ((0, 3), (1, 4)):
-    _, ub = BK.interp_controls(bank, spec, j, m, jnp.array([0.7, 0.0], jnp.float32), v[spec.index(j, m, 0, 0)])
+    _, ub = interp(bank, jnp.array([0.7, 0.0], jnp.float32), v[spec.index(j, m, 0, 0)], j, m)
     c0 = spec.index(j, m, 0, 0)
     np.testing.assert_allclose(ends(ub[None], np.array([c0]))[0], np.asarray(v[c0, :, 2]), atol=2e-6)
 
@@ -157,11 +162,14 @@ def test_random_controls_of_linear_modes_are_the_base_pulses():
     c.modes = modes
     spec = CF.spec_from_config(c)
     t = BK.controller_table(spec, c.controls)
-    cc, u = BK.random_controls(jax.random.PRNGKey(3), jnp.asarray(t["ulo"]), jnp.asarray(t["uhi"]), 64,
-                               c.controls.eps, spec.beta, t["mode"])
-    np.testing.assert_allclose(np.asarray(dec.scale(dec.squash(u, spec.beta), t["ulo"][:, None],
-                                                    t["uhi"][:, None])), np.asarray(cc), rtol=1e-4, atol=1e-4)
-    outs[modes] = jax.vmap(lambda x, m: dec.controls_to_pulses(x, m))(cc, jnp.asarray(t["mode"]))
+
+    @jax.jit
+    def draw(ulo, uhi, mode):
+      cc, u = BK.random_controls(jax.random.PRNGKey(3), ulo, uhi, 64, c.controls.eps, spec.beta, t["mode"])
+      return cc, dec.scale(dec.squash(u, spec.beta), ulo[:, None], uhi[:, None]), jax.vmap(
+          dec.controls_to_pulses)(cc, mode)
+    cc, back, outs[modes] = draw(jnp.asarray(t["ulo"]), jnp.asarray(t["uhi"]), jnp.asarray(t["mode"]))
+    np.testing.assert_allclose(np.asarray(back), np.asarray(cc), rtol=1e-4, atol=1e-4)
   for f in ("w1", "w2", "h1", "h2"):
     a, b = np.asarray(getattr(outs["phm,pwmp"], f)), np.asarray(getattr(outs["phml,pwml"], f))
     np.testing.assert_allclose(b, a, atol=1e-3 * np.abs(a).max())
@@ -204,48 +212,6 @@ def smoke_run(tmp_path_factory):
   out = str(tmp_path_factory.mktemp("smoke"))
   res = training.train(_smoke_cfg(), out, progress=False)
   return out, res
-
-
-@pytest.fixture(scope="module")
-def least_squares_runs(tmp_path_factory):
-  """The smoke bank after least squares alone (train.rounds=0), all else equal (the
-  same random movements): in its pulse controls (phm: smoke_run's plant and compiled
-  rollouts), and in linear-plant coordinates (phml) with the width output the
-  decoder's inverse of T_d (exact_width, the full preset's): the width does not
-  enter the position and velocity outputs' fit."""
-  from diverjax.trainers import bank as training
-  root = tmp_path_factory.mktemp("least_squares")
-  runs = {}
-  for name, kw in (("phm", {}), ("phml", {"modes": "phml", "exact_width": True})):
-    d = str(root / name)
-    runs[name] = d, training.train(_smoke_cfg(**{"train.rounds": 0, **kw}), d, progress=False)
-  return runs
-
-
-def test_linear_plant_coordinates_beat_the_pulse_controls(least_squares_runs):
-  # the PHM controller in linear-plant coordinates (phml, its width output the
-  # decoder's inverse of T_d): a near-linear inverse map. Least squares alone
-  base, lin = (least_squares_runs[k][1] for k in ("phm", "phml"))
-  assert lin["heldout"]["n"] > 50 and base["heldout"]["n"] > 50
-  assert lin["heldout"]["dtheta_err_median"] < 0.2 * base["heldout"]["dtheta_err_median"], (lin, base)
-  assert lin["heldout"]["dthetadot_err_median"] < 0.2 * base["heldout"]["dthetadot_err_median"]
-  assert lin["fig7"]["mode"] == "phml" and base["fig7"]["mode"] == "phm"
-  assert lin["fig7"]["dtheta_err"] < min(0.05, base["fig7"]["dtheta_err"])
-
-
-def test_exact_width_run_has_no_movement_time_error(least_squares_runs):
-  # the smoke bank in linear-plant coordinates with the width output the decoder's
-  # inverse of T_d: held-out and Fig. 7 T errors vanish (float rounding), the
-  # bank records the option, and its position and velocity errors stay small
-  # (measured 0.0018 rad and 0.009 rad/s with a learned width)
-  d, res = least_squares_runs["phml"]
-  learned = least_squares_runs["phm"][1]["heldout"]
-  h = res["heldout"]
-  assert h["n"] > 50 and h["T_err_rms"] < 1e-6 and abs(res["fig7"]["T_err"]) < 1e-6, h
-  assert learned["T_err_rms"] > 1e-4                   # a learned width's own T error
-  assert h["dtheta_err_median"] < 0.01 and h["dthetadot_err_median"] < 0.05, h
-  meta = json.load(open(os.path.join(d, "config.json")))
-  assert meta["exact_width"] is True
 
 
 def test_heldout_summary_gives_median_p90_and_root_mean_square():

@@ -1,5 +1,5 @@
 """Dive table, reward, episodes (end at the water), Q-learning TD updates, config errors,
-train_dive resume, and the shipped checkpoint meeting the 103B targets."""
+train_dive resume, and the shipped checkpoint meeting the 103B and 5132D targets."""
 from __future__ import annotations
 
 import json
@@ -82,6 +82,28 @@ def test_train_dive_cli_bad_input_exits_before_compiling(capsys):
   assert len(err) == 1 and "config.bank" in err[0]
 
 
+# --------------------------------------------------------------------------- shipped dives
+def test_shipped_checkpoint_meets_its_dives_targets():
+  """The shipped network's greedy 103B and 5132D, each one recorded episode through
+  the runner's record program (the one the viewer plays: one program serves every
+  dive code, so the viewer's dive finds it in the compilation cache)."""
+  import jax
+  import jax.numpy as jnp
+  from diverjax.trainers import dive as CO
+  from diverjax.dive import dives as DV
+  from diverjax.dive import episode as E
+  trainer, qs, _ = CO.load("checkpoints/dives")
+  assert trainer.codes == ("103B", "5132D")
+  for code in trainer.codes:
+    to, _ = E.takeoffs([code], 1)
+    ep, tr = trainer.runner.record(qs, jax.tree.map(lambda x: x[0], to), jnp.zeros(4), jax.random.PRNGKey(0))
+    m = CO.dive_metrics(jax.tree.map(lambda x: np.asarray(x)[None], ep), 0, trainer.spec, code)
+    assert m["entered"] and m["finite"], code
+    assert all(DV.targets_met(m, code).values()), (code, m)
+    # the trajectory reaches the water: the recorded ticks cover the flight
+    assert float(np.asarray(tr.t)[-1]) >= m["flight_s"] - trainer.spec.tick
+
+
 # --------------------------------------------------------------------------- Q function
 def _fake_batch(rng, T, A):
   from diverjax.dive import episode as E
@@ -93,6 +115,14 @@ def _fake_batch(rng, T, A):
               valid=rng.uniform(size=T) < 0.9)
 
 
+def _jitted_td():
+  """Q.td_update and Q.mean_sq_td jitted (one program each, as the dive trainer runs them)."""
+  import jax
+  from diverjax.dive import qfunction as Q
+  return (jax.jit(Q.td_update, static_argnames=("gamma", "lam", "mc_bound")),
+          jax.jit(Q.mean_sq_td, static_argnames=("gamma", "mc_bound")))
+
+
 def test_td_update_lowers_td_error_on_a_fixed_batch(rng):
   import jax.numpy as jnp
   from diverjax.dive import qfunction as Q
@@ -102,18 +132,19 @@ def test_td_update_lowers_td_error_on_a_fixed_batch(rng):
   cen = Q.farthest_points(np.asarray(Q.z_of(tr["y"], tr["yd"])), 24)
   acts = [(1 + i // 3, 1.0, 0.2 * (i % 3)) for i in range(A)]
   qs = Q.init(acts, cen, sigma=0.3, ridge=1.0, q_init=-3.0)
-  e0 = float(Q.mean_sq_td(qs, tr, 0.9))
-  qs1 = Q.td_update(qs, tr, gamma=0.9, lam=1.0)
-  e1 = float(Q.mean_sq_td(qs1, tr, 0.9))
-  qs2 = Q.td_update(qs1, tr, gamma=0.9, lam=0.5)
-  e2 = float(Q.mean_sq_td(qs2, tr, 0.9))
+  td, mse = _jitted_td()
+  e0 = float(mse(qs, tr, gamma=0.9))
+  qs1 = td(qs, tr, gamma=0.9, lam=1.0)
+  e1 = float(mse(qs1, tr, gamma=0.9))
+  qs2 = td(qs1, tr, gamma=0.9, lam=0.5)
+  e2 = float(mse(qs2, tr, gamma=0.9))
   assert e1 < 0.5 * e0 and e2 < e0
   # invalid rows are never trained on: NaN in an invalid row changes nothing
   b2 = dict(b)
   b2["y"] = b["y"].copy()
   b2["y"][~b["valid"]] = np.nan
   b2["r"] = np.where(b["valid"], b["r"], np.nan).astype(np.float32)
-  qs3 = Q.td_update(qs, {k: jnp.asarray(v) for k, v in b2.items()}, gamma=0.9, lam=1.0)
+  qs3 = td(qs, {k: jnp.asarray(v) for k, v in b2.items()}, gamma=0.9, lam=1.0)
   np.testing.assert_allclose(np.asarray(qs3.W), np.asarray(qs1.W), atol=1e-4)
 
 
@@ -126,13 +157,16 @@ def test_mc_bound_targets_never_below_the_achieved_return(rng):
   tr = {k: jnp.asarray(v) for k, v in b.items()}
   qs = Q.init([(1, 1.0, 0.1 * i) for i in range(A)], Q.farthest_points(
       np.asarray(Q.z_of(tr["y"], tr["yd"])), 8), 0.3, q_init=-3.0)
-  plain = np.asarray(Q.td_targets(qs, tr, 1.0))
-  bound = np.asarray(Q.td_targets(qs, tr, 1.0, mc_bound=True))
+  import jax
+  targets = jax.jit(Q.td_targets, static_argnames=("gamma", "mc_bound"))
+  plain = np.asarray(targets(qs, tr, gamma=1.0))
+  bound = np.asarray(targets(qs, tr, gamma=1.0, mc_bound=True))
   nt = ~b["term"]
   assert np.allclose(plain[nt], -3.0, atol=1e-4) and np.allclose(bound[nt], -0.5)
   assert np.array_equal(plain[b["term"]], bound[b["term"]])
-  assert float(Q.mean_sq_td(Q.td_update(qs, tr, 1.0, 1.0, True), tr, 1.0, True)) < float(
-      Q.mean_sq_td(qs, tr, 1.0, True))
+  td, mse = _jitted_td()
+  assert float(mse(td(qs, tr, gamma=1.0, lam=1.0, mc_bound=True), tr, gamma=1.0, mc_bound=True)) < float(
+      mse(qs, tr, gamma=1.0, mc_bound=True))
 
 
 def test_select_greedy_and_exploring(rng):
@@ -144,16 +178,16 @@ def test_select_greedy_and_exploring(rng):
   qs = qs.replace(W=qs.W.at[3, -1].set(2.0))       # action 3 has the largest Q everywhere
   y, yd = jnp.zeros(E.NY), jnp.array([1.5, 0.0])
   keys = jax.random.split(jax.random.PRNGKey(1), 200)
-  g = jax.vmap(lambda k: Q.select(qs, y, yd, k, 0.0, 0.0))(keys)
+  g = jax.jit(jax.vmap(lambda k: Q.select(qs, y, yd, k, 0.0, 0.0)))(keys)
   assert np.all(np.asarray(g) == 3)
-  x = np.asarray(jax.vmap(lambda k: Q.select(qs, y, yd, k, 1.0, 1.0))(keys))
+  x = np.asarray(jax.jit(jax.vmap(lambda k: Q.select(qs, y, yd, k, 1.0, 1.0)))(keys))
   assert len(np.unique(x)) == 5
   # local exploration stays in the greedy action's group, near its wait
   qs2 = Q.init([(1, 1.0, 0.04 * i) for i in range(10)] + [(2, 1.0, 0.0)],
                np.full((3, Q.NZ), 0.5, np.float32), 0.3)
   qs2 = qs2.replace(W=qs2.W.at[0, -1, 5].set(5.0))  # best near wait 0.2 s in group 0
   g = int(jax.jit(lambda k: Q.select(qs2, y, yd, k, 0.0, 0.0))(keys[0]))
-  loc = np.asarray(jax.vmap(lambda k: Q.select(qs2, y, yd, k, 0.0, 0.0, 1.0, 0.08))(keys))
+  loc = np.asarray(jax.jit(jax.vmap(lambda k: Q.select(qs2, y, yd, k, 0.0, 0.0, 1.0, 0.08)))(keys))
   w = np.asarray(qs2.wait)
   assert np.all(np.asarray(qs2.group)[loc] == 0) and np.all(np.abs(w[loc] - w[g]) <= 0.08 + 1e-6)
   assert len(np.unique(loc)) > 1
@@ -317,21 +351,6 @@ def test_train_dive_four_devices_equal_one_device(dive_run, tmp_path):
   for code, m in one["dives"].items():
     for key in ("somersault_rev", "twist_rev", "hip_error_deg", "flight_s"):
       assert abs(m[key] - four["dives"][code][key]) <= 1e-3 * max(1.0, abs(m[key])), (code, key)
-
-
-def test_shipped_checkpoint_meets_103B_targets():
-  from diverjax.trainers import dive as CO
-  from diverjax.dive import dives as DV
-  trainer, qs, meta = CO.load("checkpoints/dives")
-  res = CO.evaluate(trainer, qs)
-  m = res["103B"]
-  d = DV.get("103B")
-  assert abs(m["somersault_rev"] - 1.5) <= d.som_tol
-  assert abs(m["twist_rev"]) <= d.twist_tol
-  assert m["entry_from_vertical_deg"] <= 10.0
-  assert m["hip_error_deg"] <= 10.0
-  assert m["arm_error_deg"] <= 20.0
-  assert m["entered"] and m["finite"]
 
 
 def test_saved_dive_config_without_a_field_loads():

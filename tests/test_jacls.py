@@ -3,7 +3,8 @@ rows are the features' true derivatives, the moments are those of the stacked
 rows, h = 0 is plain least squares, the derivative rows recover a known inverse
 map from fewer samples, the rollout Jacobians match central differences, and the
 training stage (method rls+grad) on the smoke bank lowers the held-out error and
-resumes to the same bank."""
+resumes to the same bank; its least-squares stage, in linear-plant coordinates with
+the exact width output, beats the pulse controls and has no movement-time error."""
 import json
 import os
 import shutil
@@ -35,12 +36,12 @@ def _problem(K=40, seed=0, sigma=0.3, tail="quadratic"):
 
 def test_derivative_rows_are_the_features_directional_derivatives():
   cen, z, jz, *_ , sigma, tail = _problem(K=6)
-  d = np.asarray(jacls.derivative_features(cen, z, jz, sigma, tail), np.float64)     # (1, K, 3, N)
+  d = np.asarray(jax.jit(lambda: jacls.derivative_features(cen, z, jz, sigma, tail))(), np.float64)  # (1, K, 3, N)
   eps = 1e-3
+  feats = jax.jit(lambda z: BK.features(cen, z, sigma, tail))
   for b in range(3):
     step = eps * jz[..., :, b]
-    fd = (np.asarray(BK.features(cen, z + step, sigma, tail), np.float64)
-          - np.asarray(BK.features(cen, z - step, sigma, tail), np.float64)) / (2 * eps)
+    fd = (np.asarray(feats(z + step), np.float64) - np.asarray(feats(z - step), np.float64)) / (2 * eps)
     np.testing.assert_allclose(d[:, :, b], fd, atol=2e-3 * np.abs(fd).max())
 
 
@@ -176,10 +177,11 @@ def _smoke(**over):
   c = CF.get("smoke")
   c.method = "rls+grad"
   c.train.rounds = 0
-  c.modes = "phml"                 # the full preset's coordinates
+  c.modes = "phml"                 # the full preset's coordinates and width output (the
+  c.exact_width = True             #   decoder's inverse of T_d: no T error)
   # the smoke bank's wide bumps (sigma 0.2) take a heavier weight than the full
   # preset's 0.01 at sigma 0.06: on this controller h = 0.1 lowers the held-out
-  # medians 2.8x and 1.9x (docs/results.md, §3.1)
+  # medians about 2x (docs/results.md, §3.1)
   c.grad.sobolev_h = 0.1
   # the full preset's stage: after each controller's kept trials, targets asked of the
   # least-squares controller (one compiled stage serves every run here: its rows'
@@ -200,6 +202,41 @@ def sobolev_run(tmp_path_factory):
   d = str(tmp_path_factory.mktemp("sobolev") / "run")
   res = training.train(_smoke(), d, progress=False)
   return d, res
+
+
+@pytest.fixture(scope="module")
+def pulse_run(tmp_path_factory):
+  """The smoke bank after least squares alone in its pulse controls (phm, a learned
+  width): the same random movements as sobolev_run's least-squares stage, drawn in
+  the pulse coordinates."""
+  from diverjax.trainers import bank as training
+  d = str(tmp_path_factory.mktemp("pulse") / "run")
+  return training.train(_smoke(method="rls", modes="phm", exact_width=False), d, progress=False)
+
+
+def test_linear_plant_coordinates_beat_the_pulse_controls(sobolev_run, pulse_run):
+  """Least squares alone: the PHM controller in linear-plant coordinates (phml, the
+  sobolev run's least-squares stage) is a near-linear inverse map, its held-out
+  errors under a fifth of the pulse controls'."""
+  lin, base = sobolev_run[1]["rls_stage"], pulse_run
+  assert lin["heldout"]["n"] > 50 and base["heldout"]["n"] > 50
+  assert lin["heldout"]["dtheta_err_median"] < 0.2 * base["heldout"]["dtheta_err_median"], (lin, base)
+  assert lin["heldout"]["dthetadot_err_median"] < 0.2 * base["heldout"]["dthetadot_err_median"]
+  assert lin["fig7"]["mode"] == "phml" and base["fig7"]["mode"] == "phm"
+  assert lin["fig7"]["dtheta_err"] < min(0.05, base["fig7"]["dtheta_err"])
+
+
+def test_exact_width_run_has_no_movement_time_error(sobolev_run, pulse_run):
+  """The width output is the decoder's inverse of T_d (config.exact_width): held-out
+  and Fig. 7 T errors vanish (float rounding) before and after the stage, the run
+  records the option, and its position and velocity errors stay small."""
+  d, res = sobolev_run
+  for r in (res["rls_stage"], res):
+    h = r["heldout"]
+    assert h["n"] > 50 and h["T_err_rms"] < 1e-6 and abs(r["fig7"]["T_err"]) < 1e-6, h
+    assert h["dtheta_err_median"] < 0.01 and h["dthetadot_err_median"] < 0.05, h
+  assert pulse_run["heldout"]["T_err_rms"] > 1e-4                 # a learned width's own T error
+  assert json.load(open(os.path.join(d, "config.json")))["exact_width"] is True
 
 
 def _cut_after_fit(d, e):

@@ -449,8 +449,8 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(phm_quadrature):
 
 def test_rolled_rk4_stages_trace_one_stage_body_and_step_the_same(one_dof, rng):
   """Inside RK.rolled() the RK4 step of MJX lowers with one loop body for the three
-  later stages (MJX's scan at unroll=3 inlines all three) and steps to the same
-  state; mjx's own module is back after the context, after an error and after
+  later stages (MJX's scan at unroll=3 inlines all three) and steps to the state
+  of MuJoCo's own RK4 step; mjx's own module is back after the context, after an error and after
   nested use. (The whole rollout on both routes: the gpu_route case above.)"""
   import jax
   import jax.numpy as jnp
@@ -479,7 +479,15 @@ def test_rolled_rk4_stages_trace_one_stage_body_and_step_the_same(one_dof, rng):
   # MJX's scan of 3 stages at unroll=3 leaves no loop: each stage is inlined
   loops = lambda lo: lo.as_text().count("stablehlo.while")
   assert loops(rolled) == loops(own) + 1
-  a, b = own.compile()(q), rolled.compile()(q)
-  np.testing.assert_allclose(np.asarray(b.qpos), np.asarray(a.qpos), rtol=1e-6, atol=1e-7)
-  np.testing.assert_allclose(np.asarray(b.qvel), np.asarray(a.qvel), rtol=1e-6, atol=1e-6)
-  assert np.abs(np.asarray(a.qvel) - np.asarray(qvel)).max() > 1e-4     # the step moved the state
+  # the rolled step against MuJoCo's own RK4 step of the same state (float64)
+  import mujoco
+  assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+  ref = mujoco.MjData(m)
+  ref.qpos[:] = np.asarray(d0.qpos.at[3].set(1.0).at[7].set(q), np.float64)
+  ref.qvel[:], ref.ctrl[:] = np.asarray(qvel, np.float64), 1.0
+  mujoco.mj_step(m, ref)
+  b = rolled.compile()(q)
+  # (float32 round-off: 3e-7 and 6e-8; a semi-implicit Euler step is 1e-5 and 2e-5 away)
+  np.testing.assert_allclose(np.asarray(b.qpos), ref.qpos, rtol=1e-6, atol=1e-6)
+  np.testing.assert_allclose(np.asarray(b.qvel), ref.qvel, rtol=1e-6, atol=1e-6)
+  assert np.abs(ref.qvel - np.asarray(qvel)).max() > 1e-4     # the step moved the state

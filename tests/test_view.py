@@ -168,11 +168,6 @@ def test_query_opens_in_browser(servers, browser):
   assert os.path.getsize(png) > 10_000
 
 
-def _run(args, timeout=120):
-  return subprocess.run([sys.executable, "-m", "experiments.view", *args], cwd=ROOT, env=_env(),
-                        capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.fixture(scope="module")
 def busy_port():
   with socket.socket() as s:
@@ -196,14 +191,17 @@ BAD = [
 
 
 @pytest.mark.parametrize("args,msg", BAD, ids=[m.split(":")[0][:30] for _, m in BAD])
-def test_bad_input_one_line(args, msg, busy_port):
+def test_bad_input_one_line(args, msg, busy_port, capsys):
+  from experiments import view
   args = [x.replace("{busy}", str(busy_port)) for x in args]
-  r = _run(args)
-  err = r.stderr.strip().splitlines()
-  assert r.returncode == 2, r.stderr
-  assert len(err) == 1 and err[0].startswith("error: "), r.stderr
+  with pytest.raises(SystemExit) as e:
+    view.main(args)
+  out, err = capsys.readouterr()
+  assert e.value.code == 2, err
+  err = err.strip().splitlines()
+  assert len(err) == 1 and err[0].startswith("error: "), err
   assert msg.replace("{busy}", str(busy_port)) in err[0], err[0]
-  assert "viewer at" not in r.stdout
+  assert "viewer at" not in out
 
 
 def test_taken_default_port_moves_on():
