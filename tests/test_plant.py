@@ -447,46 +447,39 @@ def test_hold_off_while_moving_lowers_the_velocity_saw_tooth(phm_quadrature):
   assert errs[False][1] < 0.25 * errs[True][1], errs
 
 
-def test_rolled_rk4_stages_trace_one_stage_body_and_step_the_same(one_dof, rng):
-  """Inside RK.rolled() the RK4 step of MJX lowers with one loop body for the three
-  later stages (MJX's scan at unroll=3 inlines all three) and steps to the state
-  of MuJoCo's own RK4 step; mjx's own module is back after the context, after an error and after
-  nested use. (The whole rollout on both routes: the gpu_route case above.)"""
+def test_rk4_step_runs_its_four_stages_in_one_loop_body_and_steps_as_mujoco(one_dof, rng):
+  """RK.step (the plants' step) lowers with one loop, its body the four stages, and
+  fewer operations than MJX's own step (four copies of the forward dynamics);
+  it steps to the state of MuJoCo's own RK4 step. (The whole rollout on both
+  routes: the gpu_route case above.)"""
+  import re
   import jax
   import jax.numpy as jnp
+  import mujoco
   from mujoco import mjx
-  from mujoco.mjx._src import forward as F
   from diverjax.physics import rk4 as RK
   pl, _ = one_dof
   m = pl.mj_models[0]
   mx, d0 = mjx.put_model(m, impl="jax"), mjx.make_data(m, impl="jax")
   qvel = jnp.asarray(rng.uniform(-2, 2, m.nv), jnp.float32)
-
-  def step(q):
-    return mjx.step(mx, d0.replace(qpos=d0.qpos.at[3].set(1.0).at[7].set(q), qvel=qvel, ctrl=jnp.ones(1)))
-
+  start = lambda q: d0.replace(qpos=d0.qpos.at[3].set(1.0).at[7].set(q), qvel=qvel, ctrl=jnp.ones(1))
   q = jnp.asarray(0.3, jnp.float32)
-  own = jax.jit(step).lower(q)
-  with RK.rolled():
-    with RK.rolled():
-      assert F.jax is RK._ROLLED
-    rolled = jax.jit(lambda q: step(q)).lower(q)
-  assert F.jax is jax
-  with pytest.raises(RuntimeError, match="inside"):
-    with RK.rolled():
-      raise RuntimeError("inside")
-  assert F.jax is jax
-  # MJX's scan of 3 stages at unroll=3 leaves no loop: each stage is inlined
-  loops = lambda lo: lo.as_text().count("stablehlo.while")
-  assert loops(rolled) == loops(own) + 1
-  # the rolled step against MuJoCo's own RK4 step of the same state (float64)
-  import mujoco
+  own = jax.jit(lambda q: mjx.step(mx, start(q))).lower(q).as_text()
+  one = jax.jit(lambda q: RK.step(mx, start(q))).lower(q)
+  loops = lambda text: text.count("stablehlo.while")
+  ops = lambda text: len(re.findall(r"= stablehlo\.", text))
+  assert loops(one.as_text()) == loops(own) + 1
+  assert ops(one.as_text()) < 0.7 * ops(own)          # measured 0.61x
+  assert RK.step_with("rolled") is RK.step and RK.step_with("unrolled") is mjx.step
+  with pytest.raises(ValueError, match="rk4 stages"):
+    RK.step_with("twice")
+  # the step against MuJoCo's own RK4 step of the same state (float64)
   assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
   ref = mujoco.MjData(m)
-  ref.qpos[:] = np.asarray(d0.qpos.at[3].set(1.0).at[7].set(q), np.float64)
+  ref.qpos[:] = np.asarray(start(q).qpos, np.float64)
   ref.qvel[:], ref.ctrl[:] = np.asarray(qvel, np.float64), 1.0
   mujoco.mj_step(m, ref)
-  b = rolled.compile()(q)
+  b = one.compile()(q)
   # (float32 round-off: 3e-7 and 6e-8; a semi-implicit Euler step is 1e-5 and 2e-5 away)
   np.testing.assert_allclose(np.asarray(b.qpos), ref.qpos, rtol=1e-6, atol=1e-6)
   np.testing.assert_allclose(np.asarray(b.qvel), ref.qvel, rtol=1e-6, atol=1e-6)

@@ -65,6 +65,19 @@ def first_k(v, keep, k):
   return out, m
 
 
+@functools.partial(jax.jit, static_argnames=("K", "eps", "beta", "mode"))
+def _draw_controls(key, ulo, uhi, K: int, eps: float, beta: float, mode: tuple):
+  """BK.random_controls' scaled controls as one program (mode: the rows' modes)."""
+  return BK.random_controls(key, ulo, uhi, K, eps, beta, np.asarray(mode))[0]
+
+
+@functools.partial(jax.jit, static_argnames=("prune", "t_crit"))
+def _kept_outcomes(o, mode, lo, hi, prune: BK.Prune, t_crit: float):
+  """(v, keep) of rollouts o: outcomes that pass the pruning and lie in [lo, hi]."""
+  v = BK.outcome_vector(o, False)
+  return v, BK.prune_mask(o, mode, prune, t_crit) & BK.in_range(v, lo, hi)
+
+
 def fresh_draws(simulate, bank, table, cfg, spec, key, rows, n: int, desc: str = "fresh draws"):
   """reachable_sets of the controllers ``rows`` from the first n of their
   cfg.eval.n_fresh random controls: the controls are drawn for the whole bank at
@@ -73,7 +86,8 @@ def fresh_draws(simulate, bank, table, cfg, spec, key, rows, n: int, desc: str =
   (``rollouts.make_block_simulator``), the controls whose end time T (known before
   the rollout) fails the pruning's T window or the effective range are not rolled out."""
   mode = np.asarray(table["mode"])
-  c, _ = BK.random_controls(key, bank.ulo, bank.uhi, int(cfg.eval.n_fresh), cfg.controls.eps, spec.beta, mode)
+  c = _draw_controls(key, bank.ulo, bank.uhi, K=int(cfg.eval.n_fresh), eps=float(cfg.controls.eps),
+                     beta=float(spec.beta), mode=tuple(int(m) for m in mode))
   c, mode = np.asarray(c)[rows, :n], mode[rows]
   lo, hi = np.asarray(bank.vlo)[rows], np.asarray(bank.vhi)[rows]
   kw = {}
@@ -83,8 +97,10 @@ def fresh_draws(simulate, bank, table, cfg, spec, key, rows, n: int, desc: str =
                   T >= spec.t_crit - cfg.init.t_margin - tol)
     kw = dict(need=tw & (T >= lo[:, None, 2] - tol) & (T <= hi[:, None, 2] + tol), desc=desc)
   o = simulate(c, np.asarray(bank.joint)[rows], mode, np.asarray(bank.vs)[rows], **kw)
-  v = BK.outcome_vector(o, False)
-  keep = BK.prune_mask(o, mode, cfg.init, spec.t_crit) & BK.in_range(v, jnp.asarray(lo), jnp.asarray(hi))
+  prune = BK.Prune(vel_prune=bool(cfg.init.vel_prune), vel_max=float(cfg.init.vel_max),
+                   t_margin=float(cfg.init.t_margin))
+  v, keep = _kept_outcomes(o, jnp.asarray(mode), jnp.asarray(lo), jnp.asarray(hi), prune=prune,
+                           t_crit=float(spec.t_crit))
   return np.asarray(v), np.asarray(keep)
 
 

@@ -118,8 +118,7 @@ class DivePlant:
       tau, _ = TQ.step_torque(st.t - t_start, dt, self.substeps, q, qd, pulses, active, target,
                            tau_ext, law, rise, self.hold_while_moving)  # 1 point: TQ.joint_torque at tl
       z0 = self.lowest_z(d)
-      with P._stepping(self.factor, self.rk4):
-        d = mjx.step(m, d.replace(ctrl=tau))
+      d = P._step(m, d.replace(ctrl=tau), self.factor, self.rk4)
       t1 = st.t + dt
       R = enc.quat_to_mat(d.qpos[3:7])
       track = enc.track_update(st.track, jnp.stack(enc.body_angles(R, st.E, st.s)))

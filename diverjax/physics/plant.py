@@ -94,16 +94,11 @@ def mass_factor(platform: str | None = None) -> str:
   return "unrolled" if platform == "gpu" else "mjx"
 
 
-@contextlib.contextmanager
-def _stepping(factor: str, stages: str):
-  """The context an MJX step is traced in: MM.unrolled() swaps the factorisation
-  in, RK.rolled() traces RK4's later stages as one loop body (diverjax.physics.rk4)."""
-  with contextlib.ExitStack() as stack:
-    if factor == "unrolled":
-      stack.enter_context(MM.unrolled())
-    if stages == "rolled":
-      stack.enter_context(RK.rolled())
-    yield
+def _step(m, d, factor: str, stages: str):
+  """One RK4 step of d as the plant traces it: MM.unrolled() swaps the factorisation
+  in (diverjax.physics.massmatrix); stages picks the step (diverjax.physics.rk4)."""
+  with MM.unrolled() if factor == "unrolled" else contextlib.nullcontext():
+    return RK.step_with(stages)(m, d)
 
 
 def batched_like(tree, x):
@@ -271,8 +266,7 @@ class SingleDofPlant:
       target = dec_follow(t + 0.5 * h, q, target)
       tau, tlim = law_mean(t, h, q, qd, target)
       ms = m.replace(opt=m.opt.replace(timestep=h)) if self.exact_end else m
-      with _stepping(self.factor, self.rk4):
-        d = mjx.step(ms, d.replace(ctrl=tau))
+      d = _step(ms, d.replace(ctrl=tau), self.factor, self.rk4)
       q1, qd1 = d.qpos[7], d.qvel[6]
       a = 1.0 if self.exact_end else jnp.clip((T - t) / dt, 0.0, 1.0)
       q_T = jnp.where(cross, q[0] + a * (q1 - q[0]), q_T)

@@ -1,62 +1,71 @@
-"""MJX's RK4 step with its last three stages in a rolled loop.
+"""MJX's RK4 step with all four stages in one rolled loop.
 
-``mujoco.mjx``'s ``rungekutta4`` runs the three stages after the first as a
-``lax.scan`` with ``unroll=3``: the compiled step then holds four copies of the
-forward dynamics (the step's own ``forward`` and three stage bodies). ``rolled()``
-makes that scan a loop of one body while a step is traced, so the program holds two
-copies. The arithmetic and its order are the same; the outcomes agree to float32
-round-off (tests/test_plant.py).
+``mujoco.mjx.step`` runs the forward dynamics once, then ``rungekutta4`` runs the
+three later stages as a ``lax.scan`` with ``unroll=3``: the compiled step holds four
+copies of the forward dynamics. ``step`` here runs the same four stages (MJX's
+tableau, its position integration and its RKMK velocity correction) as one
+``lax.scan`` over the tableau's rows, the first row with a zero offset, so the
+program holds one copy. The sums are taken in MJX's order; the first stage's
+position is the start position integrated over a zero velocity, which renormalises a
+free joint's quaternion, so outcomes agree with ``mjx.step`` to float32 round-off
+(tests/test_plant.py compares one step with MuJoCo's own RK4 step).
 
-On the CPU it takes about a third off every plant program's XLA compile, at the same
-rollout speed from 1,024 trials on (docs/results.md, §7), and compiling is most of
-what a CPU run of this library's presets does. On an H200 it compiles the plants in
-about half the time and runs the whole diver faster (§1.4). The plants trace with it
-on every platform (``STAGES``); the benchmark can trace MJX's own stages beside it.
+The plants step with it on every platform (``STAGES``); the benchmark can trace
+MJX's own step beside it (``--rk4-stages unrolled``). On this project's 2-core CPU the
+one-joint rollout compiles in about 0.8x the time of a loop over the last three stages
+alone, the whole diver's in 0.7x, at step rates within the benchmark's scatter between
+calls (docs/results.md, §7).
 """
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
 from mujoco.mjx._src import forward as _forward
+from mujoco.mjx._src import scan as _scan
+from mujoco.mjx._src.types import JointType
 
-from diverjax.physics import swap as SW
-
-
-class _Lax:
-  """jax.lax as mjx's forward module sees it while rolled: scan without unrolling."""
-
-  def __getattr__(self, name):
-    return getattr(jax.lax, name)
-
-  @staticmethod
-  def scan(f, init, xs=None, length=None, reverse=False, unroll=1, **kw):
-    del unroll
-    return jax.lax.scan(f, init, xs, length=length, reverse=reverse, unroll=1, **kw)
-
-
-class _Jax:
-  """The jax module as mjx's forward module sees it while rolled."""
-  lax = _Lax()
-
-  def __getattr__(self, name):
-    return getattr(jax, name)
-
-
-_ROLLED = _Jax()
-
-
-# How the plants trace RK4's later stages: "rolled" (one loop body) or "unrolled"
-# (MJX's own scan at unroll=3, which only the benchmark's --rk4-stages picks).
+# How the plants step: "rolled" (``step``: the four stages in one loop body) or
+# "unrolled" (``mjx.step``, which only the benchmark's --rk4-stages picks).
 STAGES = "rolled"
 
-
-def _swap_in():
-  _forward.jax = _ROLLED
-
-
-def _swap_out():
-  _forward.jax = jax
+_A = np.concatenate([[0.0], np.diag(_forward._RK4_A)])            # each stage's offset along the last
+_B = _forward._RK4_B                                              # each stage's weight in the sum
+_C = np.concatenate([[0.0], np.tril(_forward._RK4_A).sum(axis=0)])  # each stage's time
 
 
-# rolled(): while open, mjx's rungekutta4 traces its stages as a rolled scan (trace
-# mjx.step in it); process-wide while any such context is open, and it nests.
-rolled = SW.NestedSwap(_swap_in, _swap_out)
+def step(m, d):
+  """One RK4 step of MJX model m from data d, the four stages in one loop body."""
+  dt, d0 = m.opt.timestep, d
+  dtype = d.qvel.dtype
+  tableau = jnp.stack([jnp.asarray(_A, dtype), jnp.asarray(_B, dtype),
+                       d.time + jnp.asarray(_C, dtype) * dt], 1)
+  integrate = lambda *a: _forward._integrate_pos(*a, dt=dt)
+  correct = lambda *a: _forward._rk_correct_vel(*a, dt=dt)
+  has_rot = any(t in (JointType.FREE, JointType.BALL) for t in m.jnt_type)
+
+  def stage(carry, row):
+    qvel, qacc, act_dot, kqvel, kqacc, kact_dot, d = carry
+    a, b, t = row[0], row[1], row[2]
+    dqvel, dqacc, dact_dot = a * kqvel, a * kqacc, a * kact_dot
+    kqpos = _scan.flat(m, integrate, "jqv", "q", m.jnt_type, d0.qpos, dqvel)
+    kq = d0.qvel + dqacc * dt
+    d = _forward._forward(m, d.replace(qpos=kqpos, qvel=kq, act=d0.act + dact_dot * dt, time=t),
+                          skip_sensor=True)
+    if has_rot:                     # RKMK: stage angular velocities to rotation-vector rates
+      kq = _scan.flat(m, correct, "jvv", "v", m.jnt_type, kq, dqvel)
+    return (qvel + b * kq, qacc + b * d.qacc, act_dot + b * d.act_dot, kq, d.qacc, d.act_dot, d), None
+
+  z = jnp.zeros_like
+  init = (z(d.qvel), z(d.qacc), z(d.act_dot), z(d.qvel), z(d.qacc), z(d.act_dot), d)
+  (qvel, qacc, act_dot, _, _, _, d1), _ = jax.lax.scan(stage, init, tableau)
+  d = d1.replace(qpos=d0.qpos, qvel=d0.qvel, act=d0.act, time=d0.time)
+  return _forward._advance(m, d, act_dot, qacc, qvel).replace(qacc=qacc, qacc_warmstart=d1.qacc)
+
+
+def step_with(stages: str):
+  """The step function of a plant's ``rk4`` setting (``STAGES``)."""
+  if stages not in ("rolled", "unrolled"):
+    raise ValueError(f"rk4 stages {stages!r} must be 'rolled' or 'unrolled'")
+  return step if stages == "rolled" else mjx.step

@@ -1,7 +1,7 @@
 """A process-wide swap of library functions while a step is traced, that nests.
 
-``massmatrix.unrolled()`` and ``rk4.rolled()`` each replace something inside MJX for
-as long as any of their contexts is open; the choice is fixed at trace time, so
+``massmatrix.unrolled()`` replaces MJX's factorisation for as long as any of its
+contexts is open; the choice is fixed at trace time, so
 programs traced before or after are unaffected.
 """
 from __future__ import annotations

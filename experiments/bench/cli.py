@@ -61,8 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                        f"1 to 16 (default {P.SUBSTEPS}, the training plant's config.substeps; "
                        "1 is the mid-step sample)")
   ap.add_argument("--rk4-stages", default=None, choices=("rolled", "unrolled"),
-                  help="throughput mode: how the plants trace RK4's later stages (default: the "
-                       "plants' choice, diverjax.physics.rk4.STAGES)")
+                  help="throughput mode: rolled steps RK4's four stages in one loop body "
+                       "(diverjax.physics.rk4.step), unrolled is mjx.step (default: the plants' "
+                       "choice, diverjax.physics.rk4.STAGES)")
   ap.add_argument("--preset", default="full", help="round mode: train_grid preset of the bank")
   ap.add_argument("--rounds", default="3", help="round mode: timed rounds (median), after one warm-up")
   ap.add_argument("--rls-shape", default="50,2457,256",

@@ -62,9 +62,10 @@ NOTES = [
     "both plants' models store the mass matrix sparse (mass_matrix), for MJX and native "
     "alike; MJX factorises it with diverjax.physics.massmatrix's unrolled code on a GPU and "
     "with its own code elsewhere (mass_factor: plant.mass_factor).",
-    "rk4_stages: rolled traces MJX's RK4 stages 2-4 as one loop body (diverjax.physics.rk4, "
-    "the plants' choice), unrolled keeps MJX's scan at unroll=3; the arithmetic is the same, "
-    "the compiled program smaller (compile_s), and the rate may differ (docs/results.md, §1.4).",
+    "rk4_stages: rolled steps RK4's four stages in one loop body (diverjax.physics.rk4.step, "
+    "the plants' choice), unrolled is mjx.step (the forward dynamics, then MJX's scan of the "
+    "later three at unroll=3); the arithmetic is MJX's, the compiled program smaller "
+    "(compile_s), and the rate may differ (docs/results.md, §1.4, §7).",
     "single_dof: the MJX rollout of make_single_dof_rollout (trial outcomes only, "
     "no trajectories), random PHM controls on one joint, whose model the compiled program "
     "takes whole; native uses plant.mj_models[0] (one actuator) from the same start state.",
