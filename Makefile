@@ -40,7 +40,7 @@ train: setup
 	$(PY) -m experiments.train_grid --preset $(PRESET) --out $(OUT)
 
 test: setup
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=40
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --durations=40
 
 demo: setup
 	$(PY) -m experiments.plant_demo

@@ -43,11 +43,14 @@ def rng():
   return np.random.default_rng(0)
 
 
-# pytest-xdist (--dist loadfile) hands whole files to the workers in collection
-# order; the files that compile the most go first, so the last file to start is a
-# short one and the workers finish together (longest first).
-HEAVY_FIRST = ("test_plant.py", "test_bank.py", "test_dives.py", "test_jacls.py", "test_view.py",
-               "test_sharding.py", "test_sweep.py", "test_shipped_banks.py")
+# pytest-xdist (--dist loadfile --no-loadscope-reorder, as `make test` runs it) hands whole
+# files to the workers in collection order, the next file to the first worker that is
+# nearly done. The files that take longest go first, in the order of their measured
+# wall time on 2 cores (longest first), so the workers finish together.
+HEAVY_FIRST = ("test_dives.py", "test_jacls.py", "test_plant.py", "test_bank.py", "test_shipped_banks.py",
+               "test_sweep.py", "test_view.py", "test_sharding.py", "test_diagnose_pwm.py", "test_rls.py",
+               "test_massmatrix.py", "test_cli.py", "test_evaluate_subset.py", "test_decoders.py",
+               "test_bench.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -14,7 +14,8 @@ The plants step with it on every platform (``STAGES``); the benchmark can trace
 MJX's own step beside it (``--rk4-stages unrolled``). On this project's 2-core CPU the
 one-joint rollout compiles in about 0.8x the time of a loop over the last three stages
 alone, the whole diver's in 0.7x, at step rates within the benchmark's scatter between
-calls (docs/results.md, §7).
+calls (docs/results.md, §7); on an H100 both compile in about half the time of
+``mjx.step`` and the whole diver steps 1.16x faster at 131,072 worlds (§1.4).
 """
 from __future__ import annotations
 
@@ -30,6 +31,15 @@ from mujoco.mjx._src.types import JointType
 # "unrolled" (``mjx.step``, which only the benchmark's --rk4-stages picks).
 STAGES = "rolled"
 
+# MJX's own parts of its rungekutta4. mujoco-mjx 4 (the pinned CPU install) skips the
+# sensors in the stages, corrects free and ball joints' stage velocities (RKMK) and keeps the
+# summed qacc; 3.17 (the GPU machine's wheels) runs the whole forward pass and does neither.
+_RKMK = getattr(_forward, "_rk_correct_vel", None)
+if hasattr(_forward, "_forward"):
+  _stage_forward = lambda m, d: _forward._forward(m, d, skip_sensor=True)
+else:
+  _stage_forward = _forward.forward
+
 _A = np.concatenate([[0.0], np.diag(_forward._RK4_A)])            # each stage's offset along the last
 _B = _forward._RK4_B                                              # each stage's weight in the sum
 _C = np.concatenate([[0.0], np.tril(_forward._RK4_A).sum(axis=0)])  # each stage's time
@@ -42,8 +52,8 @@ def step(m, d):
   tableau = jnp.stack([jnp.asarray(_A, dtype), jnp.asarray(_B, dtype),
                        d.time + jnp.asarray(_C, dtype) * dt], 1)
   integrate = lambda *a: _forward._integrate_pos(*a, dt=dt)
-  correct = lambda *a: _forward._rk_correct_vel(*a, dt=dt)
-  has_rot = any(t in (JointType.FREE, JointType.BALL) for t in m.jnt_type)
+  correct = lambda *a: _RKMK(*a, dt=dt)
+  has_rot = _RKMK is not None and any(t in (JointType.FREE, JointType.BALL) for t in m.jnt_type)
 
   def stage(carry, row):
     qvel, qacc, act_dot, kqvel, kqacc, kact_dot, d = carry
@@ -51,8 +61,7 @@ def step(m, d):
     dqvel, dqacc, dact_dot = a * kqvel, a * kqacc, a * kact_dot
     kqpos = _scan.flat(m, integrate, "jqv", "q", m.jnt_type, d0.qpos, dqvel)
     kq = d0.qvel + dqacc * dt
-    d = _forward._forward(m, d.replace(qpos=kqpos, qvel=kq, act=d0.act + dact_dot * dt, time=t),
-                          skip_sensor=True)
+    d = _stage_forward(m, d.replace(qpos=kqpos, qvel=kq, act=d0.act + dact_dot * dt, time=t))
     if has_rot:                     # RKMK: stage angular velocities to rotation-vector rates
       kq = _scan.flat(m, correct, "jvv", "v", m.jnt_type, kq, dqvel)
     return (qvel + b * kq, qacc + b * d.qacc, act_dot + b * d.act_dot, kq, d.qacc, d.act_dot, d), None
@@ -61,7 +70,8 @@ def step(m, d):
   init = (z(d.qvel), z(d.qacc), z(d.act_dot), z(d.qvel), z(d.qacc), z(d.act_dot), d)
   (qvel, qacc, act_dot, _, _, _, d1), _ = jax.lax.scan(stage, init, tableau)
   d = d1.replace(qpos=d0.qpos, qvel=d0.qvel, act=d0.act, time=d0.time)
-  return _forward._advance(m, d, act_dot, qacc, qvel).replace(qacc=qacc, qacc_warmstart=d1.qacc)
+  d = _forward._advance(m, d, act_dot, qacc, qvel)
+  return d.replace(qacc=qacc, qacc_warmstart=d1.qacc) if _RKMK is not None else d
 
 
 def step_with(stages: str):
