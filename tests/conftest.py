@@ -45,12 +45,15 @@ def rng():
 
 # pytest-xdist (--dist loadfile --no-loadscope-reorder, as `make test` runs it) hands whole
 # files to the workers in collection order, the next file to the first worker that is
-# nearly done. The files that take longest go first, in the order of their measured
-# wall time on 2 cores (longest first), so the workers finish together.
-HEAVY_FIRST = ("test_dives.py", "test_jacls.py", "test_plant.py", "test_bank.py", "test_shipped_banks.py",
-               "test_sweep.py", "test_view.py", "test_sharding.py", "test_diagnose_pwm.py", "test_rls.py",
-               "test_massmatrix.py", "test_cli.py", "test_evaluate_subset.py", "test_decoders.py",
-               "test_bench.py")
+# nearly done. The long files go first, so the workers finish together, and a file that
+# compiles a program another file also runs goes before it, so the later one loads it
+# from the compilation cache: test_bank's smoke rollouts serve test_jacls and
+# test_sweep, test_dives' recorded dive serves the viewer's, test_evaluate_subset's
+# block simulator of the full bank serves test_shipped_banks.
+HEAVY_FIRST = ("test_bank.py", "test_dives.py", "test_jacls.py", "test_plant.py", "test_view.py",
+               "test_evaluate_subset.py", "test_shipped_banks.py", "test_sweep.py", "test_sharding.py",
+               "test_diagnose_pwm.py", "test_rls.py", "test_massmatrix.py", "test_cli.py",
+               "test_decoders.py", "test_bench.py")
 
 
 def pytest_collection_modifyitems(config, items):
