@@ -63,7 +63,7 @@ def main(argv=None):
     print(note)
   handle, url = V.launch(flight, port, public=a.public, start=a.at, play=a.play,
                          title=f"diverjax {name}")
-  print(f"viewer at {url} (Ctrl-C stops it)", flush=True)
+  V.announce(port, f"viewer at {url} (Ctrl-C stops it)")
   V.run(handle)
   print("stopped")
 

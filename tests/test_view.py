@@ -232,3 +232,21 @@ def test_a_browser_that_leaves_is_not_reported_as_an_error(caplog):
   finally:
     log.removeFilter(V._BROWSER_GONE)
   assert [r.exc_info[0] for r in caplog.records] == [ValueError]
+
+
+def test_the_url_is_printed_once_the_port_answers(capsys):
+  """announce prints the viewer's URL line only when its port accepts connections
+  (the server starts in the background), and says so when nothing answers."""
+  from diverjax.run import view as V
+  port = _free_port()
+  th = V.announce(port, "viewer at X", timeout_s=0.6)
+  th.join()
+  assert capsys.readouterr().out.strip() == f"viewer at X (nothing answers on port {port} yet)"
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", port))
+    th = V.announce(port, "viewer at Y", timeout_s=30.0)
+    time.sleep(0.3)
+    assert capsys.readouterr().out == ""             # bound, not yet listening
+    s.listen()
+    th.join(10.0)
+    assert not th.is_alive() and capsys.readouterr().out.strip() == "viewer at Y"

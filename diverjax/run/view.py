@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import socket
+import threading
 import time
 
 import numpy as np
@@ -250,6 +251,26 @@ def launch(flight, port: int, public: bool = False, start: float = 0.0, play: bo
   handle = launch_web.launch(cfg, plugins=plugins)
   handle.set_model(flight.model)
   return handle, f"http://localhost:{port}/"
+
+
+def announce(port: int, line: str, timeout_s: float = 120.0) -> threading.Thread:
+  """Print line (the URL) once the viewer's server accepts connections on port: it
+  starts in the background, and a browser sent to the URL earlier is refused. From a
+  daemon thread, so ``run`` serves meanwhile; after timeout_s the line is printed
+  with a note that nothing answers yet."""
+  def wait():
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+      try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+          print(line, flush=True)
+          return
+      except OSError:
+        time.sleep(0.1)
+    print(f"{line} (nothing answers on port {port} yet)", flush=True)
+  th = threading.Thread(target=wait, daemon=True)
+  th.start()
+  return th
 
 
 def run(handle) -> None:
