@@ -14,7 +14,6 @@ from scipy import spatial
 from diverjax.bank import controllers as BK
 from diverjax.bank import rollouts as RO
 from diverjax.physics import decoders as dec
-from diverjax.physics import joints as J
 from diverjax.bank import features as rbf
 
 FIG7_JOINT = "r_shoulder_abd"

@@ -25,7 +25,6 @@ from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 from diverjax.physics import massmatrix as MM
 from diverjax.physics import model as M
-from diverjax.physics import momentum as MO
 from diverjax.physics import rk4 as RK
 from diverjax.physics import torque as TQ
 
