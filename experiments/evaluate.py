@@ -4,9 +4,11 @@ r"""Evaluate a trained single-DOF bank from its checkpoint.
   python -m experiments.evaluate --checkpoint checkpoints/bank_full --out runs/eval_full
   python -m experiments.evaluate --checkpoint runs/fig7 --query r_shoulder_abd,-0.785,0,0.15 [--vs 0,0]
 
-Runs the Fig. 7 query, a reachable held-out set per controller (outcomes of fresh
-random controls, never used in training) and the paper-style set (Δθ̇_d = 0),
-prints a table and writes metrics.json and plots to --out. --sets picks the optional
+Runs the Fig. 7 query and the evaluation sets, each held out (never used in training):
+random (outcomes of fresh random controls), box (uniform over each controller's range),
+stop (ending at rest, Δθ̇_d = 0) and dive (the movements dive episodes asked for,
+--config.eval.dive_queries), prints tables and writes metrics.json (sets.<name>.*) and
+plots to --out. --sets picks the optional
 sets (with --config.eval.midpoints=True, v_s midpoints are one: each cell's median
 against the pooled on-grid one and against its four corner controllers'). --grid-from
 takes the on-grid figures from an earlier evaluation of the same bank and evaluates only
@@ -19,7 +21,7 @@ the midpoints (every --cell-stride-th cell, or the --cells named):
 --query runs one movement (joint, Δθ_d, Δθ̇_d, T_d) at v_s = (θ̇_0, τ) and prints the result.
 
 --joints, --modes and --controllers (names as in metrics.json's per_controller) pick
-the controllers evaluated, --sample N takes N held-out (and paper-style) movements per
+the controllers evaluated, --sample N takes N movements of each set per
 controller; both evaluate rows and prefixes of the whole evaluation's sets, and
 metrics.json's "subset" says which. Phases and a progress bar go to stderr. Run as a
 command, compiled programs are kept in JAX's persistent cache (JAX_COMPILATION_CACHE_DIR,
@@ -84,9 +86,11 @@ def _parser() -> argparse.ArgumentParser:
   ap.add_argument("--out", default=None)
   ap.add_argument("--query", default=None, help="joint,dtheta,dthetadot,T")
   ap.add_argument("--vs", default="0,0", help="thetadot0,tau for --query")
-  ap.add_argument("--sets", default="paper,midpoint",
-                  help="optional sets besides the held-out one and the Fig. 7 query: a comma list of "
-                       "paper, midpoint (midpoint also needs --config.eval.midpoints=True), or none")
+  ap.add_argument("--sets", default=None,
+                  help="sets besides the random one and the Fig. 7 query: a comma list of box, stop, "
+                       "dive, midpoint (midpoint also needs --config.eval.midpoints=True), or none "
+                       "(default: the checkpoint's config.eval.sets and midpoint); the dive set reads "
+                       "--config.eval.dive_queries (default: checkpoints/dives/dive_queries.npz)")
   ap.add_argument("--grid-from", default=None,
                   help="metrics.json of an earlier evaluation of this bank: its held-out figures stand "
                        "in for the on-grid set and only the v_s midpoints are evaluated")
@@ -100,7 +104,7 @@ def _parser() -> argparse.ArgumentParser:
   ap.add_argument("--controllers", default=None,
                   help="a comma list of controller names (JOINT/MODE/tdV/tauT, as in metrics.json)")
   ap.add_argument("--sample", type=int, default=None,
-                  help="N held-out and paper-style movements per controller, from the first "
+                  help="N movements of each set per controller, from the first "
                        "N x n_fresh / n_heldout fresh draws (1 <= N <= config.eval.n_heldout)")
   ap.add_argument("--no-progress", action="store_true", help="no progress bar (phases are still said)")
   return ap
@@ -185,12 +189,15 @@ def _parse_query(ap, a):
   return q, vs
 
 
-def _parse_sets(ap, a) -> tuple:
-  """The optional sets --sets names (() for none)."""
-  sets = () if a.sets.strip() == "none" else tuple(x.strip() for x in a.sets.split(",") if x.strip())
-  if any(x not in ("paper", "midpoint") for x in sets):
-    ap.error(f"--sets={a.sets!r}: allowed: a comma list of paper, midpoint, or none")
-  return sets
+def _parse_sets(ap, a):
+  """The optional sets --sets names (() for none; None: the config's)."""
+  if a.sets is None:
+    return None
+  from diverjax.bank import eval_sets as ES
+  try:
+    return ES.parse(a.sets)
+  except ValueError as e:
+    _cli.fail(f"--sets={a.sets!r}: {e}")
 
 
 def _read_grid(ap, a, q):
@@ -236,6 +243,12 @@ def main(argv=None):
       if q[0] not in joints:
         _cli.fail(f"--query joint {q[0]!r} is not in this bank; allowed: {', '.join(joints)}")
     picked["rows"] = select_rows(a, cfg) if grid is None and q is None else None
+    if grid is None and q is None:
+      from diverjax.bank import eval_sets as ES
+      from diverjax.trainers import bank as training
+      with _cli.config_errors():
+        picked["sets"] = ES.parse(cfg.eval.sets) + ("midpoint",) if sets is None else sets
+        picked["queries"] = training.dive_queries(cfg) if "dive" in picked["sets"] else None
 
   setup, bank, meta = load(a.checkpoint, over, check)
   say(f"loaded {a.checkpoint} (step {meta['step']}, {setup.spec.n} controllers) and built its plant")
@@ -245,7 +258,7 @@ def main(argv=None):
     return _midpoints_only(a, setup, bank, meta, grid, EV)
   if q is not None:
     return _query(setup, bank, q, vs, EV, say)
-  return _evaluate_sets(a, setup, bank, meta, sets, EV, picked["rows"], say)
+  return _evaluate_sets(a, setup, bank, meta, picked["sets"], EV, picked["rows"], say, picked["queries"])
 
 
 def _query(setup, bank, q, vs, EV, say) -> dict:
@@ -269,13 +282,13 @@ def _subset(setup, rows, sample, EV) -> dict:
               sample=sample, n_fresh=n_f, n_heldout=n_h, n_paper=n_p)
 
 
-def _evaluate_sets(a, setup, bank, meta, sets, EV, rows, say) -> dict:
+def _evaluate_sets(a, setup, bank, meta, sets, EV, rows, say, queries=None) -> dict:
   """The Fig. 7 query, the held-out set and the optional sets (of the controllers
   rows, None: all): metrics.json and plots under --out, the table and the report printed."""
   from diverjax.run import plots
   t0 = time.time()
   res = EV.evaluate(setup.plant, setup.block_sim, bank, setup.table, setup.spec, setup.cfg, sets=sets,
-                    rows=rows, sample=a.sample, say=say)
+                    rows=rows, sample=a.sample, say=say, queries=queries)
   res["subset"] = _subset(setup, rows, a.sample, EV)
   say(f"evaluated {res['subset']['controllers']} controllers in {time.time() - t0:.1f} s")
   os.makedirs(os.path.join(a.out, "plots"), exist_ok=True)

@@ -7,6 +7,8 @@ Writes metrics.json (dives.<code>.somersault_rev, twist_rev, tilt_deg_at_entry,
 entry_from_vertical_deg, hip_error_deg, arm_error_deg, energy_J, flight_s, the
 action sequence and which targets are met), <code>_filmstrip.png (the diver
 every 0.1 s of flight) and <code>.mp4 (offscreen MuJoCo; MUJOCO_GL=osmesa on CPU).
+--queries N also writes dive_queries.npz, the single-joint movements N episodes per
+dive ask of the bank (``experiments.evaluate``'s dive set reads it).
 """
 from __future__ import annotations
 
@@ -27,6 +29,9 @@ def _parser() -> argparse.ArgumentParser:
   ap.add_argument("--no-video", action="store_true")
   ap.add_argument("--no-render", action="store_true", help="metrics only (no filmstrip, no video)")
   ap.add_argument("--every", type=float, default=0.1, help="filmstrip spacing (s)")
+  ap.add_argument("--queries", type=int, default=0, metavar="N",
+                  help="also write --out/dive_queries.npz: the controller queries of N episodes per dive "
+                       "at the run's last exploration (the bank evaluation's dive set)")
   return ap
 
 
@@ -36,8 +41,11 @@ def main(argv=None):
   argv = sys.argv[1:] if argv is None else list(argv)
   ap = _parser()
   a = ap.parse_args(argv)
+  a.argv = argv
   if not 0.02 <= a.every <= 1.0:
     ap.error(f"--every={a.every} must be in [0.02, 1] s")
+  if not 0 <= a.queries <= 65536:
+    ap.error(f"--queries={a.queries} must be in [0, 65536] episodes per dive (0: none)")
   import time
   t0 = time.time()
   import jax
@@ -46,6 +54,8 @@ def main(argv=None):
   res = dict(dives={}, checkpoint=dict(path=a.checkpoint, step=meta["step"]))
   for code in codes:
     res["dives"][code] = _evaluate_dive(a, trainer, qs, code)
+  if a.queries:
+    res["queries"] = _write_queries(a, trainer, qs)
   d = jax.devices()[0]
   res["device"] = f"{d.platform}:{getattr(d, 'device_kind', '')}"
   res["wall_s"] = time.time() - t0
@@ -63,7 +73,8 @@ def _load(a):
   from diverjax.configs.bank import ConfigError
   from diverjax.run.checkpoint import CheckpointError
   try:
-    trainer, qs, meta = CO.load(a.checkpoint, a.bank, label=f"--checkpoint {a.checkpoint}")
+    trainer, qs, meta = CO.load(a.checkpoint, a.bank, label=f"--checkpoint {a.checkpoint}",
+                                episodes_per_dive=max(2, a.queries))
   except CheckpointError as e:
     _cli.fail(str(e))
   except (FileNotFoundError, ValueError, ConfigError) as e:
@@ -75,6 +86,20 @@ def _load(a):
     except ValueError as e:
       _cli.fail(f"--dives: {e}")
   return trainer, qs, meta, codes
+
+
+def _write_queries(a, trainer, qs) -> dict:
+  """--queries: the dive-query file of --queries episodes per dive, under --out."""
+  from diverjax.trainers import dive as CO
+  from diverjax.run import dive_queries as DQ
+  from diverjax.run import provenance as PV
+  path = os.path.join(a.out, DQ.NAME)
+  prov = PV.collect("experiments.evaluate_dive", list(a.argv), None, [])
+  out = CO.write_queries(trainer, qs, path, 1, dict(kind="evaluate_dive", checkpoint=a.checkpoint,
+                                                    **{k: prov[k] for k in ("command", "commit", "dirty",
+                                                                            "hardware", "date")}))
+  print(f"wrote {path}: {out['n']} controller queries of {out['episodes']} episodes {out['per_joint']}")
+  return out
 
 
 def _evaluate_dive(a, trainer, qs, code: str) -> dict:

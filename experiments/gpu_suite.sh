@@ -75,10 +75,10 @@ case "$stage" in
     timeout "${LIMIT:-540}" python3 -m experiments.bench --mode round --preset "${PRESET:-full}" \
       --out "$OUT/bench_round.json" "$@" 2>&1 | tee "$OUT/bench_round.log" ;;
   eval)
-    # a shipped (or CKPT) bank evaluated on the GPU; SETS as experiments.evaluate --sets
+    # a shipped (or CKPT) bank evaluated on the GPU; SETS as experiments.evaluate --sets (box, stop, dive, midpoint)
     # (e.g. midpoint, with --config.eval.midpoints=True: the v_s-midpoint bound)
     timeout "${LIMIT:-540}" python3 -m experiments.evaluate --checkpoint "${CKPT:-checkpoints/bank_full}" \
-      --out "$OUT/eval" --sets "${SETS:-paper,midpoint}" "$@" 2>&1 | grep --line-buffered -v '^Failed to import' \
+      --out "$OUT/eval" --sets "${SETS:-box,stop,dive}" "$@" 2>&1 | grep --line-buffered -v '^Failed to import' \
       | tee "$OUT/eval.log" | grep --line-buffered -v '/td[+-]' ;;
   sweep)
     # the sweep preset (default full: 4 sigma x 4 beta on the fig7 controller).

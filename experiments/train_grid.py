@@ -56,11 +56,7 @@ def report(res) -> str:
     f = res["fig7"]
     lines.append(f"Fig. 7 query: |Δθ err| {f['dtheta_err']:.4f} rad, |Δθ̇ err| {f['dthetadot_err']:.4f} rad/s, "
                  f"|T err| {1e3 * f['T_err']:.2f} ms (paper: 0.098 rad, 0.132 rad/s)")
-  if "paper_set" in res:
-    p = res["paper_set"]
-    lines.append(f"paper-style set (Δθ̇_d = 0): unreachable share {p['unreachable_share']:.2f}; on the "
-                 f"reachable part |Δθ| median {p['dtheta_err_median']:.4f} rad, |Δθ̇| median "
-                 f"{p['dthetadot_err_median']:.4f} rad/s")
+  lines += sets_table(res)
   if "midpoint" in res:
     m = res["midpoint"]
     lines.append(f"v_s midpoints ({m['cells']} cells): |Δθ| median {m['dtheta_err_median']:.4f} rad "
@@ -82,6 +78,27 @@ def report(res) -> str:
   lines.append(f"trials {res['trials']}, dropped {res['dropped']}, non-finite {res['nonfinite']}, "
                + RC.time_clause(res))
   return "\n".join(lines)
+
+
+SET_TITLES = dict(random="random (outcomes of fresh random controls)", box="box (uniform over the range)",
+                  stop="stop (Δθ̇_d = 0)", dive="dive (what dive episodes asked)")
+
+
+def sets_table(res) -> list[str]:
+  """One line per evaluation set: its medians and p90 on the reachable targets and
+  its unreachable count (the dive set's v_s coverage beside it)."""
+  out = []
+  for name, s in res.get("sets", {}).items():
+    line = (f"{SET_TITLES.get(name, name)}: n {s['n']}, unreachable {s['unreachable']} of {s['targets']}; "
+            f"|Δθ| median {s['dtheta_err_median']:.3g} rad, p90 {s['dtheta_err_p90']:.3g}; |Δθ̇| median "
+            f"{s['dthetadot_err_median']:.3g} rad/s; |T| median {1e3 * s['T_err_median']:.2f} ms")
+    if name == "dive":
+      g = s["inside_grid"]
+      line += (f"; v_s inside the grid {s['coverage']['all']['inside']:.1%} of all queries, out of range "
+               f"{s['out_of_range']}, no controller {s['no_controller']}; those with v_s inside: n {g['n']}, "
+               f"|Δθ| median {g['dtheta_err_median']:.3g} rad, p90 {g['dtheta_err_p90']:.3g}")
+    out.append(line)
+  return out
 
 
 def paper_table(res, plot_index: int = 0) -> str:

@@ -175,31 +175,6 @@ def test_random_controls_of_linear_modes_are_the_base_pulses():
     np.testing.assert_allclose(b, a, atol=1e-3 * np.abs(a).max())
 
 
-def test_reachable_matches_a_direct_computation():
-  from diverjax.bank import evaluate as EV
-  rng = np.random.default_rng(4)
-  C, n, K = 3, 50, 300
-  zf = rng.uniform(0, 1, (C, K, 3)).astype(np.float32)
-  zf[1, :, 2] *= 0.2                                    # a thin reachable set
-  keep = rng.uniform(size=(C, K)) < 0.7
-  keep[2, 1:] = False                                   # one kept outcome: nothing is reachable
-  zp = rng.uniform(0, 1, (C, n, 3)).astype(np.float32)
-  got = np.asarray(EV._reachable(jnp.asarray(zp), jnp.asarray(zf), jnp.asarray(keep), 0.03, 100))
-  for c in range(C):
-    ref = zf[c][keep[c]]
-    if len(ref) <= 1:
-      assert not got[c].any()
-      continue
-    d2 = ((zp[c][:, None] - ref[None]) ** 2).sum(-1).min(1)
-    sub = ref[:100]
-    dd = ((sub[:, None] - sub[None]) ** 2).sum(-1)
-    np.fill_diagonal(dd, np.inf)
-    spacing = float(np.median(np.sqrt(dd.min(1)))) * (len(sub) / len(ref)) ** (1 / 3)
-    want = d2 <= max(0.03, 2 * spacing) ** 2
-    np.testing.assert_array_equal(got[c], want)
-    assert 0 < want.sum() < n
-
-
 def _smoke_cfg(**kw):
   c = CF.get("smoke")
   c.update_from_flattened_dict(kw)
@@ -437,9 +412,9 @@ def test_evaluate_cli_loads_checkpoint(smoke_run, tmp_path, capsys):
   assert "fig7" in m and os.path.exists(tmp_path / "ev" / "plots" / "fig7.png")
   q = evaluate.main(["--checkpoint", out, "--query", "r_shoulder_abd,-0.5,0,0.15"])
   assert q["dtheta_err"] < 0.5 and q["mode"] == "phm"
-  # --sets none: the same held-out set, without the paper-style one
+  # --sets none: the same random set, without the box and stop sets the config names
   r2 = evaluate.main(["--checkpoint", out, "--out", str(tmp_path / "ev2"), "--sets", "none"])
-  assert "paper_set" not in r2 and "paper_set" in m
+  assert set(r2["sets"]) == {"random"} and set(m["sets"]) == {"random", "box", "stop"}
   assert r2["heldout"]["dtheta_err_median"] == pytest.approx(m["heldout"]["dtheta_err_median"], rel=1e-6)
 
 

@@ -262,6 +262,29 @@ def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
   assert np.max(np.abs(np.delete(throw, [la, ra]))) < 0.15 * abs(throw[la])
 
 
+def test_episodes_record_what_each_synergy_asked_of_the_bank(scripted):
+  """The queries a decision records are the bank's inputs: the moved joints, their
+  velocity at the decision, T_d, and Δθ_d = the amplitude for both hips of a pike;
+  ``queries.from_episodes`` keeps exactly those (one per moved joint)."""
+  from diverjax.bank import queries as QB
+  from diverjax.physics import joints as J
+  r, to, ep = scripted
+  rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
+  assert ep.asked[1].sum() == 0                                  # the glide asked nothing
+  assert set(np.flatnonzero(ep.asked[2, 0])) == {rh, lh}         # pike(a=1.0): both hips
+  np.testing.assert_allclose(ep.queries[2, 0, [rh, lh], 2], 1.0)
+  np.testing.assert_allclose(ep.queries[2, 0, [rh, lh], 3], r.spec.T_d[1])
+  assert not ep.asked[2, 1:].any()
+  la, ra = J.joint_index("l_shoulder_abd"), J.joint_index("r_shoulder_abd")
+  assert set(np.flatnonzero(ep.asked[3, 0])) == {la, ra}        # throw: both arms
+  np.testing.assert_allclose(ep.queries[3, 0, [la, ra], 2], [-1.0, -0.25], atol=1e-6)
+  # at take-off the joints are still: θ̇_0 = 0 there
+  np.testing.assert_allclose(ep.queries[[0, 2, 3], 0, :, 0][ep.asked[[0, 2, 3], 0]], 0.0, atol=1e-4)
+  q = QB.from_episodes(ep.queries, ep.asked, ep.finite, np.zeros(4, int), ["103B"])
+  assert q.n == int(ep.asked.sum()) and set(q.joint.tolist()) == {rh, lh, la, ra}
+  assert np.all(q.vd[:, 1] == 0.0) and q.meta["codes"] == ["103B"]
+
+
 # --------------------------------------------------------------------------- training loop
 def _smoke_dive_config():
   from diverjax.configs import dive as DC
@@ -299,6 +322,13 @@ def test_train_dive_resumes_to_the_same_result(dive_run, tmp_path):
   rows = [json.loads(l) for l in open(tmp_path / "b" / "metrics.jsonl")]
   assert [r["iteration"] for r in rows] == [0, 1]
   assert (da / "plots" / "learning_curve.png").exists()
+  # both runs wrote the same dive-query file (the bank's dive set), of the episodes metrics.json counts
+  from diverjax.run import dive_queries as DQ
+  qa, qb = DQ.load(str(da / DQ.NAME)), DQ.load(str(tmp_path / "b" / DQ.NAME))
+  assert qa.n == a["queries"]["n"] > 0 and a["queries"]["episodes"] == len(tr.which)
+  np.testing.assert_array_equal(qa.vs, qb.vs)
+  np.testing.assert_array_equal(qa.vd, qb.vd)
+  assert qa.meta["source"]["bank"] == BANK and qa.meta["codes"] == ["103B"]
   # the first call compiled its programs, the resumed one found them in the trainer's cache
   assert 0 < a["compile_s"] <= a["wall_s"] and b["compile_s"] < a["compile_s"]
   # both calls on b are in its calls.json (diverjax.run.run_clock), their sum in metrics.json

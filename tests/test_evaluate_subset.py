@@ -29,14 +29,43 @@ def test_one_joint_one_mode_sample_matches_the_recorded_metrics(tmp_path, capsys
   gpu = CK.read_meta("checkpoints/bank_full")["provenance"]["metrics"]["per_controller"]
   want = sorted(n for n in gpu if n.startswith("r_hip/pwml/"))
   assert sorted(m["per_controller"]) == want and len(want) == 25
-  assert "fig7" not in m and "paper_set" not in m          # not a PHM shoulder, --sets none
+  assert "fig7" not in m and set(m["sets"]) == {"random"}   # not a PHM shoulder, --sets none
   assert all(p["n"] <= 6 for p in m["per_controller"].values())
   assert m["heldout"]["n"] >= 60, m["heldout"]
   ref = float(np.median([gpu[n]["dtheta_err_median"] for n in want]))
   assert 0.5 * ref <= m["heldout"]["dtheta_err_median"] <= 2.0 * ref, (m["heldout"], ref)
   assert m["heldout"]["dtheta_err_median"] <= 0.001
   err = capsys.readouterr().err
-  assert "fresh draws: 25 controllers x 24" in err and "held-out set" in err
+  assert "fresh draws: 25 controllers x 24" in err and "random set" in err
+
+
+def test_stop_and_dive_sets_of_one_joint(tmp_path, capsys):
+  """The r_hip PHML controllers (the mode of the dives' T_d = 0.2 s) on their stop
+  set and on the shipped dive queries (checkpoints/dives/dive_queries.npz), 6 each:
+  every set has the keys the bank issue names; the dive set counts what it could not
+  ask apart from its errors and its coverage is the file's. The right hip's pike
+  queries (96 % of them inside the grid's v_s) are answered within 0.001 rad."""
+  from diverjax.bank import queries as QB
+  from diverjax.bank import controllers as BK
+  from diverjax.run import dive_queries as DQ
+  E.main(BASE + ["--out", str(tmp_path), "--joints", "r_hip", "--modes", "phml", "--sample", "6",
+                 "--sets", "stop,dive"])
+  m = json.load(open(tmp_path / "metrics.json"))
+  assert set(m["sets"]) == {"random", "stop", "dive"}
+  for s in m["sets"].values():
+    for k in ("dtheta_err_median", "dtheta_err_p90", "dthetadot_err_median", "dthetadot_err_p90",
+              "T_err_median", "T_err_p90", "n", "unreachable", "targets", "per_controller"):
+      assert k in s, k
+    assert s["n"] + s["unreachable"] <= s["targets"] <= 25 * 6
+  d = m["sets"]["dive"]
+  assert d["n"] >= 10 and d["dtheta_err_median"] <= 0.001, d
+  assert set(d["per_controller"]) <= {n for n in m["per_controller"]}
+  q = DQ.load(DQ.SHIPPED)
+  spec = BK.BankSpec.from_dict(CK.read_meta("checkpoints/bank_full")["spec"])
+  assert d["coverage"] == json.loads(json.dumps(QB.coverage(spec, q)))
+  assert d["outside_rows"] > 0 and d["no_controller"] == 0       # the other joints' queries
+  assert 0 < d["inside_grid"]["n"] <= d["n"] and d["outside_grid"] <= d["targets"]
+  assert "dive set: " in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("extra, msg", [
@@ -46,6 +75,11 @@ def test_one_joint_one_mode_sample_matches_the_recorded_metrics(tmp_path, capsys
     (["--sample", "0"], "--sample=0 must be in [1, 1000]"),
     (["--sample", "1001"], "--sample=1001 must be in [1, 1000]"),
     (["--joints", "r_hip", "--controllers", "l_hip/pwml/td+0.00/tau+0.00"], "pick no controller"),
+    (["--sets", "stop,paper"], "unknown evaluation set 'paper'; allowed: box, stop, dive, midpoint"),
+    (["--sets", "dive", "--config.eval.dive_queries=/nonexistent/q.npz"],
+     "config.eval.dive_queries='/nonexistent/q.npz': no such dive-query file"),
+    (["--sets", "dive", "--config.eval.dive_queries=checkpoints/bank_full/1/_CHECKPOINT_METADATA"],
+     "not a dive-query file"),
 ])
 def test_bad_subset_or_sample_is_one_line(extra, msg, tmp_path, capsys):
   with pytest.raises(SystemExit) as e:

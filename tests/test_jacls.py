@@ -295,8 +295,11 @@ def test_final_evaluation_equals_an_evaluation_from_scratch(sobolev_run):
   assert step == 1
   bank = setup.place(training.bank_from_state(setup, state["bank"]))
   scratch = EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, with_traj=False)
-  for k in ("heldout", "paper_set"):
-    assert scratch[k] == pytest.approx(res[k], rel=1e-6, nan_ok=True), k
+  assert scratch["heldout"] == pytest.approx(res["heldout"], rel=1e-6, nan_ok=True)
+  pooled = lambda s: {k: v for k, v in s.items() if k != "per_controller"}
+  assert set(scratch["sets"]) == set(res["sets"]) == {"random", "box", "stop"}
+  for k in scratch["sets"]:
+    assert pooled(scratch["sets"][k]) == pytest.approx(pooled(res["sets"][k]), rel=1e-6, nan_ok=True), k
   assert set(scratch["per_controller"]) == set(res["per_controller"])
   for name, row in scratch["per_controller"].items():
     assert row == pytest.approx(res["per_controller"][name], rel=1e-6, nan_ok=True), name

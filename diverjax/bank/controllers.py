@@ -130,6 +130,13 @@ def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
   return t
 
 
+def joint_map(spec: BankSpec, names=J.JOINT_NAMES) -> tuple[int, ...]:
+  """The bank joint that runs each diver joint of names: its own, else its mirror's
+  (joints.mirror), else -1 (none)."""
+  own = lambda n: spec.joints.index(n) if n in spec.joints else -1
+  return tuple(own(n) if own(n) >= 0 else own(J.mirror(n)) for n in names)
+
+
 def mode_groups(spec: BankSpec, mode: np.ndarray) -> list[tuple[int, np.ndarray]]:
   return [(m, np.nonzero(mode == m)[0]) for m in spec.modes if np.any(mode == m)]
 

@@ -1,37 +1,24 @@
-"""Evaluation of trained banks: the Fig. 7 query, reachable held-out sets and
-the paper-style set (Δθ̇_d = 0), on grid points and (optionally) midway between."""
+"""Evaluation of trained banks: the Fig. 7 query, the random held-out set, the box,
+stop and dive sets (``eval_sets``), on grid points and (optionally) midway between."""
 from __future__ import annotations
 
 import functools
 import math
-import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import spatial
 
 from diverjax.bank import controllers as BK
+from diverjax.bank import eval_sets as ES
 from diverjax.bank import rollouts as RO
+from diverjax.bank.scoring import errors, first_k, summarise   # noqa: F401  (EV.errors, EV.first_k)
 from diverjax.physics import decoders as dec
 from diverjax.bank import features as rbf
 
 FIG7_JOINT = "r_shoulder_abd"
 FIG7_VD = (-math.pi / 4, 0.0, 0.15)
 FIG7_VS = (0.0, 0.0)
-
-
-def _stats(err, mask):
-  """Median / p90 / root mean square of |err| (..., K) over masked entries, NaN-safe.
-
-  The medians are the targets' measure; the RMS is what a squared-error loss
-  (the gradient refinement's) lowers, and the tail moves it far more."""
-  e = np.where(mask, np.abs(np.asarray(err)), np.nan)
-  if not np.any(mask):
-    return dict(median=float("nan"), p90=float("nan"), rms=float("nan"))
-  with np.errstate(all="ignore"):
-    return dict(median=float(np.nanmedian(e)), p90=float(np.nanpercentile(e, 90)),
-                rms=float(np.sqrt(np.nanmean(np.square(e.astype(np.float64))))))
 
 
 def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None, vs=None,
@@ -49,19 +36,6 @@ def reachable_sets(simulate, bank, table, cfg, spec, key, joint=None, mode=None,
   vhi = bank.vhi if vhi is None else vhi
   return BK.fresh_outcomes(simulate, key, int(cfg.eval.n_fresh), joint, mode, vs, ulo, uhi, vlo, vhi,
                            cfg.controls.eps, spec.beta, cfg.init, spec.t_crit)
-
-
-def first_k(v, keep, k):
-  """The first k kept rows per controller: (R, k, 3) and a (R, k) mask."""
-  v, keep = np.asarray(v), np.asarray(keep)
-  R, K = keep.shape
-  order = np.argsort(~keep, axis=1, kind="stable")[:, :k]      # kept ones first, in draw order
-  m = np.zeros((R, k), bool)
-  m[:, :order.shape[1]] = np.take_along_axis(keep, order, 1)
-  out = np.zeros((R, k, 3), np.float32)
-  out[:, :order.shape[1]] = np.take_along_axis(v, order[..., None], 1)
-  out[~m] = 0.0
-  return out, m
 
 
 @functools.partial(jax.jit, static_argnames=("K", "eps", "beta", "mode"))
@@ -103,37 +77,6 @@ def fresh_draws(simulate, bank, table, cfg, spec, key, rows, n: int, desc: str =
   return np.asarray(v), np.asarray(keep)
 
 
-def errors(simulate, bank, table, spec, vd, mask, joint=None, mode=None, vs=None, controls=None,
-           desc: str = "rollouts"):
-  """Plant-output errors for desired vd (R, K, 3) through the bank's controllers
-  (or through the given scaled controls); a simulator that skips trials rolls out
-  only those in mask."""
-  joint = bank.joint if joint is None else joint
-  mode = np.asarray(table["mode"]) if mode is None else mode
-  vs = bank.vs if vs is None else vs
-  c = controls
-  if c is None:
-    c = BK.u_to_controls(bank, BK.predict_rows_clipped(bank, jnp.asarray(vd), spec), spec.beta)
-  kw = dict(need=np.asarray(mask), desc=desc) if getattr(simulate, "skips", False) else {}
-  o = simulate(c, joint, mode, vs, **kw)
-  vp = np.asarray(BK.outcome_vector(o, False))
-  ok = np.asarray(mask) & np.asarray(o.finite)
-  return vp - np.asarray(vd), ok
-
-
-def summarise(err, ok, names):
-  out = {}
-  for r, name in enumerate(names):
-    s0, s1, s2 = _stats(err[r, :, 0], ok[r]), _stats(err[r, :, 1], ok[r]), _stats(err[r, :, 2], ok[r])
-    out[name] = dict(dtheta_err_median=s0["median"], dtheta_err_p90=s0["p90"],
-                     dthetadot_err_median=s1["median"], T_err_median=s2["median"], n=int(ok[r].sum()))
-  a0, a1, a2 = _stats(err[..., 0], ok), _stats(err[..., 1], ok), _stats(err[..., 2], ok)
-  pooled = dict(dtheta_err_median=a0["median"], dtheta_err_p90=a0["p90"],
-                dthetadot_err_median=a1["median"], T_err_median=a2["median"], n=int(ok.sum()),
-                dtheta_err_rms=a0["rms"], dthetadot_err_rms=a1["rms"], T_err_rms=a2["rms"])
-  return pooled, out
-
-
 def heldout(simulate, bank, table, cfg, spec, key, names, fresh=None):
   """The held-out set of each row: cfg.eval.n_heldout outcomes of fresh random
   controls (drawn with key) asked back of the bank. Returns summarise's
@@ -158,7 +101,7 @@ def controller_names(spec, table):
 
 
 def eval_keys(cfg):
-  """The keys of the held-out, paper-style and midpoint sets (from cfg.eval.seed)."""
+  """The keys of the random, box and stop (one key), and midpoint sets (from cfg.eval.seed)."""
   return jax.random.split(jax.random.PRNGKey(int(cfg.eval.seed)), 3)
 
 
@@ -246,44 +189,6 @@ def midpoint_names(spec, mid):
   return row_names(spec, mid["joint"], mid["mode"], mid["vs"])
 
 
-def _reachable(zp, zf, keep, reach_tol: float, n_sub: int = 1000):
-  """Which paper-style targets zp (C, n, 3) lie near the fresh kept outcomes zf (C, K, 3).
-
-  The fresh outcomes sample the reachable set with some spacing (the median
-  nearest-neighbour distance among the first n_sub kept ones, scaled to all of
-  them): a target counts as reachable if it is closer to them than about two
-  spacings, and never less than reach_tol. All controllers in one k-d tree each
-  for the targets' and the spacing's neighbours: a fourth coordinate, the
-  controller's index times a distance larger than any within a controller, keeps
-  every neighbour inside its own controller."""
-  zp, zf, keep = np.asarray(zp, np.float64), np.asarray(zf, np.float64), np.asarray(keep, bool)
-  C, K = keep.shape
-  n = keep.sum(1)
-  if not n.any():
-    return np.zeros(zp.shape[:2], bool)
-  far = 10.0 * (1.0 + np.abs(zf[keep]).max() + np.abs(zp).max())
-  tag = lambda x: np.concatenate([x, far * np.broadcast_to(np.arange(C)[:, None, None], x.shape[:2] + (1,))], -1)
-  d, _ = spatial.cKDTree(tag(zf)[keep]).query(tag(zp).reshape(-1, 4))
-  d = d.reshape(zp.shape[:2])
-  order = np.argsort(~keep, axis=1, kind="stable")[:, :n_sub]    # the first n_sub kept ones
-  ok = np.take_along_axis(keep, order, 1)
-  sub = tag(np.take_along_axis(zf, order[..., None], 1))
-  nn = np.full(ok.shape, np.nan)
-  if ok.any():
-    dd, _ = spatial.cKDTree(sub[ok]).query(sub[ok], k=2)
-    nn[ok] = np.where(dd[:, 1] < far, dd[:, 1], np.inf)        # a lone point has no neighbour
-  spacing = _masked_median(nn, ok) * (np.minimum(n, order.shape[1]) / np.maximum(n, 1)) ** (1.0 / 3.0)
-  tol = np.maximum(reach_tol, 2.0 * spacing)
-  return (d <= tol[:, None]) & (n[:, None] > 1)
-
-
-def _masked_median(x, ok):
-  """Row medians of x (R, M) over ok (R, M) (NaN where a row has none)."""
-  with warnings.catch_warnings():
-    warnings.simplefilter("ignore", RuntimeWarning)        # a row with none is NaN, as asked
-    return np.nanmedian(np.where(ok, x, np.nan), axis=1)
-
-
 def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, grid_median):
   """Held-out movements at v_s midpoints (rows of midpoint_rows, or a subset):
   cfg.eval.n_heldout reachable outcomes per cell, asked of the bilinear blend of
@@ -321,7 +226,7 @@ def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, gri
 
 
 def sizes(cfg, sample: int | None = None) -> tuple[int, int, int]:
-  """(fresh draws, held-out, paper-style) movements per controller: the config's,
+  """(fresh draws, random, box/stop/dive) movements per controller: the config's,
   or for a sample of N held-out movements N of each set from the configured
   fresh draws' first N x n_fresh / n_heldout (the same share of draws per movement)."""
   f, h, p = int(cfg.eval.n_fresh), int(cfg.eval.n_heldout), int(cfg.eval.n_paper)
@@ -330,12 +235,14 @@ def sizes(cfg, sample: int | None = None) -> tuple[int, int, int]:
   return min(f, -(-f * int(sample) // h)), int(sample), min(p, int(sample))
 
 
-def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("paper", "midpoint"),
-             memo: dict | None = None, rows=None, sample: int | None = None, say=None):
+def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=None,
+             memo: dict | None = None, rows=None, sample: int | None = None, say=None, queries=None):
   """All metrics of a bank (the keys of metrics.json, minus run bookkeeping).
 
-  sets: the optional sets besides the held-out one and the Fig. 7 query
-  (midpoints also need cfg.eval.midpoints). memo: where memo["fresh"] holds the
+  The random set (``heldout``, ``per_controller`` and ``sets.random``) and the
+  Fig. 7 query always run; sets names the others (eval_sets.OPTIONAL, default
+  cfg.eval.sets and the midpoints, which also need cfg.eval.midpoints); the dive
+  set runs with queries (a ``queries.Queries``). memo: where memo["fresh"] holds the
   held-out set's fresh outcomes (v, keep) of an earlier evaluation of a bank
   with the same ranges (e.g. before its refinement), they are reused, not
   simulated again (two thirds of an evaluation's rollouts); otherwise they are
@@ -343,6 +250,7 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
   held-out movements per controller (``sizes``); both give rows and prefixes of
   the whole evaluation's sets. say(line): told each phase as it starts."""
   say = say or (lambda line: None)
+  sets = ES.parse(cfg.eval.sets) + ("midpoint",) if sets is None else tuple(sets)
   rows = np.arange(spec.n) if rows is None else np.asarray(rows)
   n_f, n_h, n_p = sizes(cfg, sample)
   k_fresh, k_paper, k_mid = eval_keys(cfg)
@@ -356,27 +264,47 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
   if memo is not None:
     memo["fresh"] = (np.asarray(fresh[0]), np.asarray(fresh[1]))
   v, keep = fresh
-  say(f"held-out set: {len(rows)} controllers x up to {n_h} reachable movements")
+  say(f"random set: {len(rows)} controllers x up to {n_h} reachable movements")
   vd, mask = first_k(v, keep, n_h)
-  err, ok = errors(simulate, sub, subt, spec, vd, mask, desc="held-out set")
-  pooled, per = summarise(err, ok, names)
-  res = dict(heldout=pooled, per_controller=per)
+  err, ok = errors(simulate, sub, subt, spec, vd, mask, desc="random set")
+  random = ES.result(err, ok, mask, names, target=mask)
+  res = dict(sets=dict(random=random), per_controller=random["per_controller"])
+  res["heldout"] = {k: x for k, x in random.items() if k not in ("per_controller", "targets", "unreachable",
+                                                                  "unreachable_share")}
   res["heldout"]["worst_controller_dtheta_median"] = float(np.nanmax(
-      [p["dtheta_err_median"] for p in per.values()]))
-  if "paper" in sets:
-    say(f"paper-style set: {len(rows)} controllers x {n_p} movements (the reachable ones)")
-    res["paper_set"] = paper_set(simulate, sub, subt, spec, cfg, k_paper, rows, n_p, v, keep, names)
-  # midpoints between grid points (bilinear blends of the neighbours) whose corners are all evaluated
-  mid = midpoint_rows(spec, table, bank) if cfg.eval.midpoints and "midpoint" in sets else None
+      [p["dtheta_err_median"] for p in res["per_controller"].values()]))
+  for name in ("box", "stop"):
+    if name in sets:
+      say(f"{name} set: {len(rows)} controllers x {n_p} movements (the reachable ones)")
+      res["sets"][name] = ES.uniform_set(simulate, sub, subt, spec, cfg, k_paper, rows, n_p, v, keep,
+                                         names, stop=name == "stop")
+  if "dive" in sets and queries is not None:
+    say(f"dive set: {queries.n} queries of {', '.join(queries.meta.get('codes', []))}, at most {n_p} "
+        "per controller")
+    bsim = simulate if getattr(simulate, "skips", False) else RO.make_block_simulator(plant, spec, cfg.controls)
+    res["sets"]["dive"] = ES.dive_set(bsim, bank, spec, cfg, queries, rows, n_p, v, keep, names)
+  if "midpoint" in sets and cfg.eval.midpoints:
+    _midpoints(res, simulate, bank, table, spec, cfg, k_mid, rows, say)
+  _fig7(res, plant, bank, spec, subt, with_traj, say)
+  return res
+
+
+def _midpoints(res, simulate, bank, table, spec, cfg, key, rows, say):
+  """res["midpoint"]: the v_s midpoints whose corners are all among rows."""
+  mid = midpoint_rows(spec, table, bank)
   if mid is not None and len(rows) < spec.n:
     inside = np.all(np.isin(mid["idx"], rows), axis=1)
     mid = {k: np.asarray(x)[inside] for k, x in mid.items()} if inside.any() else None
   if mid is not None:
     say(f"v_s midpoints: {len(mid['joint'])} cells")
-    res["midpoint"] = midpoint_set(simulate, bank, table, spec, cfg, k_mid, mid,
-                                   {n: p["dtheta_err_median"] for n, p in per.items()},
-                                   pooled["dtheta_err_median"])
-  # the Fig. 7 movement is a PHM one (T_d = 0.15 s): a bank without PHM has no answer
+    res["midpoint"] = midpoint_set(simulate, bank, table, spec, cfg, key, mid,
+                                   {n: p["dtheta_err_median"] for n, p in res["per_controller"].items()},
+                                   res["heldout"]["dtheta_err_median"])
+
+
+def _fig7(res, plant, bank, spec, subt, with_traj: bool, say):
+  """res["fig7"] when the evaluated rows hold the Fig. 7 joint's PHM controllers:
+  the Fig. 7 movement is a PHM one (T_d = 0.15 s), a bank without PHM has no answer."""
   mode7 = BK.select_mode(spec, FIG7_VD[2])
   asked = FIG7_JOINT in spec.joints and np.any((subt["joint"] == spec.joints.index(FIG7_JOINT))
                                                & (subt["mode"] == mode7))
@@ -386,25 +314,3 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=("pap
     if not with_traj:
       f7.pop("traj")
     res["fig7"] = f7
-  return res
-
-
-def paper_set(simulate, bank, table, spec, cfg, key, rows, n: int, v, keep, names) -> dict:
-  """The paper-style set of the controllers rows (bank and table already theirs):
-  Δθ̇_d = 0, Δθ_d and T_d uniform over the effective range (the first n of the
-  configured cfg.eval.n_paper draws), the targets near the fresh outcomes (v, keep)
-  asked of the bank."""
-  r = np.asarray(jax.random.uniform(key, (spec.n, int(cfg.eval.n_paper), 2)))[rows, :n]
-  lo, hi = np.asarray(bank.vlo), np.asarray(bank.vhi)
-  C = len(rows)
-  vdp = np.stack([lo[:, None, 0] + r[..., 0] * (hi - lo)[:, None, 0], np.zeros((C, n)),
-                  lo[:, None, 2] + r[..., 1] * (hi - lo)[:, None, 2]], -1).astype(np.float32)
-  zf = rbf.normalise(jnp.asarray(v), bank.vlo[:, None], bank.vhi[:, None])
-  zp = rbf.normalise(jnp.asarray(vdp), bank.vlo[:, None], bank.vhi[:, None])
-  reach = _reachable(zp, zf, keep, float(cfg.eval.reach_tol))
-  inr = (vdp[..., 1:2] >= lo[:, None, 1:2]) & (vdp[..., 1:2] <= hi[:, None, 1:2])
-  reach &= inr[..., 0]
-  errp, okp = errors(simulate, bank, table, spec, vdp, reach, desc="paper-style set")
-  pp, _ = summarise(errp, okp, names)
-  pp["unreachable_share"] = float(1.0 - reach.mean())
-  return pp

@@ -154,7 +154,9 @@ def _eval() -> ml_collections.ConfigDict:
   b = ml_collections.ConfigDict()
   b.n_heldout = 1000          # reachable held-out movements per controller
   b.n_fresh = 4000            # fresh random controls to draw them from
-  b.n_paper = 1000            # paper-style set (Δθ̇_d = 0)
+  b.n_paper = 1000            # box, stop and dive sets: movements per controller
+  b.sets = "box,stop,dive"    # the sets besides the random one (bank.eval_sets.OPTIONAL)
+  b.dive_queries = ""         # the dive set's file: "" the shipped one, "none", or a path
   b.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
   b.seed = 12345
   b.midpoints = False         # also evaluate at v_s midway between grid points
@@ -195,6 +197,7 @@ def smoke():
   c.eval.n_heldout = 100
   c.eval.n_fresh = 400
   c.eval.n_paper = 100
+  c.eval.sets = "box,stop"         # the dive set has its own tests (one small CPU program fewer here)
   return c
 
 

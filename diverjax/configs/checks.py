@@ -127,6 +127,13 @@ def _check_train_eval(c) -> None:
        "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")
   _req(e.n_paper >= 1, "config.eval.n_paper must be >= 1")
   _req(e.reach_tol > 0, "config.eval.reach_tol must be > 0")
+  from diverjax.bank import eval_sets as ES
+  try:
+    ES.parse(e.sets)
+  except ValueError as err:
+    raise ConfigError(f"config.eval.sets={e.sets!r}: {err}") from None
+  _req(isinstance(e.dive_queries, str), f"config.eval.dive_queries={e.dive_queries!r} must be a path, "
+       "empty (the shipped file) or none")
 
 
 def _check_grad(c) -> None:

@@ -136,6 +136,9 @@ class Carry:
   acts: jax.Array          # (K,) int
   dec_t: jax.Array         # (K,) time of each decision
   y_entry: jax.Array       # (NY,) state at the entry tick
+  queries: jax.Array       # (K, nj, 4) what decision k asked of each joint's controller:
+                           #   (θ̇_0, τ, Δθ_d, T_d), the wanted Δθ before clipping to the range
+  asked: jax.Array         # (K, nj) bool: decision k moved that joint
 
 
 @struct.dataclass
@@ -154,6 +157,8 @@ class Episodes:
   reward: jax.Array        # (B,)
   entered: jax.Array       # (B,)
   finite: jax.Array        # (B,)
+  queries: jax.Array       # (B, K, nj, 4) the controller queries of each decision (Carry)
+  asked: jax.Array         # (B, K, nj)
 
 
 def state_vector(st: DP.DiveState, prev_angles, tick: float):
@@ -215,6 +220,7 @@ class Runner:
     t0 = st.t + wait
     law = self.plant.law
     new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), st.t
+    new_d, new_T = jnp.zeros(J.NJ), jnp.zeros(())
     for i, syn in enumerate(self.syns):
       if syn is None:
         continue
@@ -223,6 +229,8 @@ class Runner:
       new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
       new_m = jnp.where(pick, m, new_m)
       new_end = jnp.where(pick, tend + spec.rise, new_end)
+      new_d = jnp.where(pick, SY.coupled_deltas(syn, amp, q)[0], new_d)
+      new_T = jnp.where(pick, spec.T_d[i], new_T)
     take = ready & (s > 0)
     upd = take & new_m
     pulses = jax.tree.map(lambda x, y: jnp.where(upd, x, y), new_p, c.pulses)
@@ -235,6 +243,10 @@ class Runner:
         ys=jnp.where(ready, c.ys.at[kk].set(y), c.ys),
         acts=jnp.where(ready, c.acts.at[kk].set(a), c.acts),
         dec_t=jnp.where(ready, c.dec_t.at[kk].set(st.t), c.dec_t),
+        queries=jnp.where(take, c.queries.at[kk].set(jnp.stack(
+            [qd, SY.external_torque(q, qd, st.target, law), new_d, jnp.broadcast_to(new_T, new_d.shape)],
+            -1)), c.queries),
+        asked=jnp.where(take, c.asked.at[kk].set(new_m), c.asked),
         k=c.k + ready.astype(jnp.int32))
 
   def episode(self, params, to: Takeoff, explore, key, record: bool = False, cont=None):
@@ -246,7 +258,8 @@ class Runner:
               busy_until=jnp.zeros((), jnp.float32), k=jnp.zeros((), jnp.int32),
               stopped=jnp.array(False), prev_angles=st.track.total,
               ys=jnp.zeros((K + 1, NY), jnp.float32), acts=jnp.zeros(K, jnp.int32),
-              dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32))
+              dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32),
+              queries=jnp.zeros((K, J.NJ, 4), jnp.float32), asked=jnp.zeros((K, J.NJ), bool))
     c = P.batched_like(c, to.L)           # under vmap: the ticks' body is batched once
 
     def tick(c: Carry, _):
@@ -268,7 +281,7 @@ class Runner:
     R = DV.reward(y_p, to.y_d, to.tol, st.entry_energy, ok)
     ep = Episodes(ys=ys, y_entry=c.y_entry, acts=c.acts, dec_t=c.dec_t, n_dec=c.k, y_p=y_p, tilt=tilt,
                   energy=st.entry_energy, flight=st.entry_time, reward=R, entered=st.entered,
-                  finite=ok)
+                  finite=ok, queries=c.queries, asked=c.asked)
     if record:
       return ep, tr
     return ep

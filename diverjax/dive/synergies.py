@@ -98,24 +98,8 @@ class BankSet:
   joint_map: tuple[int, ...] = struct.field(pytree_node=False)   # (nj,) -1 = no controller
 
 
-def mirror(name: str) -> str:
-  if name.startswith("l_"):
-    return "r_" + name[2:]
-  if name.startswith("r_"):
-    return "l_" + name[2:]
-  return name
-
-
 def make_bankset(bank: BK.Bank, spec: BK.BankSpec) -> BankSet:
-  jm = []
-  for n in J.JOINT_NAMES:
-    if n in spec.joints:
-      jm.append(spec.joints.index(n))
-    elif mirror(n) in spec.joints:
-      jm.append(spec.joints.index(mirror(n)))
-    else:
-      jm.append(-1)
-  return BankSet(bank=bank, spec=spec, joint_map=tuple(jm))
+  return BankSet(bank=bank, spec=spec, joint_map=BK.joint_map(spec))
 
 
 def check_bankset(bs: BankSet, synergies) -> None:

@@ -62,6 +62,16 @@ JOINT_NAMES: tuple[str, ...] = tuple(j.name for j in JOINTS)
 NJ = len(JOINTS)
 
 
+def mirror(name: str) -> str:
+  """The same joint on the other side (l_ <-> r_); the hinge axes are mirrored, so
+  a positive angle, velocity or torque means the same movement on both sides."""
+  if name.startswith("l_"):
+    return "r_" + name[2:]
+  if name.startswith("r_"):
+    return "l_" + name[2:]
+  return name
+
+
 def joint_index(name: str) -> int:
   """Index of a joint by name, with a one-line error listing the valid names."""
   try:

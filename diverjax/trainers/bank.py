@@ -20,9 +20,12 @@ import numpy as np
 from flax import serialization
 
 from diverjax.bank import controllers as BK
+from diverjax.bank import eval_sets as ES
 from diverjax.bank import evaluate as EV
 from diverjax.configs import bank as CF
+from diverjax.configs.errors import ConfigError
 from diverjax.run import checkpoint as CK
+from diverjax.run import dive_queries as DQ
 from diverjax.run import plots
 from diverjax.run import provenance as PV
 from diverjax.run.compile_time import CompileTimer
@@ -47,6 +50,7 @@ def train(cfg, workdir: str, progress: bool = True, progress_fn=None, stop_after
   with CompileTimer() as timer, RunClock(workdir, timer) as clock:
     t0 = time.time()
     setup = get_setup(cfg)
+    queries = dive_queries(cfg) if "dive" in ES.parse(cfg.eval.sets) else None   # a bad file stops here
     _write_config(cfg, workdir)
     base = jax.random.PRNGKey(int(cfg.seed))
     fp = BS.fingerprints(setup)
@@ -75,8 +79,17 @@ def train(cfg, workdir: str, progress: bool = True, progress_fn=None, stop_after
       return done
     rows = read_jsonl(os.path.join(workdir, "metrics.jsonl"))
     res = finish(setup, bank, info, rows, workdir, time.time() - t0, timer, clock, before=before,
-                 fingerprint=fp["evaluate"].fp)
+                 fingerprint=fp["evaluate"].fp, queries=queries)
     return res
+
+
+def dive_queries(cfg):
+  """The dive set's queries (``run.dive_queries.from_config``); ConfigError if the
+  file named cannot be read."""
+  try:
+    return DQ.from_config(cfg)
+  except DQ.QueryFileError as e:
+    raise ConfigError(str(e)) from None
 
 
 def _finished_metrics(workdir: str, fp: str):
@@ -125,10 +138,10 @@ def _save_final(setup, workdir: str, bank, info: dict, refined: bool) -> None:
 
 # --------------------------------------------------------------------------- evaluate
 def finish(setup, bank, info, rows, workdir, wall, timer=None, clock=None, before=None,
-           fingerprint: str | None = None) -> dict:
-  """The evaluate stage: the held-out sets, the paper-style set, midpoints and
-  the Fig. 7 query of the final bank (and of ``before``, the bank ahead of
-  refinement, on the same fresh draws), then metrics.json and the plots.
+           fingerprint: str | None = None, queries=None) -> dict:
+  """The evaluate stage: the random, box, stop and dive (of queries) sets, midpoints
+  and the Fig. 7 query of the final bank (and the random set of ``before``, the bank
+  ahead of refinement, on the same fresh draws), then metrics.json and the plots.
   ``wall`` is the training wall time of this call; ``timer`` (a CompileTimer)
   and ``clock`` (a RunClock) add its compile time and every call on the run."""
   compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
@@ -138,7 +151,8 @@ def finish(setup, bank, info, rows, workdir, wall, timer=None, clock=None, befor
   if before is not None:
     res["rls_stage"] = _stage_summary(EV.evaluate(setup.plant, setup.sim, before, setup.table, setup.spec,
                                                   setup.cfg, with_traj=False, sets=(), memo=memo))
-  res.update(EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, memo=memo))
+  res.update(EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, memo=memo,
+                         queries=queries))
   res["eval_wall_s"] = time.time() - t0
   log(f"evaluation {res['eval_wall_s']:.1f} s: held-out median |dtheta| "
       f"{res['heldout']['dtheta_err_median']:.4g} rad")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time
 
 import jax
@@ -19,7 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from diverjax.bank import queries as QB
+from diverjax.physics import joints as J
 from diverjax.run import checkpoint as CK
+from diverjax.run import dive_queries as DQ
 from diverjax.run import provenance as PV
 from diverjax.run.compile_time import CompileTimer
 from diverjax.run.run_clock import RunClock
@@ -189,6 +193,8 @@ def ship(workdir: str, directory: str) -> str:
   q["b"] = np.zeros((n, 1), np.float32)
   meta = dict(meta, stripped=True, provenance=PV.of_run(workdir))
   CK.replace(directory, step, {"q": q}, meta)
+  if os.path.isfile(os.path.join(workdir, DQ.NAME)):      # the bank's dive set reads it from here
+    shutil.copyfile(os.path.join(workdir, DQ.NAME), os.path.join(directory, DQ.NAME))
   return directory
 
 
@@ -272,6 +278,28 @@ def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
   return {c: dive_metrics(ep, k, trainer.spec, c) for k, c in enumerate(trainer.codes)}
 
 
+def query_episodes(trainer: Trainer, qs: Q.QState, batches: int, meta: dict | None = None):
+  """The controller queries of ``batches`` batches of episodes at the last
+  iteration's exploration (on keys past the training's), each dive's greedy
+  episode among them: what the learned coordinator asks of the bank."""
+  I = int(trainer.cfg.train.iterations)
+  parts = []
+  for b in range(batches):
+    ep = trainer.batch(qs, I + b)
+    parts.append(QB.from_episodes(ep.queries, ep.asked, ep.finite, trainer.which, trainer.codes,
+                                  meta=dict(meta or {}, episodes=int(batches * len(trainer.which)))))
+  return QB.concat(parts)
+
+
+def write_queries(trainer: Trainer, qs: Q.QState, path: str, batches: int, source: dict) -> dict:
+  """query_episodes as the dive-query file path; returns its summary for metrics.json."""
+  q = query_episodes(trainer, qs, batches, meta=dict(source=dict(source, bank=str(trainer.cfg.bank),
+                                                                 codes=list(trainer.codes))))
+  DQ.save(path, q)
+  return dict(path=os.path.basename(path), n=q.n, episodes=q.meta["episodes"],
+              per_joint={J.JOINT_NAMES[j]: int(n) for j, n in zip(*np.unique(q.joint, return_counts=True))})
+
+
 def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) -> dict:
   """Greedy evaluation, metrics.json and the learning curve; ``timer`` (a
   CompileTimer over the call) gives ``compile_s`` for the same span as ``wall``;
@@ -284,6 +312,11 @@ def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) ->
              nonfinite=int(sum(r["nonfinite"] for r in rows)), wall_s=float(wall),
              device=f"{d.platform}:{getattr(d, 'device_kind', '')}", n_actions=trainer.spec.n_actions,
              **compiled)
+  nb = int(trainer.cfg.train.get("query_batches", 0))
+  if nb > 0:
+    prov = {k: v for k, v in (PV.read(workdir) or {}).items() if k in ("command", "commit", "hardware", "date")}
+    res["queries"] = write_queries(trainer, qs, os.path.join(workdir, DQ.NAME), nb,
+                                   dict(kind="train_dive", iterations=len(rows), **prov))
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots_dive.learning_curve(rows, os.path.join(workdir, "plots", "learning_curve.png"))
   if clock is not None:
@@ -293,14 +326,15 @@ def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) ->
   return res
 
 
-def load(checkpoint: str, bank: str | None = None, label: str | None = None):
+def load(checkpoint: str, bank: str | None = None, label: str | None = None, episodes_per_dive: int = 2):
   """(Trainer, QState, meta) from a dive run dir or checkpoint dir; a bad checkpoint
-  raises CheckpointError, its message starting with label (default: checkpoint)."""
+  raises CheckpointError, its message starting with label (default: checkpoint).
+  episodes_per_dive: the batch (greedy episodes only need 2)."""
   state, meta, step = CK.restore_latest(checkpoint, label, kind="dives", kind_name="dive checkpoint")
   cfg = DC.from_saved(meta["config"])
   if bank is not None:
     cfg.bank = bank
-  cfg.train.episodes_per_dive = 2      # evaluation runs greedy episodes only
+  cfg.train.episodes_per_dive = int(episodes_per_dive)
   trainer = Trainer(cfg)
   meta["step"] = step
   return trainer, q_from_state(trainer, state), meta

@@ -271,7 +271,7 @@ class _BetaLogs:
 
 # --------------------------------------------------------------------------- summary
 COLUMNS = ("sigma", "beta", "seed", "heldout_dtheta_median", "heldout_dtheta_p90",
-           "heldout_dthetadot_median", "heldout_T_median_ms", "fig7_dtheta_err", "paper_dtheta_median",
+           "heldout_dthetadot_median", "heldout_T_median_ms", "fig7_dtheta_err", "stop_dtheta_median",
            "centres", "trials", "dropped", "nonfinite", "wall_s_per_point", "job_train_wall_s",
            "job_train_compile_s", "job_points", "device", "dir")
 
@@ -289,7 +289,7 @@ def point_row(out: str, p: Point) -> dict:
               heldout_dtheta_p90=h["dtheta_err_p90"], heldout_dthetadot_median=h["dthetadot_err_median"],
               heldout_T_median_ms=1e3 * h["T_err_median"],
               fig7_dtheta_err=m.get("fig7", {}).get("dtheta_err", float("nan")),
-              paper_dtheta_median=m["paper_set"]["dtheta_err_median"], centres=m.get("centres"),
+              stop_dtheta_median=m["sets"]["stop"]["dtheta_err_median"], centres=m.get("centres"),
               trials=m.get("trials"), dropped=m.get("dropped"), nonfinite=m.get("nonfinite"),
               wall_s_per_point=sw.get("wall_s_per_point", m.get("wall_s")),
               job_train_wall_s=sw.get("job_train_wall_s", m.get("wall_s")),
