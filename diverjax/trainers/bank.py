@@ -22,6 +22,7 @@ from flax import serialization
 from diverjax.bank import controllers as BK
 from diverjax.bank import eval_sets as ES
 from diverjax.bank import evaluate as EV
+from diverjax.bank import export as BX
 from diverjax.configs import bank as CF
 from diverjax.configs.errors import ConfigError
 from diverjax.run import checkpoint as CK
@@ -226,7 +227,7 @@ def export(workdir: str, path: str) -> str:
   run's provenance and metrics (``run.provenance.of_run``) where it has them."""
   state, meta, step = CK.restore(os.path.join(workdir, "checkpoints"))
   spec = BK.BankSpec.from_dict(meta["spec"])
-  arrays = BK.export_arrays(BK.from_state_dict(state["bank"]), spec)
+  arrays = BX.export_arrays(BK.from_state_dict(state["bank"]), spec)
   meta = dict(meta, step=step)
   if PV.read(workdir) is not None and os.path.isfile(os.path.join(workdir, "metrics.json")):
     meta["provenance"] = PV.of_run(workdir)
@@ -247,5 +248,5 @@ def ship(npz_path: str, directory: str) -> None:
   meta = json.loads(bytes(a.pop("meta")).decode())
   if "provenance" in meta:
     meta["provenance"] = PV.resolved(meta["provenance"])
-  bank = BK.import_arrays(a, BK.BankSpec.from_dict(meta["spec"]))
+  bank = BX.import_arrays(a, BK.BankSpec.from_dict(meta["spec"]))
   CK.replace(directory, int(meta["step"]), {"bank": serialization.to_state_dict(bank)}, meta)
