@@ -262,6 +262,11 @@ def test_sobolev_stage_lowers_the_smoke_banks_heldout_error(sobolev_run):
   assert st["n"] == h["n"] > 50
   assert h["dtheta_err_median"] * 1.5 < st["dtheta_err_median"]
   assert h["dthetadot_err_median"] * 1.2 < st["dthetadot_err_median"]
+  # the least-squares stage is scored on the same box and stop targets: the refit lowers those too
+  for name in ("box", "stop"):
+    b, a = res["rls_stage"]["sets"][name], res["sets"][name]
+    assert b["targets"] == a["targets"] and b["unreachable"] == a["unreachable"], name
+    assert a["dtheta_err_median"] < b["dtheta_err_median"], name
   # config.grad.sobolev_targets: the targets fill each controller's rows after its kept
   # trials, up to the most any controller kept + 256; each, asked of the least-squares
   # controller and rolled out, lands near its target, so nearly all are new in-range

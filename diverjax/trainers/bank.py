@@ -141,8 +141,8 @@ def _save_final(setup, workdir: str, bank, info: dict, refined: bool) -> None:
 def finish(setup, bank, info, rows, workdir, wall, timer=None, clock=None, before=None,
            fingerprint: str | None = None, queries=None) -> dict:
   """The evaluate stage: the random, box, stop and dive (of queries) sets, midpoints
-  and the Fig. 7 query of the final bank (and the random set of ``before``, the bank
-  ahead of refinement, on the same fresh draws), then metrics.json and the plots.
+  and the Fig. 7 query of the final bank (and the sets of ``before``, the bank ahead
+  of refinement, on the same fresh draws), then metrics.json and the plots.
   ``wall`` is the training wall time of this call; ``timer`` (a CompileTimer)
   and ``clock`` (a RunClock) add its compile time and every call on the run."""
   compiled = dict(compile_s=timer.seconds, compiles=timer.compiles) if timer is not None else {}
@@ -151,7 +151,8 @@ def finish(setup, bank, info, rows, workdir, wall, timer=None, clock=None, befor
   res = {}
   if before is not None:
     res["rls_stage"] = _stage_summary(EV.evaluate(setup.plant, setup.sim, before, setup.table, setup.spec,
-                                                  setup.cfg, with_traj=False, sets=(), memo=memo))
+                                                  setup.cfg, with_traj=False, memo=memo, queries=queries,
+                                                  sets=ES.parse(setup.cfg.eval.sets)))
   res.update(EV.evaluate(setup.plant, setup.sim, bank, setup.table, setup.spec, setup.cfg, memo=memo,
                          queries=queries))
   res["eval_wall_s"] = time.time() - t0
@@ -176,7 +177,11 @@ def finish(setup, bank, info, rows, workdir, wall, timer=None, clock=None, befor
 
 
 def _stage_summary(before: dict) -> dict:
+  """The least-squares stage's figures: the random set, every set pooled, the Fig. 7
+  query and each controller's random-set median."""
   out = {k: before[k] for k in ("heldout", "fig7") if k in before}
+  out["sets"] = {n: {k: v for k, v in s.items() if k not in ("per_controller", "coverage")}
+                 for n, s in before.get("sets", {}).items()}
   out["per_controller_dtheta_median"] = {n: p["dtheta_err_median"]
                                          for n, p in before.get("per_controller", {}).items()}
   return out
