@@ -114,7 +114,7 @@ def _dive_flight(a):
   from experiments import evaluate_dive
   from diverjax.run import flights as F
   trainer, qs, _, _ = evaluate_dive._load(argparse.Namespace(checkpoint=a.checkpoint, bank=None,
-                                                              dives=a.dive))
+                                                              dives=a.dive, queries=0))
   q = F.dive_flight(trainer.runner, qs, a.dive)
   if not a.compare:
     return q, a.dive
