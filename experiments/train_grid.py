@@ -61,7 +61,9 @@ def report(res) -> str:
     m = res["midpoint"]
     lines.append(f"v_s midpoints ({m['cells']} cells): |Δθ| median {m['dtheta_err_median']:.4f} rad "
                  f"({m['ratio_to_grid']:.2f}x the on-grid median); cell over its corners' median: "
-                 f"median {m['ratio_to_corners_median']:.2f}x, max {m['ratio_to_corners_max']:.2f}x")
+                 f"median {m['ratio_to_corners_median']:.2f}x, max {m['ratio_to_corners_max']:.2f}x"
+                 + "".join(f"; {k} set {x['dtheta_err_median']:.4f} rad ({x['ratio_to_grid']:.2f}x on-grid)"
+                           for k, x in m.get("sets", {}).items()))
   if "rls_stage" in res:
     b = res["rls_stage"]["heldout"]
     lines.append(f"least-squares stage, same held-out set: |Δθ| median {b['dtheta_err_median']:.4g} -> "

@@ -95,6 +95,21 @@ def test_subset_flags_do_not_go_with_a_query(capsys):
   assert e.value.code == 2 and "not with --query" in capsys.readouterr().err
 
 
+def test_midpoints_ask_the_random_and_stop_sets_between_grid_points(tmp_path):
+  """The r_hip PHML cells' midpoints (16 cells whose corners are all evaluated), small
+  sets: the stop set is asked there too, over the range the corners share, and set
+  against the on-grid stop set; the report prints both."""
+  m = E.main(BASE + ["--out", str(tmp_path), "--joints", "r_hip", "--modes", "phml", "--sample", "6",
+                     "--sets", "stop,midpoint", "--config.eval.midpoints=True", "--config.eval.n_fresh=40",
+                     "--config.eval.n_heldout=10", "--config.eval.n_paper=10"])
+  mid = m["midpoint"]
+  assert mid["cells"] == 16 and set(mid["sets"]) == {"stop"}
+  st = mid["sets"]["stop"]
+  assert st["targets"] == 16 * 10 and 0 < st["n"] <= st["targets"] - st["unreachable"]
+  assert st["ratio_to_grid"] == pytest.approx(st["dtheta_err_median"] / m["sets"]["stop"]["dtheta_err_median"])
+  assert st["dtheta_err_median"] <= 0.001 and mid["dtheta_err_median"] <= 0.001
+
+
 def test_shipped_fig7_bank_answers_its_recorded_fig7_query_and_stop_set(tmp_path):
   """checkpoints/bank_fig7 on the CPU: the Fig. 7 query it recorded when it shipped
   (beating the paper's 0.098 rad and 0.132 rad/s), the first 50 movements of its stop

@@ -189,22 +189,29 @@ def midpoint_names(spec, mid):
   return row_names(spec, mid["joint"], mid["mode"], mid["vs"])
 
 
-def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, grid_median):
+def _blend_errors(simulate, bank, table, spec, mid, vd, mask, desc: str):
+  """errors of desired vd (cells, K, 3) asked of each midpoint cell's blend of its corners."""
+  u = BK.blend_rows_clipped(bank, jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vd), spec)
+  c = dec.scale(dec.squash(u, spec.beta), jnp.asarray(mid["ulo"])[:, None], jnp.asarray(mid["uhi"])[:, None])
+  return errors(simulate, bank, table, spec, vd, mask, joint=jnp.asarray(mid["joint"]), mode=mid["mode"],
+                vs=jnp.asarray(mid["vs"]), controls=c, desc=desc)
+
+
+def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, grid_median, sets=(),
+                 grid_sets=None):
   """Held-out movements at v_s midpoints (rows of midpoint_rows, or a subset):
   cfg.eval.n_heldout reachable outcomes per cell, asked of the bilinear blend of
   its corner controllers. Each cell's median |Δθ error| is set against the median
   of its corners' (corner_medians: controller name -> median) and the pooled one
-  against grid_median (the on-grid pooled median)."""
+  against grid_median (the on-grid pooled median). sets: the box and stop sets also
+  asked at the midpoints (cfg.eval.n_paper per cell, over the range the cell's
+  corners share), each against grid_sets[name] (the on-grid set) in ``sets``."""
   vm, km = reachable_sets(simulate, bank, table, cfg, spec, key, joint=jnp.asarray(mid["joint"]),
                           mode=mid["mode"], vs=jnp.asarray(mid["vs"]), ulo=jnp.asarray(mid["ulo"]),
                           uhi=jnp.asarray(mid["uhi"]), vlo=jnp.asarray(mid["vlo"]),
                           vhi=jnp.asarray(mid["vhi"]))
   vdm, mm = first_k(vm, km, int(cfg.eval.n_heldout))
-  u = BK.blend_rows_clipped(bank, jnp.asarray(mid["idx"]), jnp.asarray(mid["w"]), jnp.asarray(vdm), spec)
-  cm = dec.scale(dec.squash(u, spec.beta), jnp.asarray(mid["ulo"])[:, None],
-                 jnp.asarray(mid["uhi"])[:, None])
-  errm, okm = errors(simulate, bank, table, spec, vdm, mm, joint=jnp.asarray(mid["joint"]),
-                     mode=mid["mode"], vs=jnp.asarray(mid["vs"]), controls=cm)
+  errm, okm = _blend_errors(simulate, bank, table, spec, mid, vdm, mm, "midpoints, random set")
   cells = midpoint_names(spec, mid)
   pm, pc = summarise(errm, okm, cells)
   pm["ratio_to_grid"] = pm["dtheta_err_median"] / max(grid_median, 1e-12)
@@ -222,6 +229,16 @@ def midpoint_set(simulate, bank, table, spec, cfg, key, mid, corner_medians, gri
     pm["ratio_to_corners_max"] = float(np.nanmax(ratios))
     pm["worst_cell_dtheta_median"] = float(np.nanmax([pc[c]["dtheta_err_median"] for c in cells]))
   pm["per_cell"] = pc
+  pm["sets"] = {}
+  n = len(cells)
+  for name in [x for x in ("box", "stop") if x in sets and grid_sets and x in grid_sets]:
+    vd = ES.uniform_targets(jax.random.fold_in(key, 7), mid["vlo"], mid["vhi"], n, np.arange(n),
+                            int(cfg.eval.n_paper), int(cfg.eval.n_paper), stop=name == "stop")
+    reach = ES.reach_mask(mid["vlo"], mid["vhi"], vm, km, vd, float(cfg.eval.reach_tol))
+    err, ok = _blend_errors(simulate, bank, table, spec, mid, vd, reach, f"midpoints, {name} set")
+    r = {k: v for k, v in ES.result(err, ok, reach, cells).items() if k != "per_controller"}
+    r["ratio_to_grid"] = r["dtheta_err_median"] / max(grid_sets[name]["dtheta_err_median"], 1e-12)
+    pm["sets"][name] = r
   return pm
 
 
@@ -284,12 +301,12 @@ def evaluate(plant, simulate, bank, table, spec, cfg, with_traj=True, sets=None,
     bsim = simulate if getattr(simulate, "skips", False) else RO.make_block_simulator(plant, spec, cfg.controls)
     res["sets"]["dive"] = ES.dive_set(bsim, bank, spec, cfg, queries, rows, n_p, v, keep, names)
   if "midpoint" in sets and cfg.eval.midpoints:
-    _midpoints(res, simulate, bank, table, spec, cfg, k_mid, rows, say)
+    _midpoints(res, simulate, bank, table, spec, cfg, k_mid, rows, say, sets)
   _fig7(res, plant, bank, spec, subt, with_traj, say)
   return res
 
 
-def _midpoints(res, simulate, bank, table, spec, cfg, key, rows, say):
+def _midpoints(res, simulate, bank, table, spec, cfg, key, rows, say, sets=()):
   """res["midpoint"]: the v_s midpoints whose corners are all among rows."""
   mid = midpoint_rows(spec, table, bank)
   if mid is not None and len(rows) < spec.n:
@@ -299,7 +316,7 @@ def _midpoints(res, simulate, bank, table, spec, cfg, key, rows, say):
     say(f"v_s midpoints: {len(mid['joint'])} cells")
     res["midpoint"] = midpoint_set(simulate, bank, table, spec, cfg, key, mid,
                                    {n: p["dtheta_err_median"] for n, p in res["per_controller"].items()},
-                                   res["heldout"]["dtheta_err_median"])
+                                   res["heldout"]["dtheta_err_median"], sets=sets, grid_sets=res["sets"])
 
 
 def _fig7(res, plant, bank, spec, subt, with_traj: bool, say):
