@@ -139,3 +139,11 @@ def test_a_missing_or_foreign_dive_query_file_is_one_line(tmp_path):
   (tmp_path / "text.npz").write_text("not a zip")
   with pytest.raises(DQ.QueryFileError, match="not a dive-query file"):
     DQ.load(str(tmp_path / "text.npz"))
+
+
+def test_the_digest_follows_the_queries():
+  """The evaluate stage's fingerprint holds this digest: another file re-scores a run."""
+  a = _queries([RA, RH], [[0.5, 1.0], [0.0, -2.0]])
+  b = _queries([RA, RH], [[0.5, 1.0], [0.0, -2.0]])
+  c = _queries([RA, RH], [[0.5, 1.0], [0.0, -2.5]])
+  assert QB.digest(a) == QB.digest(b) != QB.digest(c)

@@ -11,6 +11,7 @@ gives its diver joint: its own controllers, else its mirror's.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
 import numpy as np
 
@@ -40,6 +41,14 @@ def from_episodes(queries, asked, finite, which, codes, meta=None) -> Queries:
   vd = np.stack([x[:, 2], np.zeros(len(x), np.float32), x[:, 3]], 1)
   return Queries(joint=j.astype(np.int32), vs=x[:, :2].copy(), vd=vd,
                  dive=np.asarray(which)[b].astype(np.int32), meta=dict(meta or {}, codes=list(codes)))
+
+
+def digest(q: Queries) -> str:
+  """A hash of the queries' arrays: what a dive set scored on them depends on."""
+  h = hashlib.sha256()
+  for x in (q.joint, q.vs, q.vd, q.dive):
+    h.update(np.ascontiguousarray(x).tobytes())
+  return h.hexdigest()[:16]
 
 
 def concat(parts) -> Queries:

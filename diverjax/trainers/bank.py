@@ -54,7 +54,7 @@ def train(cfg, workdir: str, progress: bool = True, progress_fn=None, stop_after
     queries = dive_queries(cfg) if "dive" in ES.parse(cfg.eval.sets) else None   # a bad file stops here
     _write_config(cfg, workdir)
     base = jax.random.PRNGKey(int(cfg.seed))
-    fp = BS.fingerprints(setup)
+    fp = BS.fingerprints(setup, queries=queries)
     if str(cfg.init.from_checkpoint):
       SF.start_from_checkpoint(setup)          # a bad one stops here, before the collection
     mlog = lambda keep_to, start=0: _metrics_log(setup, workdir, keep_to, start, progress, progress_fn)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from diverjax import sharding as SH
+from diverjax.bank import queries as QB
 from diverjax.bank import controllers as BK
 from diverjax.bank import fit as FIT
 from diverjax.bank import online as ON
@@ -54,8 +55,9 @@ def _fields(cfg, *paths) -> dict:
   return out
 
 
-def fingerprints(setup: SU.Setup, betas=None) -> dict:
-  """Each stage's Key: the config fields it reads, chained to its inputs'."""
+def fingerprints(setup: SU.Setup, betas=None, queries=None) -> dict:
+  """Each stage's Key: the config fields it reads, chained to its inputs'; the
+  evaluate stage's also holds the dive set's queries (their digest), where given."""
   cfg = setup.cfg
   collect = ST.Key.chain(None, _fields(cfg, "seed", "init.n_trials", "init.vel_prune", "init.vel_max",
                                        "init.range_pct", "init.t_margin", "init.min_kept", "controls", "beta",
@@ -67,7 +69,8 @@ def fingerprints(setup: SU.Setup, betas=None) -> dict:
                                "betas": list(betas) if betas is not None else None})
   online = ST.Key.chain(fit, _fields(cfg, "rls", "train"))
   refine = ST.Key.chain(online, _fields(cfg, "grad", "method"))
-  evaluate = ST.Key.chain(refine, _fields(cfg, "eval"))
+  dq = {} if queries is None else {"dive_queries": QB.digest(queries)}
+  evaluate = ST.Key.chain(refine, {**_fields(cfg, "eval"), **dq})
   return dict(collect=collect, fit=fit, online=online, refine=refine, evaluate=evaluate)
 
 
