@@ -159,11 +159,13 @@ def dive_targets(spec, q: QF.Queries, rows, cap: int, seed: int):
   place = np.full(spec.n, -1)
   place[np.asarray(rows)] = np.arange(len(rows))
   pos = place[near]
-  order = np.random.default_rng(seed).permutation(len(has))
+  # each query's rank within its controller, in a seeded shuffle: sort the shuffle by
+  # controller (stable) and count from each controller's first place
+  perm = np.random.default_rng(seed).permutation(len(has))
+  o = perm[np.argsort(pos[perm], kind="stable")]
+  first = np.flatnonzero(np.r_[True, pos[o][1:] != pos[o][:-1]]) if len(o) else np.zeros(0, int)
   rank = np.zeros(len(has), int)
-  for p in np.unique(pos[pos >= 0]):          # rank of each query within its controller, shuffled
-    sel = order[pos[order] == p]
-    rank[sel] = np.arange(len(sel))
+  rank[o] = np.arange(len(o)) - np.repeat(first, np.diff(np.r_[first, len(o)]))
   keep = (pos >= 0) & (rank < cap)
   t = dict(query=has[keep], joint=bj[has][keep], mode=mode[keep], idx=idx[keep], w=w[keep],
            pos=pos[keep], rank=rank[keep])

@@ -224,12 +224,12 @@ class Runner:
     for i, syn in enumerate(self.syns):
       if syn is None:
         continue
-      p, m, tend = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd, st.target, law)
+      p, m, tend, dth = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd, st.target, law)
       pick = s == i
       new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
       new_m = jnp.where(pick, m, new_m)
       new_end = jnp.where(pick, tend + spec.rise, new_end)
-      new_d = jnp.where(pick, SY.coupled_deltas(syn, amp, q)[0], new_d)
+      new_d = jnp.where(pick, dth, new_d)
       new_T = jnp.where(pick, spec.T_d[i], new_T)
     take = ready & (s > 0)
     upd = take & new_m

@@ -130,7 +130,8 @@ def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
 
 def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, target,
                    law: TQ.TorqueLaw):
-  """Pulses (nj) starting at t0, the involved mask (nj,) and the movement end time.
+  """Pulses (nj) starting at t0, the involved mask (nj,), the movement end time and
+  the desired Δθ (nj,) asked of each joint (before clipping to its range).
 
   Joints outside the synergy get zero pulses (mask False)."""
   dth, mask = coupled_deltas(syn, amplitude, q)
@@ -144,4 +145,4 @@ def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, 
   pulses = dec.Pulses(t0=jnp.full(J.NJ, t0, jnp.float32), w1=w1, h1=h1, w2=w2, h2=h2)
   m = jnp.asarray(mask)
   t_end = jnp.max(jnp.where(m, dec.end_time(pulses, 0.0), t0))
-  return pulses, m, t_end
+  return pulses, m, t_end, dth
