@@ -5,7 +5,7 @@ STAMP  := $(VENV)/.installed
 PRESET ?= default
 OUT    ?= runs/train_grid_$(PRESET)
 
-.PHONY: setup lock train test demo bench clean ship-fig7 ship-dive-bank ship-dives
+.PHONY: setup lock train test demo bench clean ship-fig7 ship-dives
 
 # The shipped artefacts, each trained by today's code and shipped with its provenance
 # (experiments.ship). checkpoints/bank_full is trained on a GPU: docs/gpu.md.
@@ -51,10 +51,6 @@ bench: setup
 ship-fig7: setup
 	$(PY) -m experiments.train_grid --preset fig7 --out $(SHIP_RUNS)/bank_fig7 --no-progress
 	$(PY) -m experiments.ship $(SHIP_RUNS)/bank_fig7 checkpoints/bank_fig7
-
-ship-dive-bank: setup
-	$(PY) -m experiments.train_grid --preset dive --out $(SHIP_RUNS)/bank_dive --no-progress
-	$(PY) -m experiments.ship $(SHIP_RUNS)/bank_dive checkpoints/bank_dive
 
 ship-dives: setup
 	$(PY) -m experiments.train_dive --preset default --out $(SHIP_RUNS)/dives --no-progress

@@ -8,7 +8,8 @@ entry_from_vertical_deg, hip_error_deg, arm_error_deg, energy_J, flight_s, the
 action sequence and which targets are met), <code>_filmstrip.png (the diver
 every 0.1 s of flight) and <code>.mp4 (offscreen MuJoCo; MUJOCO_GL=osmesa on CPU).
 --queries N also writes dive_queries.npz, the single-joint movements N episodes per
-dive ask of the bank (``experiments.evaluate``'s dive set reads it).
+dive ask of the bank (``experiments.evaluate``'s dive set reads it), and reports what
+those movements achieved (metrics.json ``in_dive``: per synergy and joint).
 """
 from __future__ import annotations
 
@@ -55,7 +56,7 @@ def main(argv=None):
   for code in codes:
     res["dives"][code] = _evaluate_dive(a, trainer, qs, code)
   if a.queries:
-    res["queries"] = _write_queries(a, trainer, qs)
+    res["queries"], res["in_dive"] = _write_queries(a, trainer, qs)
   d = jax.devices()[0]
   res["device"] = f"{d.platform}:{getattr(d, 'device_kind', '')}"
   res["wall_s"] = time.time() - t0
@@ -88,18 +89,22 @@ def _load(a):
   return trainer, qs, meta, codes
 
 
-def _write_queries(a, trainer, qs) -> dict:
-  """--queries: the dive-query file of --queries episodes per dive, under --out."""
+def _write_queries(a, trainer, qs):
+  """--queries: the dive-query file of --queries episodes per dive, under --out, and
+  those episodes' in-dive accuracy (printed as a table)."""
+  from diverjax.dive import accuracy as AC
   from diverjax.trainers import dive as CO
   from diverjax.run import dive_queries as DQ
   from diverjax.run import provenance as PV
   path = os.path.join(a.out, DQ.NAME)
   prov = PV.collect("experiments.evaluate_dive", list(a.argv), None, [])
-  out = CO.write_queries(trainer, qs, path, 1, dict(kind="evaluate_dive", checkpoint=a.checkpoint,
+  out, acc = CO.write_queries(trainer, qs, path, 1, dict(kind="evaluate_dive", checkpoint=a.checkpoint,
                                                     **{k: prov[k] for k in ("command", "commit", "dirty",
                                                                             "hardware", "date")}))
   print(f"wrote {path}: {out['n']} controller queries of {out['episodes']} episodes {out['per_joint']}")
-  return out
+  print("in-dive accuracy (achieved against asked, at each movement's end; rad, rad/s):")
+  print("\n".join("  " + line for line in AC.table(acc)))
+  return out, acc
 
 
 def _evaluate_dive(a, trainer, qs, code: str) -> dict:

@@ -1,7 +1,7 @@
 """Train the coordinating controller (Q-learning over synergies) on whole dives.
 
   python -m experiments.train_dive --preset default --out runs/dives
-  python -m experiments.train_dive --preset smoke --out runs/dive_smoke --config.bank=checkpoints/bank_dive
+  python -m experiments.train_dive --preset smoke --out runs/dive_smoke --config.bank=checkpoints/bank_full
 
 Presets: smoke (seconds-minutes on CPU: tiny action set, 103B only), default
 (103B + 5132D, CPU tens of minutes), full (finer action grid, 2048 episodes per

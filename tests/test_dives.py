@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-BANK = "checkpoints/bank_dive"
+BANK = "checkpoints/bank_full"
 
 
 # --------------------------------------------------------------------------- dives + reward
@@ -256,7 +256,8 @@ def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
   throw = ep.ys[3, 1, 6:] - ep.ys[3, 0, 6:]
   assert pike[rh] > 0.5 and pike[lh] > 0.5                     # both hips flexed
   assert pike[lh] / pike[rh] == pytest.approx(1.0, abs=0.15)  # alpha = 1
-  assert np.max(np.abs(np.delete(pike, [rh, lh]))) < 0.1 * pike[rh]
+  # the held joints give way a little to the pike's reaction (elbows ~0.2 rad of a 2 rad pike)
+  assert np.max(np.abs(np.delete(pike, [rh, lh]))) < 0.15 * pike[rh]
   assert throw[la] < -0.5                                      # left arm lowered
   assert 0.0 < throw[ra] / throw[la] < 0.5                    # alpha = 0.25, modest accuracy
   assert np.max(np.abs(np.delete(throw, [la, ra]))) < 0.15 * abs(throw[la])
@@ -283,6 +284,32 @@ def test_episodes_record_what_each_synergy_asked_of_the_bank(scripted):
   q = QB.from_episodes(ep.queries, ep.asked, ep.finite, np.zeros(4, int), ["103B"])
   assert q.n == int(ep.asked.sum()) and set(q.joint.tolist()) == {rh, lh, la, ra}
   assert np.all(q.vd[:, 1] == 0.0) and q.meta["codes"] == ["103B"]
+
+
+def test_episodes_record_what_each_movement_achieved(scripted):
+  """Each moved joint's achieved (Δθ, Δθ̇) from its movement's start to its end, the
+  Δθ_d its controller was asked (the wanted one clipped into the controller's range),
+  and ``dive.accuracy.summarise`` over them, per synergy and joint."""
+  from diverjax.dive import accuracy as AC
+  from diverjax.physics import joints as J
+  r, to, ep = scripted
+  rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
+  assert np.array_equal(ep.reached_ok, ep.asked)                  # every movement ended in flight
+  asked, wanted = ep.dth_asked[2, 0, [rh, lh]], ep.queries[2, 0, [rh, lh], 2]
+  assert np.all((asked > 0) & (asked <= wanted + 1e-6))
+  got = ep.reached[2, 0, [rh, lh], 0]
+  # the movement's Δθ is the joint's change to the next decision, give or take the
+  # hold's settling after the end (the hold target freezes at the end angle)
+  np.testing.assert_allclose(got, (ep.ys[2, 1, 6:] - ep.ys[2, 0, 6:])[[rh, lh]], atol=0.05)
+  assert np.all(ep.reached[~ep.asked] == 0.0)
+  s = AC.summarise(ep, r.spec, r.bs.spec)
+  assert set(s) == {"pike", "open", "throw", "all"} and set(s["pike"]) == {"r_hip", "l_hip", "all"}
+  assert s["all"]["n"] == int(ep.asked.sum()) and s["all"]["unfinished"] == 0
+  assert s["pike"]["r_hip"]["n"] == 2                            # pike(a=1.4) and pike(a=1.0)
+  e = np.abs(ep.reached[2, 0, [rh, lh], 0] - asked).tolist() + np.abs(ep.reached[0, 0, [rh, lh], 0]
+                                                                        - ep.dth_asked[0, 0, [rh, lh]]).tolist()
+  assert s["pike"]["all"]["dtheta_err_median"] == pytest.approx(np.median(e), rel=1e-5)
+  assert len(AC.table(s)) == 1 + sum(len(v) for k, v in s.items() if k != "all") + 1
 
 
 # --------------------------------------------------------------------------- training loop

@@ -78,6 +78,35 @@ def test_pd_hold_keeps_pose_and_somersault_rate_is_L_over_I(demo):
   assert measured == pytest.approx(rate, rel=0.01)
 
 
+def test_dive_plant_records_each_movements_start_and_end_state(demo):
+  """The state at a joint's pulse start and end (DiveState.move_*, what the in-dive
+  accuracy reads) is the trajectory's at those times; joints that do not move keep
+  no record. The same program as the hold test above (800 recorded steps)."""
+  import jax.numpy as jnp
+  from diverjax.physics import decoders as dec
+  from diverjax.physics import dive_plant as DP
+  _, tr = demo
+  dp = DP.default_dive_plant()
+  rh = J.joint_index("r_hip")
+  z = jnp.zeros(J.NJ, jnp.float32)
+  pulses = dec.Pulses(t0=z.at[rh].set(0.101), w1=z.at[rh].set(0.07), h1=z.at[rh].set(120.0),
+                      w2=z.at[rh].set(0.05), h2=z.at[rh].set(-150.0))
+  active = z.at[rh].set(1.0)
+  q = J.pose("overhead").astype(np.float32)
+  st, traj = DP.dive_segment_fn(dp, 800, True)(tr["state0"], pulses, active, jnp.asarray(q))
+  t = np.concatenate([[0.0], np.asarray(traj.t)])
+  th = np.concatenate([[float(tr["state0"].d.qpos[7 + rh])], np.asarray(traj.qpos)[:, 7 + rh]])
+  thd = np.concatenate([[float(tr["state0"].d.qvel[6 + rh])], np.asarray(traj.qvel)[:, 6 + rh]])
+  ts, te = 0.101, float(dec.end_time(pulses, dp.rise)[rh])
+  assert float(st.move_end_t[rh]) == pytest.approx(te, abs=1e-5)
+  for x, tc in ((np.asarray(st.move_start)[rh], ts), (np.asarray(st.move_end)[rh], te)):
+    assert x[0] == pytest.approx(np.interp(tc, t, th), abs=2e-4)
+    assert x[1] == pytest.approx(np.interp(tc, t, thd), abs=5e-2)
+  assert np.asarray(st.move_end)[rh, 0] - np.asarray(st.move_start)[rh, 0] > 0.3   # it moved
+  others = np.arange(J.NJ) != rh
+  assert np.all(np.asarray(st.move_end_t)[others] == -1.0)
+
+
 def test_single_dof_model_has_only_its_joint():
   full = M.diver_model()
   for name in ("r_shoulder_abd", "l_elbow", "r_hip"):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-BANK = "checkpoints/bank_dive"
 
 
 def test_coupled_deltas_follow_the_couplings():

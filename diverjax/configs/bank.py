@@ -240,27 +240,6 @@ def default():
   return c
 
 
-def dive():
-  c = base()
-  c.preset = "dive"
-  c.joints = "r_shoulder_abd,r_hip"   # the bank the dive presets run on (checkpoints/bank_dive): the
-                                   #   arm-throw and pike joints, left ones mirrored onto them
-  c.modes = "phm,pwm"
-  c.sigma = 0.15
-  c.grid.n_thetadot0 = 3           # a 3 x 3 v_s grid over the velocities and torques a dive presents
-  c.grid.n_tau = 3
-  c.grid.tau_accel = 20.0
-  c.init.n_trials = 1024
-  c.rls.block = 128
-  c.train.rounds = 4
-  c.train.blocks_per_round = 2
-  c.train.ckpt_every = 2
-  c.eval.n_heldout = 100
-  c.eval.n_fresh = 400
-  c.eval.n_paper = 100
-  return c
-
-
 def full():
   c = base()
   c.preset = "full"
@@ -315,7 +294,7 @@ def from_saved(d: dict) -> ml_collections.ConfigDict:
   return overlay(base(), MG.migrate(d))
 
 
-PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "dive": dive, "full": full}
+PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
 
 
 def get(name: str) -> ml_collections.ConfigDict:

@@ -19,7 +19,7 @@ def base() -> ml_collections.ConfigDict:
   c.preset = "base"
   c.seed = 0
   c.dives = "103B,5132D"                    # comma list of dive codes (one network for all)
-  c.bank = "checkpoints/bank_dive"          # single-DOF bank checkpoint the synergies run on
+  c.bank = "checkpoints/bank_full"          # the shipped single-DOF bank the synergies run on
   c.dt = 0.002
   c.rise = 0.004
   c.devices = 0                             # local devices to shard the episodes over (0 = all)

@@ -139,6 +139,9 @@ class Carry:
   queries: jax.Array       # (K, nj, 4) what decision k asked of each joint's controller:
                            #   (θ̇_0, τ, Δθ_d, T_d), the wanted Δθ before clipping to the range
   asked: jax.Array         # (K, nj) bool: decision k moved that joint
+  dth_asked: jax.Array     # (K, nj) the Δθ_d its controller was asked (clipped into its range)
+  reached: jax.Array       # (K, nj, 2) the movement's achieved (Δθ, Δθ̇), start to end
+  reached_ok: jax.Array    # (K, nj) bool: the movement ended inside the horizon
 
 
 @struct.dataclass
@@ -159,6 +162,9 @@ class Episodes:
   finite: jax.Array        # (B,)
   queries: jax.Array       # (B, K, nj, 4) the controller queries of each decision (Carry)
   asked: jax.Array         # (B, K, nj)
+  dth_asked: jax.Array     # (B, K, nj)
+  reached: jax.Array       # (B, K, nj, 2)
+  reached_ok: jax.Array    # (B, K, nj)
 
 
 def state_vector(st: DP.DiveState, prev_angles, tick: float):
@@ -220,16 +226,17 @@ class Runner:
     t0 = st.t + wait
     law = self.plant.law
     new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), st.t
-    new_d, new_T = jnp.zeros(J.NJ), jnp.zeros(())
+    new_d, new_T, new_a = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ)
     for i, syn in enumerate(self.syns):
       if syn is None:
         continue
-      p, m, tend, dth = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd, st.target, law)
+      p, m, tend, dth, da = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd, st.target, law)
       pick = s == i
       new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
       new_m = jnp.where(pick, m, new_m)
       new_end = jnp.where(pick, tend + spec.rise, new_end)
       new_d = jnp.where(pick, dth, new_d)
+      new_a = jnp.where(pick, da, new_a)
       new_T = jnp.where(pick, spec.T_d[i], new_T)
     take = ready & (s > 0)
     upd = take & new_m
@@ -247,7 +254,16 @@ class Runner:
             [qd, SY.external_torque(q, qd, st.target, law), new_d, jnp.broadcast_to(new_T, new_d.shape)],
             -1)), c.queries),
         asked=jnp.where(take, c.asked.at[kk].set(new_m), c.asked),
+        dth_asked=jnp.where(take, c.dth_asked.at[kk].set(new_a), c.dth_asked),
         k=c.k + ready.astype(jnp.int32))
+
+  def _reached(self, c: Carry, st: DP.DiveState) -> Carry:
+    """c with the latest decision's movements' achieved (Δθ, Δθ̇) once they end."""
+    kk = jnp.maximum(c.k - 1, 0)
+    done = (c.k > 0) & c.asked[kk] & (st.move_end_t > c.dec_t[kk])
+    val = st.move_end - st.move_start
+    return c.replace(reached=c.reached.at[kk].set(jnp.where(done[:, None], val, c.reached[kk])),
+                     reached_ok=c.reached_ok.at[kk].set(done | c.reached_ok[kk]))
 
   def episode(self, params, to: Takeoff, explore, key, record: bool = False, cont=None):
     spec = self.spec
@@ -259,7 +275,9 @@ class Runner:
               stopped=jnp.array(False), prev_angles=st.track.total,
               ys=jnp.zeros((K + 1, NY), jnp.float32), acts=jnp.zeros(K, jnp.int32),
               dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32),
-              queries=jnp.zeros((K, J.NJ, 4), jnp.float32), asked=jnp.zeros((K, J.NJ), bool))
+              queries=jnp.zeros((K, J.NJ, 4), jnp.float32), asked=jnp.zeros((K, J.NJ), bool),
+              dth_asked=jnp.zeros((K, J.NJ), jnp.float32), reached=jnp.zeros((K, J.NJ, 2), jnp.float32),
+              reached_ok=jnp.zeros((K, J.NJ), bool))
     c = P.batched_like(c, to.L)           # under vmap: the ticks' body is batched once
 
     def tick(c: Carry, _):
@@ -270,6 +288,7 @@ class Runner:
       st, tr = out if record else (out, None)
       hit = st.entered & ~c.st.entered
       y_now = state_vector(st, before, spec.tick)
+      c = self._reached(c, st)
       return c.replace(st=st, prev_angles=before, y_entry=jnp.where(hit, y_now, c.y_entry)), tr
 
     c, tr = jax.lax.scan(tick, c, None, length=spec.n_ticks)
@@ -281,7 +300,8 @@ class Runner:
     R = DV.reward(y_p, to.y_d, to.tol, st.entry_energy, ok)
     ep = Episodes(ys=ys, y_entry=c.y_entry, acts=c.acts, dec_t=c.dec_t, n_dec=c.k, y_p=y_p, tilt=tilt,
                   energy=st.entry_energy, flight=st.entry_time, reward=R, entered=st.entered,
-                  finite=ok, queries=c.queries, asked=c.asked)
+                  finite=ok, queries=c.queries, asked=c.asked, dth_asked=c.dth_asked,
+                  reached=c.reached, reached_ok=c.reached_ok)
     if record:
       return ep, tr
     return ep

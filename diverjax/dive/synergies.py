@@ -116,7 +116,8 @@ def external_torque(q, qd, target, law: TQ.TorqueLaw):
 
 
 def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
-  """Scaled controls (3,) and mode for one diver joint's movement (Δθ_d, 0, T_d)."""
+  """Scaled controls (3,), mode and the Δθ_d asked (clipped into the controller's
+  range) for one diver joint's movement (Δθ_d, 0, T_d)."""
   spec = bs.spec
   bj = bs.joint_map[joint]
   mode = BK.select_mode(spec, T_d)
@@ -125,24 +126,26 @@ def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
   v = jnp.stack([dtheta, jnp.zeros_like(dtheta), jnp.asarray(T_d, dtheta.dtype)])
   v = jnp.clip(v, lo, hi)[None]
   c, _ = BK.interp_controls(bs.bank, spec, bj, mode, jnp.stack([thetadot0, tau]), v)
-  return c[0], mode
+  return c[0], mode, v[0, 0]
 
 
 def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, target,
                    law: TQ.TorqueLaw):
-  """Pulses (nj) starting at t0, the involved mask (nj,), the movement end time and
-  the desired Δθ (nj,) asked of each joint (before clipping to its range).
+  """Pulses (nj) starting at t0, the involved mask (nj,), the movement end time, the
+  desired Δθ (nj,) of each joint, and the Δθ_d its controller was asked (nj,): the
+  desired one clipped into the controller's range.
 
   Joints outside the synergy get zero pulses (mask False)."""
   dth, mask = coupled_deltas(syn, amplitude, q)
   tau = external_torque(q, qd, target, law)
   z = jnp.zeros(J.NJ, jnp.float32)
-  w1, h1, w2, h2 = z, z, z, z
+  w1, h1, w2, h2, asked = z, z, z, z, z
   for j in np.nonzero(mask)[0]:
-    c, mode = joint_controls(bs, int(j), dth[j], T_d, qd[j], tau[j])
+    c, mode, a = joint_controls(bs, int(j), dth[j], T_d, qd[j], tau[j])
     p = dec.controls_to_pulses(c, mode)
     w1, h1, w2, h2 = w1.at[j].set(p.w1), h1.at[j].set(p.h1), w2.at[j].set(p.w2), h2.at[j].set(p.h2)
+    asked = asked.at[j].set(a)
   pulses = dec.Pulses(t0=jnp.full(J.NJ, t0, jnp.float32), w1=w1, h1=h1, w2=w2, h2=h2)
   m = jnp.asarray(mask)
   t_end = jnp.max(jnp.where(m, dec.end_time(pulses, 0.0), t0))
-  return pulses, m, t_end, dth
+  return pulses, m, t_end, dth, asked

@@ -40,6 +40,9 @@ class DiveState:
   entry_axis: jax.Array     # long axis from vertical (head down) at entry (rad)
   entry_energy: jax.Array
   finite: jax.Array
+  move_start: jax.Array     # (nj, 2) θ, θ̇ of each joint at its latest movement's start
+  move_end: jax.Array       # (nj, 2) θ, θ̇ at that movement's end (its pulses' end_time)
+  move_end_t: jax.Array     # (nj,) time of that end (s since take-off; -1: none yet)
 
 
 @struct.dataclass
@@ -93,7 +96,8 @@ class DivePlant:
     return DiveState(d=d, t=z, target=q, E=E, s=jnp.asarray(s, jnp.float32),
                      track=enc.track_init(ang), energy=z, entered=jnp.array(False),
                      entry_time=z, entry_angles=ang * 0, entry_q=q * 0, entry_axis=z,
-                     entry_energy=z, finite=jnp.array(True))
+                     entry_energy=z, finite=jnp.array(True), move_start=jnp.zeros((self.nj, 2)),
+                     move_end=jnp.zeros((self.nj, 2)), move_end_t=-jnp.ones(self.nj))
 
   def lowest_z(self, d: mjx.Data):
     return jnp.min(d.site_xpos[self.sites, 2])
@@ -128,6 +132,7 @@ class DivePlant:
       a = jnp.clip((z0 - M.WATER_Z) / jnp.maximum(z0 - z1, 1e-9), 0.0, 1.0)
       fin = st.finite & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
       upd = lambda new, old: jnp.where(hit, new, old)
+      st = _mark_movements(st, st.t - t_start, dt, pulses, active, rise, q, qd, d)
       st = st.replace(
           d=d, t=t1, target=target, track=track, energy=energy,
           entered=st.entered | hit, finite=fin,
@@ -155,6 +160,31 @@ class DivePlant:
   def no_movement(self) -> tuple[dec.Pulses, jax.Array]:
     z = jnp.zeros(self.nj, jnp.float32)
     return dec.Pulses(t0=z, w1=z, h1=z, w2=z, h2=z), z
+
+
+def _state_at(a, dt, q0, v0, q1, v1):
+  """(θ, θ̇) at the fraction a of a step of length dt: cubic Hermite in θ (its
+  error is O(dt⁴), below the controllers' own), linear in θ̇."""
+  a2, a3 = a * a, a * a * a
+  q = ((2 * a3 - 3 * a2 + 1) * q0 + (a3 - 2 * a2 + a) * dt * v0 + (3 * a2 - 2 * a3) * q1
+       + (a3 - a2) * dt * v1)
+  return jnp.stack([q, v0 + a * (v1 - v0)], -1)
+
+
+def _mark_movements(st: DiveState, tl0, dt, pulses, active, rise, q0, v0, d):
+  """st with the state at each active joint's movement start (pulse t0) and end
+  (``end_time``) recorded where the step [tl0, tl0 + dt] (segment time) holds them:
+  what a dive's movements achieve, against what their controllers were asked."""
+  q1, v1 = d.qpos[7:], d.qvel[6:]
+  on = active > 0
+  ts, te = pulses.t0, dec.end_time(pulses, rise)
+  hs = on & (ts >= tl0) & (ts < tl0 + dt)
+  he = on & (te > tl0) & (te <= tl0 + dt)
+  xs = _state_at(jnp.clip((ts - tl0) / dt, 0.0, 1.0), dt, q0, v0, q1, v1)
+  xe = _state_at(jnp.clip((te - tl0) / dt, 0.0, 1.0), dt, q0, v0, q1, v1)
+  return st.replace(move_start=jnp.where(hs[:, None], xs, st.move_start),
+                    move_end=jnp.where(he[:, None], xe, st.move_end),
+                    move_end_t=jnp.where(he, st.t + (te - tl0), st.move_end_t))
 
 
 @functools.lru_cache(maxsize=4)

@@ -30,6 +30,7 @@ from diverjax.run.run_clock import RunClock
 from diverjax.run.loop import host_loop
 from diverjax.run.metrics import MetricsLog
 from diverjax.configs import dive as DC
+from diverjax.dive import accuracy as AC
 from diverjax.dive import dives as DV
 from diverjax.dive import episode as E
 from diverjax.dive import qfunction as Q
@@ -279,25 +280,27 @@ def evaluate(trainer: Trainer, qs: Q.QState) -> dict:
 
 
 def query_episodes(trainer: Trainer, qs: Q.QState, batches: int, meta: dict | None = None):
-  """The controller queries of ``batches`` batches of episodes at the last
-  iteration's exploration (on keys past the training's), each dive's greedy
-  episode among them: what the learned coordinator asks of the bank."""
+  """(queries, episodes) of ``batches`` batches of episodes at the last iteration's
+  exploration (on keys past the training's), each dive's greedy episode among them:
+  what the learned coordinator asks of the bank, and the episodes (host arrays)."""
   I = int(trainer.cfg.train.iterations)
-  parts = []
-  for b in range(batches):
-    ep = trainer.batch(qs, I + b)
-    parts.append(QB.from_episodes(ep.queries, ep.asked, ep.finite, trainer.which, trainer.codes,
-                                  meta=dict(meta or {}, episodes=int(batches * len(trainer.which)))))
-  return QB.concat(parts)
+  eps = [jax.tree.map(np.asarray, trainer.batch(qs, I + b)) for b in range(batches)]
+  ep = jax.tree.map(lambda *xs: np.concatenate(xs), *eps)
+  which = np.tile(trainer.which, batches)
+  q = QB.from_episodes(ep.queries, ep.asked, ep.finite, which, trainer.codes,
+                       meta=dict(meta or {}, episodes=int(batches * len(trainer.which))))
+  return q, ep
 
 
-def write_queries(trainer: Trainer, qs: Q.QState, path: str, batches: int, source: dict) -> dict:
-  """query_episodes as the dive-query file path; returns its summary for metrics.json."""
-  q = query_episodes(trainer, qs, batches, meta=dict(source=dict(source, bank=str(trainer.cfg.bank),
-                                                                 codes=list(trainer.codes))))
+def write_queries(trainer: Trainer, qs: Q.QState, path: str, batches: int, source: dict):
+  """query_episodes as the dive-query file path; returns its summary and the
+  episodes' in-dive accuracy (``dive.accuracy.summarise``) for metrics.json."""
+  q, ep = query_episodes(trainer, qs, batches, meta=dict(source=dict(source, bank=str(trainer.cfg.bank),
+                                                                     codes=list(trainer.codes))))
   DQ.save(path, q)
-  return dict(path=os.path.basename(path), n=q.n, episodes=q.meta["episodes"],
+  info = dict(path=os.path.basename(path), n=q.n, episodes=q.meta["episodes"],
               per_joint={J.JOINT_NAMES[j]: int(n) for j, n in zip(*np.unique(q.joint, return_counts=True))})
+  return info, AC.summarise(ep, trainer.spec, trainer.bs.spec)
 
 
 def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) -> dict:
@@ -315,8 +318,8 @@ def finish(trainer: Trainer, qs, rows, workdir, wall, timer=None, clock=None) ->
   nb = int(trainer.cfg.train.get("query_batches", 0))
   if nb > 0:
     prov = {k: v for k, v in (PV.read(workdir) or {}).items() if k in ("command", "commit", "hardware", "date")}
-    res["queries"] = write_queries(trainer, qs, os.path.join(workdir, DQ.NAME), nb,
-                                   dict(kind="train_dive", iterations=len(rows), **prov))
+    res["queries"], res["in_dive"] = write_queries(trainer, qs, os.path.join(workdir, DQ.NAME), nb,
+                                                   dict(kind="train_dive", iterations=len(rows), **prov))
   os.makedirs(os.path.join(workdir, "plots"), exist_ok=True)
   plots_dive.learning_curve(rows, os.path.join(workdir, "plots", "learning_curve.png"))
   if clock is not None:

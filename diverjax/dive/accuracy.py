@@ -1,0 +1,86 @@
+"""In-dive accuracy: what each synergy's joint movements achieve inside a dive.
+
+Every movement a decision starts is one joint's (Δθ_d, Δθ̇_d = 0, T_d), asked of
+its controller at the dive's v_s; the episode records the joint's (θ, θ̇) at the
+movement's start and end (``dive_plant.DiveState.move_*``). The errors here are
+achieved minus asked, where asked is Δθ_d clipped into the controller's range (what
+the controller could be asked), so they compare with the bank's ``stop`` and
+``dive`` sets; how often the synergy wanted more than the range holds is counted
+apart (``clipped``), as is the share whose v_s lies inside the bank's grid.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from diverjax.bank import controllers as BK
+from diverjax.bank import queries as QB
+from diverjax.physics import joints as J
+
+CLIP_TOL = 1e-4      # rad: a wanted Δθ farther than this from the asked one was clipped
+
+
+def movements(ep, spec, bank_spec) -> dict:
+  """Flat arrays over the movements of the finite episodes ``ep`` (an
+  ``episode.Episodes``) that ended inside the horizon: synergy and joint names,
+  wanted and asked Δθ_d, achieved Δθ and Δθ̇, and whether v_s is inside the grid."""
+  asked = np.asarray(ep.asked, bool) & np.asarray(ep.finite, bool)[:, None, None]
+  keep = asked & np.asarray(ep.reached_ok, bool)
+  b, k, j = np.nonzero(keep)
+  acts = np.asarray(ep.acts)[b, k]
+  syn = np.asarray([spec.synergies[spec.actions[a][0]] for a in acts], object)
+  q = np.asarray(ep.queries, np.float32)[b, k, j]
+  reached = np.asarray(ep.reached, np.float32)[b, k, j]
+  bj = np.asarray(BK.joint_map(bank_spec))[j]
+  return dict(synergy=syn, joint=np.asarray(J.JOINT_NAMES, object)[j], wanted=q[:, 2],
+              asked=np.asarray(ep.dth_asked, np.float32)[b, k, j], dtheta=reached[:, 0],
+              dthetadot=reached[:, 1], inside=QB.inside_grid(bank_spec, bj, q[:, :2]),
+              unfinished=int((asked & ~np.asarray(ep.reached_ok, bool)).sum()))
+
+
+def _errors(mv: dict, sel: np.ndarray) -> dict:
+  e_th = np.abs(mv["dtheta"][sel] - mv["asked"][sel])
+  e_v = np.abs(mv["dthetadot"][sel])
+  out = dict(n=int(sel.sum()))
+  if out["n"] == 0:
+    return out
+  pct = lambda x, p: float(np.percentile(x, p))
+  out.update(dtheta_err_median=pct(e_th, 50), dtheta_err_p90=pct(e_th, 90),
+             dthetadot_err_median=pct(e_v, 50), dthetadot_err_p90=pct(e_v, 90),
+             clipped=float(np.mean(np.abs(mv["wanted"][sel] - mv["asked"][sel]) > CLIP_TOL)),
+             inside_grid=float(np.mean(mv["inside"][sel])))
+  ins = sel & mv["inside"]
+  if ins.any():
+    out["inside_grid_dtheta_err_median"] = pct(np.abs(mv["dtheta"][ins] - mv["asked"][ins]), 50)
+    out["inside_grid_dthetadot_err_median"] = pct(np.abs(mv["dthetadot"][ins]), 50)
+  return out
+
+
+def summarise(ep, spec, bank_spec) -> dict:
+  """Per synergy, per joint it moved, and pooled (``all``): the count, the median and
+  p90 of |Δθ - Δθ_d| and |Δθ̇| at the movement's end, the clipped share and the
+  share inside the bank's grid (and the errors of those inside)."""
+  mv = movements(ep, spec, bank_spec)
+  out = {}
+  for s in sorted(set(mv["synergy"].tolist())):
+    row = {}
+    for j in sorted(set(mv["joint"][mv["synergy"] == s].tolist())):
+      row[j] = _errors(mv, (mv["synergy"] == s) & (mv["joint"] == j))
+    row["all"] = _errors(mv, mv["synergy"] == s)
+    out[s] = row
+  out["all"] = _errors(mv, np.ones(len(mv["joint"]), bool))
+  out["all"]["unfinished"] = mv["unfinished"]
+  return out
+
+
+def table(summary: dict) -> list[str]:
+  """Lines of a plain-text table of ``summarise``'s result (one per synergy and joint)."""
+  lines = [f"{'synergy':<8} {'joint':<16} {'n':>6} {'|dθ| med':>9} {'p90':>8} {'|dθ̇| med':>9} "
+           f"{'p90':>8} {'clipped':>8} {'in grid':>8}"]
+  for s, row in summary.items():
+    for j, e in (row.items() if s != "all" else [("all", row)]):
+      if "dtheta_err_median" not in e:
+        continue
+      lines.append(f"{s:<8} {j:<16} {e['n']:>6} {e['dtheta_err_median']:>9.4f} {e['dtheta_err_p90']:>8.4f} "
+                   f"{e['dthetadot_err_median']:>9.4f} {e['dthetadot_err_p90']:>8.4f} "
+                   f"{e['clipped']:>8.1%} {e['inside_grid']:>8.1%}")
+  return lines
