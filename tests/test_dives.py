@@ -288,27 +288,28 @@ def test_episodes_record_what_each_synergy_asked_of_the_bank(scripted):
 
 def test_episodes_record_what_each_movement_achieved(scripted):
   """Each moved joint's achieved (Δθ, Δθ̇) from its movement's start to its end, the
-  Δθ_d its controller was asked (the wanted one clipped into the controller's range),
+  synergy's wanted Δθ and whether its ask was clipped into the controller's range,
   and ``dive.accuracy.summarise`` over them, per synergy and joint."""
   from diverjax.dive import accuracy as AC
   from diverjax.physics import joints as J
   r, to, ep = scripted
   rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
   assert np.array_equal(ep.reached_ok, ep.asked)                  # every movement ended in flight
-  asked, wanted = ep.dth_asked[2, 0, [rh, lh]], ep.queries[2, 0, [rh, lh], 2]
-  assert np.all((asked > 0) & (asked <= wanted + 1e-6))
+  np.testing.assert_allclose(ep.wanted[2, 0, [rh, lh]], 1.0)      # pike(a=1.0)
   got = ep.reached[2, 0, [rh, lh], 0]
   # the movement's Δθ is the joint's change to the next decision, give or take the
   # hold's settling after the end (the hold target freezes at the end angle)
   np.testing.assert_allclose(got, (ep.ys[2, 1, 6:] - ep.ys[2, 0, 6:])[[rh, lh]], atol=0.05)
-  assert np.all(ep.reached[~ep.asked] == 0.0)
+  assert np.all(ep.reached[~ep.asked] == 0.0) and not ep.clipped[~ep.asked].any()
   s = AC.summarise(ep, r.spec, r.bs.spec)
   assert set(s) == {"pike", "open", "throw", "all"} and set(s["pike"]) == {"r_hip", "l_hip", "all"}
   assert s["all"]["n"] == int(ep.asked.sum()) and s["all"]["unfinished"] == 0
   assert s["pike"]["r_hip"]["n"] == 2                            # pike(a=1.4) and pike(a=1.0)
-  e = np.abs(ep.reached[2, 0, [rh, lh], 0] - asked).tolist() + np.abs(ep.reached[0, 0, [rh, lh], 0]
-                                                                        - ep.dth_asked[0, 0, [rh, lh]]).tolist()
-  assert s["pike"]["all"]["dtheta_err_median"] == pytest.approx(np.median(e), rel=1e-5)
+  pike = np.vectorize(lambda a: r.spec.synergies[r.spec.actions[a][0]] == "pike")(ep.acts)
+  sel = ep.asked & ~ep.clipped & pike[..., None] & (np.arange(J.NJ) == rh)
+  e = np.abs(ep.reached[..., 0] - ep.wanted)[sel]
+  assert s["pike"]["r_hip"]["n_unclipped"] == len(e) >= 1
+  assert s["pike"]["r_hip"]["dtheta_err_median"] == pytest.approx(np.median(e), rel=1e-5)
   assert len(AC.table(s)) == 1 + sum(len(v) for k, v in s.items() if k != "all") + 1
 
 

@@ -50,3 +50,40 @@ def test_filmstrip_samples_every_tenth_of_a_second_until_entry():
   idx = render.sample_times(t, 1.76, 0.1)
   assert len(idx) == 18                              # 0.0, 0.1, ..., 1.7 s
   np.testing.assert_allclose(t[idx][1:], np.arange(1, 18) * 0.1, atol=0.0021)
+
+
+def test_compensation_asks_for_the_movement_the_joints_make_together():
+  """The joints' inertia in free flight (momentum.joint_inertia, MJX and native agree):
+  one joint at its controllers' training pose is asked for its wanted Δθ as it is;
+  both hips of a pike from the overhead pose move against ~0.42 of one hip's trained
+  inertia, so each controller is asked ~0.42 of the amplitude."""
+  import jax
+  import jax.numpy as jnp
+  from mujoco import mjx
+  from diverjax.dive import synergies as SY
+  from diverjax.physics import joints as J
+  from diverjax.physics import model as M
+  from diverjax.physics import momentum as MO
+  from diverjax.physics import plant as P
+  m = M.diver_model()
+  rh, lh = J.joint_index("r_hip"), J.joint_index("l_hip")
+  i_train = jnp.asarray([P.train_inertia(n) for n in J.JOINT_NAMES], jnp.float32)
+  assert float(i_train[rh]) == pytest.approx(float(P.SingleDofPlant(["r_hip"]).i_eff[0]), rel=1e-5)
+  bs = SY.BankSet(bank=None, i_train=i_train, spec=None, joint_map=())
+  qpos = np.zeros(m.nq)
+  qpos[3], qpos[7:] = 1.0, J.pose("neutral")
+  qpos[7 + rh] = 0.5 * sum(J.JOINTS[rh].range)
+  K = MO.joint_inertia_native(m, qpos)
+  d = mjx.make_data(m, impl="jax").replace(qpos=jnp.asarray(qpos, jnp.float32))
+  Kj = jax.jit(MO.joint_inertia)(mjx.put_model(m, impl="jax"), d)
+  np.testing.assert_allclose(np.asarray(Kj), K, rtol=1e-4, atol=1e-5)
+  one = np.zeros(J.NJ, bool)
+  one[rh] = True
+  dth = jnp.zeros(J.NJ).at[rh].set(0.8)
+  np.testing.assert_allclose(SY.compensate(bs, dth, one, jnp.asarray(K))[rh], 0.8, rtol=1e-5)
+  qpos[7:] = J.pose("overhead")
+  q = jnp.asarray(J.pose("overhead"), jnp.float32)
+  d, mask = SY.coupled_deltas(SY.get("pike"), 1.0, q)
+  ask = SY.compensate(bs, d, mask, jnp.asarray(MO.joint_inertia_native(m, qpos)))
+  np.testing.assert_allclose(np.asarray(ask)[[rh, lh]], 0.419, atol=0.005)
+  assert np.all(np.asarray(ask)[~mask] == 0.0)

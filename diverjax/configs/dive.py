@@ -36,6 +36,8 @@ def base() -> ml_collections.ConfigDict:
   c.actions.pike_amplitudes = "0.7,1.4"     # rad (leading hip Δθ_d)
   c.actions.throw_amplitudes = "0.7,1.3"    # rad (left shoulder lowered by)
   c.actions.T_d = 0.2                       # movement time of every synergy (s)
+  c.actions.inertia_comp = True             # ask each controller for its Δθ as the synergy's joints
+                                            #   move together (dive.synergies.compensate)
 
   c.q = ml_collections.ConfigDict()
   c.q.n_centres = 96
@@ -182,6 +184,8 @@ def validate(c) -> None:
   floats(a.pike_amplitudes, "actions.pike_amplitudes")
   floats(a.throw_amplitudes, "actions.throw_amplitudes")
   _req(0.05 <= a.T_d <= 0.8, f"config.actions.T_d={a.T_d} must be in [0.05, 0.8] s")
+  _req(isinstance(a.get("inertia_comp", False), bool),
+       f"config.actions.inertia_comp={a.get('inertia_comp')!r} must be True or False")
   q = c.q
   _req(1 <= q.n_centres <= 2048, f"config.q.n_centres={q.n_centres} must be in [1, 2048]")
   _req(0 <= q.sigma <= 2, f"config.q.sigma={q.sigma} must be in [0, 2] (0 = auto)")
@@ -213,4 +217,5 @@ def episode_spec(c):
           "throw": floats(c.actions.throw_amplitudes, "actions.throw_amplitudes")}
   return E.make_spec(names, {n: float(c.actions.T_d) for n in names}, amps, waits(c),
                      max_decisions=int(c.episode.max_decisions), tick_steps=int(c.episode.tick_steps),
-                     horizon=float(c.episode.horizon), dt=float(c.dt), rise=float(c.rise))
+                     horizon=float(c.episode.horizon), dt=float(c.dt), rise=float(c.rise),
+                     inertia_comp=bool(c.actions.get("inertia_comp", False)))

@@ -27,6 +27,7 @@ from flax import struct
 from diverjax.physics import decoders as dec
 from diverjax.dive import dives as DV
 from diverjax.physics import joints as J
+from diverjax.physics import momentum as MO
 from diverjax.physics import plant as P
 from diverjax.physics import dive_plant as DP
 from diverjax.dive import synergies as SY
@@ -48,6 +49,8 @@ class EpisodeSpec:
   horizon: float = 2.2                       # s of simulated flight (entry happens before)
   dt: float = 0.002
   rise: float = 0.004
+  inertia_comp: bool = False                 # ask controllers for Δθ as the joints move together
+                                             #   (synergies.compensate)
 
   @property
   def tick(self) -> float:
@@ -137,9 +140,10 @@ class Carry:
   dec_t: jax.Array         # (K,) time of each decision
   y_entry: jax.Array       # (NY,) state at the entry tick
   queries: jax.Array       # (K, nj, 4) what decision k asked of each joint's controller:
-                           #   (θ̇_0, τ, Δθ_d, T_d), the wanted Δθ before clipping to the range
+                           #   (θ̇_0, τ, Δθ_d, T_d), Δθ_d before clipping to the range
   asked: jax.Array         # (K, nj) bool: decision k moved that joint
-  dth_asked: jax.Array     # (K, nj) the Δθ_d its controller was asked (clipped into its range)
+  wanted: jax.Array        # (K, nj) the synergy's Δθ for the joint (the ask, uncompensated)
+  clipped: jax.Array       # (K, nj) bool: the ask was clipped into the controller's range
   reached: jax.Array       # (K, nj, 2) the movement's achieved (Δθ, Δθ̇), start to end
   reached_ok: jax.Array    # (K, nj) bool: the movement ended inside the horizon
 
@@ -162,7 +166,8 @@ class Episodes:
   finite: jax.Array        # (B,)
   queries: jax.Array       # (B, K, nj, 4) the controller queries of each decision (Carry)
   asked: jax.Array         # (B, K, nj)
-  dth_asked: jax.Array     # (B, K, nj)
+  wanted: jax.Array        # (B, K, nj)
+  clipped: jax.Array       # (B, K, nj)
   reached: jax.Array       # (B, K, nj, 2)
   reached_ok: jax.Array    # (B, K, nj)
 
@@ -226,17 +231,20 @@ class Runner:
     t0 = st.t + wait
     law = self.plant.law
     new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), st.t
-    new_d, new_T, new_a = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ)
+    new_d, new_T, new_w, new_c = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ), jnp.zeros(J.NJ, bool)
+    K_j = MO.joint_inertia(self.plant.mx, st.d) if spec.inertia_comp else None
     for i, syn in enumerate(self.syns):
       if syn is None:
         continue
-      p, m, tend, dth, da = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd, st.target, law)
+      p, m, tend, dth, want, clip = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd,
+                                                      st.target, law, K_j)
       pick = s == i
       new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
       new_m = jnp.where(pick, m, new_m)
       new_end = jnp.where(pick, tend + spec.rise, new_end)
       new_d = jnp.where(pick, dth, new_d)
-      new_a = jnp.where(pick, da, new_a)
+      new_w = jnp.where(pick, want, new_w)
+      new_c = jnp.where(pick, clip, new_c)
       new_T = jnp.where(pick, spec.T_d[i], new_T)
     take = ready & (s > 0)
     upd = take & new_m
@@ -254,7 +262,8 @@ class Runner:
             [qd, SY.external_torque(q, qd, st.target, law), new_d, jnp.broadcast_to(new_T, new_d.shape)],
             -1)), c.queries),
         asked=jnp.where(take, c.asked.at[kk].set(new_m), c.asked),
-        dth_asked=jnp.where(take, c.dth_asked.at[kk].set(new_a), c.dth_asked),
+        wanted=jnp.where(take, c.wanted.at[kk].set(new_w), c.wanted),
+        clipped=jnp.where(take, c.clipped.at[kk].set(new_c), c.clipped),
         k=c.k + ready.astype(jnp.int32))
 
   def _reached(self, c: Carry, st: DP.DiveState) -> Carry:
@@ -276,7 +285,7 @@ class Runner:
               ys=jnp.zeros((K + 1, NY), jnp.float32), acts=jnp.zeros(K, jnp.int32),
               dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32),
               queries=jnp.zeros((K, J.NJ, 4), jnp.float32), asked=jnp.zeros((K, J.NJ), bool),
-              dth_asked=jnp.zeros((K, J.NJ), jnp.float32), reached=jnp.zeros((K, J.NJ, 2), jnp.float32),
+              wanted=jnp.zeros((K, J.NJ), jnp.float32), clipped=jnp.zeros((K, J.NJ), bool), reached=jnp.zeros((K, J.NJ, 2), jnp.float32),
               reached_ok=jnp.zeros((K, J.NJ), bool))
     c = P.batched_like(c, to.L)           # under vmap: the ticks' body is batched once
 
@@ -300,7 +309,7 @@ class Runner:
     R = DV.reward(y_p, to.y_d, to.tol, st.entry_energy, ok)
     ep = Episodes(ys=ys, y_entry=c.y_entry, acts=c.acts, dec_t=c.dec_t, n_dec=c.k, y_p=y_p, tilt=tilt,
                   energy=st.entry_energy, flight=st.entry_time, reward=R, entered=st.entered,
-                  finite=ok, queries=c.queries, asked=c.asked, dth_asked=c.dth_asked,
+                  finite=ok, queries=c.queries, asked=c.asked, wanted=c.wanted, clipped=c.clipped,
                   reached=c.reached, reached_ok=c.reached_ok)
     if record:
       return ep, tr

@@ -35,6 +35,8 @@ from diverjax.physics import joints as J
 from diverjax.physics import plant as P
 from diverjax.physics import torque as TQ
 
+CLIP_TOL = 1e-4      # rad: an ask farther than this from its range counts as clipped
+
 
 @dataclasses.dataclass(frozen=True)
 class Synergy:
@@ -92,14 +94,19 @@ def coupled_deltas(syn: Synergy, amplitude, q):
 # --------------------------------------------------------------------------- banks
 @struct.dataclass
 class BankSet:
-  """A trained bank and, per diver joint, the index of the bank joint that runs it."""
+  """A trained bank and, per diver joint, the index of the bank joint that runs it
+  and the joint inertia its controllers were trained at."""
   bank: BK.Bank
+  i_train: jax.Array                                              # (nj,) kg m² (1: no controller)
   spec: BK.BankSpec = struct.field(pytree_node=False)
   joint_map: tuple[int, ...] = struct.field(pytree_node=False)   # (nj,) -1 = no controller
 
 
 def make_bankset(bank: BK.Bank, spec: BK.BankSpec) -> BankSet:
-  return BankSet(bank=bank, spec=spec, joint_map=BK.joint_map(spec))
+  jm = BK.joint_map(spec)
+  inertia = {n: P.train_inertia(n, spec.pose, spec.dt) for n in spec.joints}
+  i_train = [inertia[spec.joints[b]] if b >= 0 else 1.0 for b in jm]
+  return BankSet(bank=bank, i_train=jnp.asarray(i_train, jnp.float32), spec=spec, joint_map=jm)
 
 
 def check_bankset(bs: BankSet, synergies) -> None:
@@ -116,8 +123,8 @@ def external_torque(q, qd, target, law: TQ.TorqueLaw):
 
 
 def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
-  """Scaled controls (3,), mode and the Δθ_d asked (clipped into the controller's
-  range) for one diver joint's movement (Δθ_d, 0, T_d)."""
+  """Scaled controls (3,), mode, and whether Δθ_d had to be clipped into the
+  controller's range, for one diver joint's movement (Δθ_d, 0, T_d)."""
   spec = bs.spec
   bj = bs.joint_map[joint]
   mode = BK.select_mode(spec, T_d)
@@ -126,26 +133,42 @@ def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
   v = jnp.stack([dtheta, jnp.zeros_like(dtheta), jnp.asarray(T_d, dtheta.dtype)])
   v = jnp.clip(v, lo, hi)[None]
   c, _ = BK.interp_controls(bs.bank, spec, bj, mode, jnp.stack([thetadot0, tau]), v)
-  return c[0], mode, v[0, 0]
+  return c[0], mode, jnp.abs(v[0, 0] - dtheta) > CLIP_TOL
+
+
+def compensate(bs: BankSet, dth, mask, K):
+  """The Δθ_d to ask each joint's controller so that the synergy's joints, moving
+  together, reach dth (nj,): K (nj, nj) is the joints' inertia at the dive's
+  state (``momentum.joint_inertia``), its block on the moved joints the inertia they
+  move against; a controller trained at inertia I_j reaches Δθ_j·I_j/I' where the
+  movement meets I', so to first order it is asked (K_SS dth_S)_j / I_j. Both hips
+  of a pike move against ~0.42 of one hip's trained inertia, so uncompensated a
+  pike reaches ~2x its amplitude (docs/results.md, §4)."""
+  idx = np.nonzero(mask)[0]
+  ks = K[np.ix_(idx, idx)]
+  return dth.at[idx].set(ks @ dth[idx] / bs.i_train[idx])
 
 
 def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, target,
-                   law: TQ.TorqueLaw):
+                   law: TQ.TorqueLaw, K=None):
   """Pulses (nj) starting at t0, the involved mask (nj,), the movement end time, the
-  desired Δθ (nj,) of each joint, and the Δθ_d its controller was asked (nj,): the
-  desired one clipped into the controller's range.
+  Δθ_d asked of each joint's controller (nj,: before clipping), the synergy's wanted
+  Δθ (nj,) and whether the ask was clipped into the controller's range (nj,).
+  K (nj, nj): the joints' inertia at the dive's state, to ask for the wanted Δθ
+  as the joints move together (``compensate``); None: ask for it as it is.
 
   Joints outside the synergy get zero pulses (mask False)."""
   dth, mask = coupled_deltas(syn, amplitude, q)
+  ask = dth if K is None else compensate(bs, dth, mask, K)
   tau = external_torque(q, qd, target, law)
   z = jnp.zeros(J.NJ, jnp.float32)
-  w1, h1, w2, h2, asked = z, z, z, z, z
+  w1, h1, w2, h2, clipped = z, z, z, z, jnp.zeros(J.NJ, bool)
   for j in np.nonzero(mask)[0]:
-    c, mode, a = joint_controls(bs, int(j), dth[j], T_d, qd[j], tau[j])
+    c, mode, cl = joint_controls(bs, int(j), ask[j], T_d, qd[j], tau[j])
     p = dec.controls_to_pulses(c, mode)
     w1, h1, w2, h2 = w1.at[j].set(p.w1), h1.at[j].set(p.h1), w2.at[j].set(p.w2), h2.at[j].set(p.h2)
-    asked = asked.at[j].set(a)
+    clipped = clipped.at[j].set(cl)
   pulses = dec.Pulses(t0=jnp.full(J.NJ, t0, jnp.float32), w1=w1, h1=h1, w2=w2, h2=h2)
   m = jnp.asarray(mask)
   t_end = jnp.max(jnp.where(m, dec.end_time(pulses, 0.0), t0))
-  return pulses, m, t_end, dth, asked
+  return pulses, m, t_end, ask, dth, clipped

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from mujoco import mjx
 
 
@@ -54,3 +56,24 @@ def solve_base_velocity(m: mjx.Model, d: mjx.Data, P, L):
   rhs = jnp.concatenate([P, L]) - A[:, 6:] @ d.qvel[6:]
   vb = jnp.linalg.solve(A[:, :6], rhs)
   return d.qvel.at[:6].set(vb)
+
+
+def joint_inertia(m: mjx.Model, d: mjx.Data):
+  """(nj, nj) the joints' inertia in free flight at the configuration of d: the mass
+  matrix's joint block with the free base eliminated at zero momentum change
+  (M_jj - M_jb M_bb^-1 M_bj). Joints held still are locked: a set S of joints moving
+  alone has the sub-block [S, S], one joint its diagonal entry (the single-DOF
+  plant's effective inertia at that pose)."""
+  d = mjx.crb(m, _positions(m, d))
+  M = mjx.full_m(m, d)
+  return M[6:, 6:] - M[6:, :6] @ jnp.linalg.solve(M[:6, :6], M[:6, 6:])
+
+
+def joint_inertia_native(mj_model, qpos) -> np.ndarray:
+  """joint_inertia in float64 through native MuJoCo, at qpos."""
+  dd = mujoco.MjData(mj_model)
+  dd.qpos[:] = qpos
+  mujoco.mj_forward(mj_model, dd)
+  M = np.zeros((mj_model.nv, mj_model.nv))
+  mujoco.mj_fullM(mj_model, dd, M)
+  return M[6:, 6:] - M[6:, :6] @ np.linalg.solve(M[:6, :6], M[:6, 6:])

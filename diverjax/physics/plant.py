@@ -25,6 +25,7 @@ from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 from diverjax.physics import massmatrix as MM
 from diverjax.physics import model as M
+from diverjax.physics import momentum as MO
 from diverjax.physics import rk4 as RK
 from diverjax.physics import torque as TQ
 
@@ -295,6 +296,19 @@ class SingleDofPlant:
     return OneDofOutcome(dtheta=safe(q_T - th0), dthetadot=safe(qd_T - thetadot0), T=T,
                          overshoot=safe(over), virt_dtheta=safe((T * a1 - a2) / ie),
                          virt_dthetadot=safe(a1 / ie), finite=ok)
+
+
+def train_inertia(joint: str, pose: str = "neutral", dt: float = 0.002) -> float:
+  """The effective inertia (kg m²) of joint in free flight at the start of a
+  SingleDofPlant trial (the others at pose, the joint mid-range): the inertia its
+  controllers are trained at (``SingleDofPlant.i_eff``)."""
+  j = J.joint_index(joint)
+  m = M.diver_model(dt)
+  qpos = np.zeros(m.nq)
+  qpos[3] = 1.0
+  qpos[7:] = J.pose(pose)
+  qpos[7 + j] = 0.5 * (J.JOINTS[j].range[0] + J.JOINTS[j].range[1])
+  return float(MO.joint_inertia_native(m, qpos)[j, j])
 
 
 def make_single_dof_rollout(plant: SingleDofPlant, t_max: float, record: bool = False):
