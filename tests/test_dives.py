@@ -195,6 +195,17 @@ def test_select_greedy_and_exploring(rng):
     Q.init(np.zeros((0, 3)), np.zeros((3, Q.NZ)), 0.3)
 
 
+def test_saved_dive_configs_load_with_what_they_were_trained_with():
+  """A saved config without ``actions.inertia_comp`` is a coordinator trained without
+  the compensation: it loads with False, not the default True."""
+  from diverjax.configs import dive as DC
+  saved = json.loads(DC.get("default").to_json())
+  assert DC.from_saved(saved).actions.inertia_comp is True
+  del saved["actions"]["inertia_comp"]
+  assert DC.from_saved(saved).actions.inertia_comp is False
+  assert DC.episode_spec(DC.from_saved(saved)).inertia_comp is False
+
+
 # --------------------------------------------------------------------------- episodes
 @pytest.fixture(scope="session")
 def scripted():

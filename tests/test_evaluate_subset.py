@@ -43,8 +43,8 @@ def test_stop_and_dive_sets_of_one_joint(tmp_path, capsys):
   """The r_hip PHML controllers (the mode of the dives' T_d = 0.2 s) on their stop
   set and on the shipped dive queries (checkpoints/dives/dive_queries.npz), 6 each:
   every set has the keys the bank issue names; the dive set counts what it could not
-  ask apart from its errors and its coverage is the file's. The right hip's pike
-  queries (96 % of them inside the grid's v_s) are answered within 0.001 rad."""
+  ask apart from its errors and its coverage is the file's. Those of the right hip's
+  queries whose v_s the grid holds are answered within 0.001 rad."""
   from diverjax.bank import queries as QB
   from diverjax.bank import controllers as BK
   from diverjax.run import dive_queries as DQ
@@ -58,7 +58,7 @@ def test_stop_and_dive_sets_of_one_joint(tmp_path, capsys):
       assert k in s, k
     assert s["n"] + s["unreachable"] <= s["targets"] <= 25 * 6
   d = m["sets"]["dive"]
-  assert d["n"] >= 10 and d["dtheta_err_median"] <= 0.001, d
+  assert d["n"] >= 10 and d["inside_grid"]["n"] >= 5 and d["inside_grid"]["dtheta_err_median"] <= 0.001, d
   assert set(d["per_controller"]) <= {n for n in m["per_controller"]}
   q = DQ.load(DQ.SHIPPED)
   spec = BK.BankSpec.from_dict(CK.read_meta("checkpoints/bank_full")["spec"])

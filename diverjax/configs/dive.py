@@ -109,11 +109,22 @@ def full():
 PRESETS = {"smoke": smoke, "default": default, "full": full}
 
 
+# Fields a saved dive config may lack, and the value its coordinator was trained
+# with (where that is not the field's default).
+SAVED_WITHOUT = {"actions.inertia_comp": False}
+
+
 def from_saved(d: dict) -> ml_collections.ConfigDict:
-  """A dive config read back from a checkpoint over the defaults (a checkpoint
-  that lacks a field, e.g. ``devices``, loads with the field's default)."""
+  """A dive config read back from a checkpoint over the defaults: a field it lacks
+  loads with the value it was trained with (SAVED_WITHOUT), else the field's
+  default (e.g. ``devices``)."""
   from diverjax.configs.bank import overlay
-  return overlay(base(), d)
+  c = overlay(base(), d)
+  for path, value in SAVED_WITHOUT.items():
+    block, key = path.split(".")
+    if key not in (d.get(block) or {}):
+      c[block][key] = value
+  return c
 
 
 def get(name: str) -> ml_collections.ConfigDict:
