@@ -7,6 +7,7 @@ Writes metrics.json (dives.<code>.somersault_rev, twist_rev, tilt_deg_at_entry,
 entry_from_vertical_deg, hip_error_deg, arm_error_deg, energy_J, flight_s, the
 action sequence and which targets are met), <code>_filmstrip.png (the diver
 every 0.1 s of flight) and <code>.mp4 (offscreen MuJoCo; MUJOCO_GL=osmesa on CPU).
+--perturbed N flies N perturbed take-offs per dive (``dive.robustness``), greedy and open loop.
 --queries N also writes dive_queries.npz, the single-joint movements N episodes per
 dive ask of the bank (``experiments.evaluate``'s dive set reads it), and reports what
 those movements achieved (metrics.json ``in_dive``: per synergy and joint).
@@ -33,6 +34,12 @@ def _parser() -> argparse.ArgumentParser:
   ap.add_argument("--queries", type=int, default=0, metavar="N",
                   help="also write --out/dive_queries.npz: the controller queries of N episodes per dive "
                        "at the run's last exploration (the bank evaluation's dive set)")
+  ap.add_argument("--perturbed", type=int, default=0, metavar="N",
+                  help="also fly N perturbed take-offs per dive, greedy and the nominal actions replayed "
+                       "open loop (metrics: dives.<code>.perturbed)")
+  ap.add_argument("--perturb", default="0.05,0.2,5", metavar="L,V,DEG",
+                  help="perturbation sizes: ± share of L, ± m/s of vertical velocity, ± degrees of the "
+                       "shoulders (default 0.05,0.2,5)")
   return ap
 
 
@@ -47,6 +54,13 @@ def main(argv=None):
     ap.error(f"--every={a.every} must be in [0.02, 1] s")
   if not 0 <= a.queries <= 65536:
     ap.error(f"--queries={a.queries} must be in [0, 65536] episodes per dive (0: none)")
+  if not 0 <= a.perturbed <= 100000:
+    ap.error(f"--perturbed={a.perturbed} must be in [0, 100000] take-offs per dive (0: none)")
+  from diverjax.dive import robustness as RB
+  try:
+    a.pert = RB.Perturbation.parse(a.perturb)
+  except ValueError as e:
+    _cli.fail(f"--perturb: {e}")
   import time
   t0 = time.time()
   import jax
@@ -55,6 +69,8 @@ def main(argv=None):
   res = dict(dives={}, checkpoint=dict(path=a.checkpoint, step=meta["step"]))
   for code in codes:
     res["dives"][code] = _evaluate_dive(a, trainer, qs, code)
+    if a.perturbed:
+      res["dives"][code]["perturbed"] = _perturbed(a, trainer, qs, code)
   if a.queries:
     res["queries"], res["in_dive"] = _write_queries(a, trainer, qs)
   d = jax.devices()[0]
@@ -105,6 +121,16 @@ def _write_queries(a, trainer, qs):
   print("in-dive accuracy (achieved against asked, at each movement's end; rad, rad/s):")
   print("\n".join("  " + line for line in AC.table(acc)))
   return out, acc
+
+
+def _perturbed(a, trainer, qs, code: str) -> dict:
+  """--perturbed: the dive's success rates from perturbed take-offs (printed)."""
+  from diverjax.dive import robustness as RB
+  r = RB.evaluate(trainer.runner, qs, code, a.perturbed, a.pert)
+  print(f"{code} from {r['n']} perturbed take-offs (L ±{a.pert.L_frac:g}, v ±{a.pert.v_up:g} m/s, shoulders "
+        f"±{a.pert.arm_deg:g} deg): success {r['success_rate']:.1%} closed loop, "
+        f"{r['open_loop_success_rate']:.1%} open loop; per target {r['targets']} / {r['open_loop_targets']}")
+  return r
 
 
 def _evaluate_dive(a, trainer, qs, code: str) -> dict:

@@ -4,6 +4,8 @@
 #   bash experiments/gpu_dives.sh full [overrides]  # Q-learning, `full` preset (+ greedy evaluation)
 #   bash experiments/gpu_dives.sh default           # the shipped coordinator: train, ship (dives_ship.tgz),
 #                                                   #   evaluate with QUERIES episodes a dive (in-dive accuracy)
+#   bash experiments/gpu_dives.sh robust            # N perturbed take-offs: the shipped coordinator, then
+#                                                   #   one trained from perturbed take-offs (train.perturb)
 #   bash experiments/gpu_dives.sh grad              # gradient baseline from checkpoints/dives
 # Runs live under $RUNS (/tmp/diverjax_runs): a carried folder is replaced on
 # every call, so a run inside it could not resume on the next one.
@@ -49,6 +51,21 @@ case "$stage" in
     cp "$R/dives/metrics.json" "$OUT/dives_metrics.json" 2>/dev/null
     cp "$R/dives/plots/learning_curve.png" "$OUT/dives_learning_curve.png" 2>/dev/null
     cp "$R/dives_eval/metrics.json" "$OUT/dives_eval.json" 2>/dev/null ;;
+  robust)
+    N=${N:-1000}; P=${PERTURB:-0.05,0.2,5}
+    timeout "${EVAL_LIMIT:-200}" python3 -m experiments.evaluate_dive --checkpoint checkpoints/dives \
+      --out "$R/robust_shipped" --no-render --perturbed "$N" --perturb "$P" 2>&1 | grep --line-buffered -v '^Failed to import' \
+      | tee "$OUT/robust.log" | grep --line-buffered perturbed
+    cp "$R/robust_shipped/metrics.json" "$OUT/robust_shipped.json" 2>/dev/null
+    t0=$(date +%s)
+    timeout "${LIMIT:-300}" python3 -m experiments.train_dive --preset default --out "$R/dives_perturb" --no-progress \
+      --config.train.perturb="$P" "$@" 2>&1 | grep --line-buffered -v '^Failed to import' | tee -a "$OUT/robust.log" | tail -6
+    echo "train_dive rc=${PIPESTATUS[0]} after $(( $(date +%s) - t0 )) s" | tee -a "$OUT/robust.log"
+    timeout "${EVAL_LIMIT:-200}" python3 -m experiments.evaluate_dive --checkpoint "$R/dives_perturb" \
+      --out "$R/robust_trained" --no-render --perturbed "$N" --perturb "$P" 2>&1 | grep --line-buffered -v '^Failed to import' \
+      | tee -a "$OUT/robust.log" | grep --line-buffered perturbed
+    cp "$R/dives_perturb/metrics.jsonl" "$OUT/robust_trained_metrics.jsonl" 2>/dev/null
+    cp "$R/robust_trained/metrics.json" "$OUT/robust_trained.json" 2>/dev/null ;;
   grad)
     MUJOCO_GL=disable timeout "${LIMIT:-420}" python3 -m experiments.gradient_dive --checkpoint checkpoints/dives --out "$R/dives_grad" \
       --steps "${STEPS:-100}" "$@" 2>&1 | tr '\r' '\n' | grep --line-buffered -v 'it/s\]$' | tee "$OUT/dives_grad.log" | tail -8

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -322,6 +323,48 @@ def test_episodes_record_what_each_movement_achieved(scripted):
   assert s["pike"]["r_hip"]["n_unclipped"] == len(e) >= 1
   assert s["pike"]["r_hip"]["dtheta_err_median"] == pytest.approx(np.median(e), rel=1e-5)
   assert len(AC.table(s)) == 1 + sum(len(v) for k, v in s.items() if k != "all") + 1
+
+
+def test_perturbed_takeoffs_stay_in_their_bounds_and_bad_sizes_fail():
+  from diverjax.dive import dives as DV
+  from diverjax.dive import robustness as RB
+  from diverjax.physics import joints as J
+  p = RB.Perturbation.parse("0.05,0.2,5")
+  to = RB.perturbed_takeoffs("103B", 200, p, seed=3)
+  L, v, dq = np.asarray(to.L), np.asarray(to.v_up), np.degrees(np.asarray(to.dq))
+  assert np.all(np.abs(L / 60.0 - 1) <= 0.05 + 1e-6) and np.std(L) > 1.0
+  assert np.all(np.abs(v - 3.0) <= 0.2 + 1e-6)
+  assert np.all(np.abs(dq[:, list(RB.ARM_JOINTS)]) <= 5 + 1e-4) and np.abs(dq[:, list(RB.ARM_JOINTS)]).max() > 4
+  others = [j for j in range(J.NJ) if j not in RB.ARM_JOINTS]
+  assert np.all(dq[:, others] == 0.0)
+  np.testing.assert_array_equal(np.asarray(RB.perturbed_takeoffs("103B", 200, p, seed=3).L), L)
+  for text, msg in (("0.5,0.2,5", "perturbation L=0.5 must be in [0, 0.2]"), ("0.05,2,5", "v=2.0"),
+                    ("0.05,0.2,30", "deg=30.0"), ("0.05,0.2", "three numbers")):
+    with pytest.raises(ValueError, match=re.escape(msg)):
+      RB.Perturbation.parse(text)
+  # the batch targets agree with the metrics' targets_met
+  y = np.array([[1.52, -0.97, np.radians(4.0), np.radians(3.0), np.radians(25.0)],
+                [1.40, 1.00, 0.0, 0.0, 0.0]])
+  m = dict(somersault_rev=1.52, twist_rev=-0.97, entry_from_vertical_deg=4.0, hip_error_deg=3.0,
+           arm_error_deg=25.0)
+  assert DV.targets_met_batch(y, "5132D")[0].tolist() == list(DV.targets_met(m, "5132D").values())
+  assert DV.targets_met_batch(y, "5132D")[1].tolist() == [False, True, True, True, True]
+
+
+def test_robustness_flies_closed_and_open_loop_from_perturbed_takeoffs(scripted):
+  """A scripted policy ignores the state, so its closed loop is its open-loop replay:
+  the same rates, the nominal row the same dive; the perturbed take-offs change the
+  outcome (not every target holds at the rate of the nominal dive)."""
+  import jax.numpy as jnp
+  from diverjax.dive import robustness as RB
+  r, to, ep = scripted
+  seq = jnp.asarray(ep.acts[0], jnp.int32)                    # pike / open / open
+  out = RB.evaluate(r, seq, "103B", 6, RB.Perturbation(0.05, 0.2, 5.0), seed=1)
+  assert out["n"] == 6 and out["nominal_open_loop_equal"]
+  assert out["success_rate"] == out["open_loop_success_rate"]
+  assert out["targets"] == out["open_loop_targets"] and out["nonfinite"] == 0
+  assert set(out["targets"]) == set(RB.TARGETS)
+  assert out["nominal_actions"][0] == "pike(a=1.40, wait=0.16s)"
 
 
 # --------------------------------------------------------------------------- training loop

@@ -61,6 +61,8 @@ def base() -> ml_collections.ConfigDict:
   c.train.local0 = 0.2                      # share of local (greedy synergy, nearby wait) exploration
   c.train.local1 = 0.6
   c.train.local_radius = 0.08               # s
+  c.train.perturb = ""                      # "L,v,deg": exploring episodes take off perturbed
+                                            #   (dive.robustness); "" = the nominal take-off
   c.train.ckpt_every = 5
   c.train.max_to_keep = 2
   c.train.query_batches = 1                 # batches at the last exploration whose controller queries
@@ -216,9 +218,22 @@ def validate(c) -> None:
   _req(0 <= t.local_radius <= 1, f"config.train.local_radius={t.local_radius} must be in [0, 1] s")
   _req(t.ckpt_every >= 1, "config.train.ckpt_every must be >= 1")
   _req(t.max_to_keep >= 1, "config.train.max_to_keep must be >= 1")
+  perturbation(c)
   qb = t.get("query_batches", 0)
   _req(isinstance(qb, int) and not isinstance(qb, bool) and 0 <= qb <= 64,
        f"config.train.query_batches={qb!r} must be an integer in [0, 64] (0: no dive_queries.npz)")
+
+
+def perturbation(c):
+  """config.train.perturb as a robustness.Perturbation (None: off)."""
+  from diverjax.dive import robustness as RB
+  text = str(c.train.get("perturb", ""))
+  if not text.strip():
+    return None
+  try:
+    return RB.Perturbation.parse(text)
+  except ValueError as e:
+    raise ConfigError(f"config.train.perturb: {e}") from None
 
 
 def episode_spec(c):

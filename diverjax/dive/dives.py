@@ -101,6 +101,16 @@ def reward(y_p, y_d, tol, energy, ok):
 R_FLOOR = -12.0
 
 
+def targets_met_batch(y_p, code: str) -> np.ndarray:
+  """(B, 5) whether each outcome y_p (B, 5), as ``distance_sq`` takes it, meets each
+  target of dive code (somersault, twist, vertical, hips, arms)."""
+  y = np.asarray(y_p, np.float64)
+  d, tol = get(code), tolerances(code).astype(np.float64)
+  err = np.stack([y[:, 0] - d.somersault_rev, np.abs(y[:, 1]) - d.twist_rev, y[:, 2], y[:, 3],
+                  y[:, 4]], -1)
+  return np.abs(err) <= tol + 1e-9
+
+
 def targets_met(m: dict, code: str) -> dict[str, bool]:
   """Which targets a dive's metrics (the metrics.json entry) meet."""
   d = get(code)

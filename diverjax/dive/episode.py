@@ -110,6 +110,7 @@ class Takeoff:
   v_fwd: jax.Array
   y_d: jax.Array        # (2,) desired (somersault rev, |twist| rev)
   tol: jax.Array        # (5,) reward tolerances
+  dq: jax.Array         # (nj,) joint angles at take-off away from the overhead pose (rad)
 
 
 def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
@@ -123,7 +124,8 @@ def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
       rows.append((d.L, d.v_up, d.v_fwd, DV.desired(c), DV.tolerances(c)))
       which.append(k)
   f = lambda i: jnp.asarray(np.stack([np.asarray(r[i], np.float32) for r in rows]))
-  return Takeoff(L=f(0), v_up=f(1), v_fwd=f(2), y_d=f(3), tol=f(4)), np.asarray(which)
+  return (Takeoff(L=f(0), v_up=f(1), v_fwd=f(2), y_d=f(3), tol=f(4),
+                  dq=jnp.zeros((len(rows), J.NJ), jnp.float32)), np.asarray(which))
 
 
 @struct.dataclass
@@ -212,7 +214,8 @@ class Runner:
     self._rec = {}
 
   def takeoff(self, to: Takeoff) -> DP.DiveState:
-    q = jnp.asarray(J.pose("overhead"), jnp.float32)
+    law = self.plant.law
+    q = jnp.clip(jnp.asarray(J.pose("overhead"), jnp.float32) + to.dq, law.lo, law.hi)
     return self.plant.takeoff(q, jnp.zeros(J.NJ), jnp.stack([0.0, to.v_fwd, to.v_up]),
                               jnp.stack([-to.L, 0.0, 0.0]))
 

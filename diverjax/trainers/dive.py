@@ -34,6 +34,7 @@ from diverjax.dive import accuracy as AC
 from diverjax.dive import dives as DV
 from diverjax.dive import episode as E
 from diverjax.dive import qfunction as Q
+from diverjax.dive import robustness as RB
 from diverjax import sharding as SH
 from diverjax.dive import synergies as SY
 from diverjax.configs.bank import ConfigError
@@ -71,6 +72,8 @@ class Trainer:
     self.runner = E.Runner(self.spec, bankset, policy)
     n = int(cfg.train.episodes_per_dive)
     self.to, self.which = E.takeoffs(self.codes, n)
+    self.to_nominal = self.to
+    self.pert = DC.perturbation(cfg)
     self.greedy_rows = np.arange(len(self.codes)) * n
     self.to1, _ = E.takeoffs(self.codes, 1)
     # episodes split over a 1-D mesh of the local devices (sharding.py); the
@@ -106,10 +109,22 @@ class Trainer:
     ex[self.greedy_rows] = 0.0
     return jnp.asarray(ex)
 
+  def takeoffs(self, it: int):
+    """Iteration it's take-offs: the nominal ones, or with config.train.perturb each
+    exploring episode's perturbed (seeded by seed and it), the greedy rows nominal."""
+    if self.pert is None:
+      return self.to
+    to = RB.perturb(self.to_nominal, self.pert, [int(self.cfg.seed), int(it)])
+    keep = np.zeros(len(self.which), bool)
+    keep[self.greedy_rows] = True
+    to = jax.tree.map(lambda p, q: jnp.where(jnp.reshape(keep, (-1,) + (1,) * (p.ndim - 1)), q, p),
+                      to, jax.tree.map(jnp.asarray, self.to_nominal))
+    return SH.put(to, self.mesh, SH.BATCH)
+
   def batch(self, qs: Q.QState, it: int) -> E.Episodes:
     key = jax.random.fold_in(jax.random.PRNGKey(int(self.cfg.seed)), it)
     keys = jax.random.split(key, len(self.which))
-    return self.runner.run(SH.replicate(qs, self.mesh), self.to, self._put(self.explore(it)),
+    return self.runner.run(SH.replicate(qs, self.mesh), self.takeoffs(it), self._put(self.explore(it)),
                            self._put(keys))
 
   def _put(self, x):
