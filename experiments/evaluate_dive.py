@@ -118,7 +118,7 @@ def _write_queries(a, trainer, qs):
                                                     **{k: prov[k] for k in ("command", "commit", "dirty",
                                                                             "hardware", "date")}))
   print(f"wrote {path}: {out['n']} controller queries of {out['episodes']} episodes {out['per_joint']}")
-  print("in-dive accuracy (achieved against asked, at each movement's end; rad, rad/s):")
+  print("in-dive accuracy (achieved against the synergy's wanted Δθ at each movement's end; rad, rad/s):")
   print("\n".join("  " + line for line in AC.table(acc)))
   return out, acc
 

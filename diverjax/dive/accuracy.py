@@ -26,8 +26,8 @@ def movements(ep, spec, bank_spec) -> dict:
   asked = np.asarray(ep.asked, bool) & np.asarray(ep.finite, bool)[:, None, None]
   keep = asked & np.asarray(ep.reached_ok, bool)
   b, k, j = np.nonzero(keep)
-  acts = np.asarray(ep.acts)[b, k]
-  syn = np.asarray([spec.synergies[spec.actions[a][0]] for a in acts], object)
+  syn_of_action = np.asarray([spec.synergies[s] for s, _, _ in spec.actions], object)
+  syn = syn_of_action[np.asarray(ep.acts)[b, k]]
   q = np.asarray(ep.queries, np.float32)[b, k, j]
   reached = np.asarray(ep.reached, np.float32)[b, k, j]
   bj = np.asarray(BK.joint_map(bank_spec))[j]

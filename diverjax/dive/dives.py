@@ -111,12 +111,11 @@ def targets_met_batch(y_p, code: str) -> np.ndarray:
   return np.abs(err) <= tol + 1e-9
 
 
+TARGETS = ("somersault", "twist", "vertical", "hips", "arms")
+
+
 def targets_met(m: dict, code: str) -> dict[str, bool]:
-  """Which targets a dive's metrics (the metrics.json entry) meet."""
-  d = get(code)
-  return dict(
-      somersault=abs(m["somersault_rev"] - d.somersault_rev) <= d.som_tol,
-      twist=abs(abs(m["twist_rev"]) - d.twist_rev) <= d.twist_tol,
-      vertical=m["entry_from_vertical_deg"] <= d.vertical_tol_deg,
-      hips=m["hip_error_deg"] <= d.hip_tol_deg,
-      arms=m["arm_error_deg"] <= d.arm_tol_deg)
+  """Which targets a dive's metrics (the metrics.json entry) meet (targets_met_batch)."""
+  y = [[m["somersault_rev"], m["twist_rev"]] + [math.radians(m[k]) for k in
+        ("entry_from_vertical_deg", "hip_error_deg", "arm_error_deg")]]
+  return {t: bool(x) for t, x in zip(TARGETS, targets_met_batch(y, code)[0])}

@@ -14,6 +14,7 @@ A dive succeeds when it reaches the water finite and meets all its targets.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -26,7 +27,7 @@ from diverjax.physics import joints as J
 
 ARM_JOINTS = tuple(J.joint_index(n) for n in ("r_shoulder_abd", "r_shoulder_flex", "l_shoulder_abd",
                                               "l_shoulder_flex"))
-TARGETS = ("somersault", "twist", "vertical", "hips", "arms")
+TARGETS = DV.TARGETS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +72,13 @@ def _replay(p, y, y_d, key, k, explore):
   return p[jnp.minimum(k, p.shape[0] - 1)]
 
 
+@functools.lru_cache(maxsize=4)
+def replay_runner(runner: E.Runner) -> E.Runner:
+  """runner's episodes with the actions given (params: (K,) action ids) instead of its
+  policy; one per runner, so every dive of an evaluation runs one compiled program."""
+  return E.Runner(runner.spec, runner.bs, _replay, runner.plant)
+
+
 def evaluate(runner: E.Runner, qs, code: str, n: int, pert: Perturbation, seed: int = 0) -> dict:
   """``dives.<code>.perturbed``: success rates over n perturbed take-offs of the
   greedy policy (``success_rate``) and of its nominal actions replayed
@@ -84,7 +92,7 @@ def evaluate(runner: E.Runner, qs, code: str, n: int, pert: Perturbation, seed: 
   closed = jax.tree.map(np.asarray, runner.run(qs, to, explore, keys))
   K, n_dec = runner.spec.max_decisions, int(closed.n_dec[0])
   seq = np.where(np.arange(K) < n_dec, closed.acts[0], 0).astype(np.int32)
-  open_ = E.Runner(runner.spec, runner.bs, _replay, runner.plant).run(jnp.asarray(seq), to, explore, keys)
+  open_ = replay_runner(runner).run(jnp.asarray(seq), to, explore, keys)
   out = dict(n=int(n), perturbation=dataclasses.asdict(pert), seed=int(seed),
              nominal_actions=[runner.spec.action_name(int(a)) for a in seq[:n_dec]])
   for name, ep in (("", closed), ("open_loop_", jax.tree.map(np.asarray, open_))):

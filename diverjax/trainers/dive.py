@@ -118,7 +118,7 @@ class Trainer:
     keep = np.zeros(len(self.which), bool)
     keep[self.greedy_rows] = True
     to = jax.tree.map(lambda p, q: jnp.where(jnp.reshape(keep, (-1,) + (1,) * (p.ndim - 1)), q, p),
-                      to, jax.tree.map(jnp.asarray, self.to_nominal))
+                      to, self.to_nominal)
     return SH.put(to, self.mesh, SH.BATCH)
 
   def batch(self, qs: Q.QState, it: int) -> E.Episodes:
