@@ -55,10 +55,12 @@ def load(checkpoint: str, over=(), check=None, flag: str = "--checkpoint"):
   except CK.CheckpointError as e:      # missing, unreadable or another kind: one line
     _cli.fail(str(e))
   cfg = CF.from_saved(meta["config"])
-  _cli.apply_overrides(cfg, [(k, v) for k, v in over if k.startswith("eval.")])
-  bad = [k for k, _ in over if not k.startswith("eval.")]
+  # the evaluation's settings and the engine that simulates it; the bank's own fields stay
+  free = lambda k: k.startswith("eval.") or k == "engine"
+  _cli.apply_overrides(cfg, [(k, v) for k, v in over if free(k)])
+  bad = [k for k, _ in over if not free(k)]
   if bad:
-    _cli.fail(f"--config.{bad[0]}: only eval.* fields can be changed at evaluation")
+    _cli.fail(f"--config.{bad[0]}: only eval.* fields and engine can be changed at evaluation")
   if check is not None:
     check(cfg)
   with _cli.config_errors():
@@ -298,6 +300,7 @@ def _evaluate_sets(a, setup, bank, meta, sets, EV, rows, say, queries=None) -> d
   res["checkpoint"] = dict(path=a.checkpoint, step=meta["step"])
   from diverjax.trainers.bank import device_name
   res["device"] = device_name()
+  res["engine"] = setup.plant.engine
   with open(os.path.join(a.out, "metrics.json"), "w") as f:
     json.dump(res, f, indent=2)
   print(table(res))

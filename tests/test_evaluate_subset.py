@@ -129,3 +129,26 @@ def test_shipped_fig7_bank_answers_its_recorded_fig7_query_and_stop_set(tmp_path
   assert got["coverage"] == want["coverage"] and got["source"] == want["source"]
   assert got["n"] >= 10 and got["no_controller"] == want["no_controller"] > 0     # the hips'
   assert got["n"] + got["unreachable"] == got["targets"] == 50
+
+
+def test_whole_bank_on_the_reduced_engine_matches_the_recorded_metrics(tmp_path, capsys):
+  """All 500 controllers on the reduced single-DOF engine (--config.engine=reduced), 20
+  movements of each set per controller: every controller evaluated, the metrics say which
+  engine ran, and the pooled random, box and stop medians lie near the shipped bank's
+  recorded ones (its MJX evaluation, 1,000 movements a controller)."""
+  rec = CK.read_meta("checkpoints/bank_full")["provenance"]["metrics"]
+  m = E.main(BASE + ["--out", str(tmp_path), "--sample", "20", "--sets", "box,stop",
+                     "--config.engine=reduced"])
+  assert m["subset"]["controllers"] == 500 and m["engine"] == "reduced"
+  assert sorted(m["per_controller"]) == sorted(rec["per_controller"])
+  for name, k in (("random", 1.4), ("box", 2.0), ("stop", 2.0)):   # 20 movements: the box's first 20 are harder
+    got, want = m["sets"][name]["dtheta_err_median"], rec["sets"][name]["dtheta_err_median"]
+    assert want / k <= got <= k * want, (name, got, want)
+  assert m["fig7"]["dtheta_err"] <= 0.001 and m["fig7"]["dthetadot_err"] <= 0.01
+
+
+def test_engine_is_checked_before_anything_compiles(tmp_path, capsys):
+  with pytest.raises(SystemExit) as e:
+    E.main(BASE + ["--out", str(tmp_path), "--config.engine=warp"])
+  err = capsys.readouterr().err.strip().splitlines()
+  assert e.value.code == 2 and len(err) == 1 and "config.engine='warp' must be mjx or reduced" in err[0], err

@@ -50,6 +50,9 @@ def base() -> ml_collections.ConfigDict:
   c.exact_width = BK.BankSpec.default("exact_width")  # True: a controller's width output is the
                                    #   decoder's inverse of the desired T (T = 2 pw + rise or W + rise), not learned: no T error
                                    #   (not for pwm, whose T is |pw1| + |pw2|)
+  c.engine = "mjx"                 # the single-DOF plant: mjx (MJX's RK4 of the two floating bodies) |
+                                   #   reduced (the same trials on the joint's one reduced equation,
+                                   #   diverjax.physics.reduced: float32 round-off apart, ~100x cheaper)
   c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
   c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
 

@@ -30,6 +30,8 @@ def _check_plant(c) -> None:
   _req(c.version == MG.CONFIG_VERSION, f"config.version={c.version!r} must be {MG.CONFIG_VERSION} (saved configs "
        "of older versions load through configs.bank.from_saved)")
   _req(c.method in ("rls", "rls+grad"), f"config.method={c.method!r} must be rls or rls+grad")
+  _req(c.get("engine", "mjx") in ("mjx", "reduced"),
+       f"config.engine={c.get('engine')!r} must be mjx or reduced")
   _req(c.pose in J.POSES_DEG, f"config.pose={c.pose!r} must be one of {', '.join(J.POSES_DEG)}")
   _req(0 < c.dt <= 0.005, f"config.dt={c.dt} must be in (0, 0.005] s")
   _req(0 < c.rise <= 0.05, f"config.rise={c.rise} must be in (0, 0.05] s")

@@ -128,6 +128,8 @@ class SingleDofPlant:
   one vmapped call (``jidx`` picks each trial's joint).
   """
 
+  engine = "mjx"      # the reduced equation of the same trials: diverjax.physics.reduced
+
   def __init__(self, joints: Sequence[str], pose: str = "neutral", dt: float = 0.002,
                rise: float = 0.004, start_deg: Sequence[float] | None = None,
                substeps: int = SUBSTEPS, exact_end: bool = EXACT_END,
@@ -231,7 +233,7 @@ class SingleDofPlant:
     d = self._start_data(jidx, th0, thetadot0)
     step = self._step_fn(m, law, p, T, tau_ext, record)
     z = jnp.zeros((), jnp.float32)
-    init = (d, d.qpos[7:8], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
+    init = (d, self._joint(d)[0], jnp.array(False), z, z, z, z, z, jnp.array(True), z)
     return step, batched_like(init, c[0]), th0, T
 
   def _start_data(self, jidx, th0, thetadot0):
@@ -257,7 +259,7 @@ class SingleDofPlant:
     def step(carry, k):
       d, target, found, q_T, qd_T, over, a1, a2, fin, lag = carry
       t = k * dt
-      q, qd = d.qpos[7:8], d.qvel[6:7]
+      q, qd = self._joint(d)
       before = t < T
       cross = before & (t + dt >= T) & ~found
       # exact_end: the step that crosses T is cut short to end at T, so the
@@ -265,9 +267,8 @@ class SingleDofPlant:
       h = jnp.where(cross, jnp.maximum(T - t, 0.0), dt) if self.exact_end else dt
       target = dec_follow(t + 0.5 * h, q, target)
       tau, tlim = law_mean(t, h, q, qd, target)
-      ms = m.replace(opt=m.opt.replace(timestep=h)) if self.exact_end else m
-      d = _step(ms, d.replace(ctrl=tau), self.factor, self.rk4)
-      q1, qd1 = d.qpos[7], d.qvel[6]
+      d = self._advance(m, d, tau, h)
+      q1, qd1 = (x[0] for x in self._joint(d))
       a = 1.0 if self.exact_end else jnp.clip((T - t) / dt, 0.0, 1.0)
       q_T = jnp.where(cross, q[0] + a * (q1 - q[0]), q_T)
       qd_T = jnp.where(cross, qd[0] + a * (qd1 - qd[0]), qd_T)
@@ -277,7 +278,7 @@ class SingleDofPlant:
       w = jnp.where(before, jnp.minimum(dt, T - t), 0.0)
       a1 = a1 + tlim[0] * w
       a2 = a2 + tlim[0] * w * (t + 0.5 * w)
-      fin = fin & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+      fin = fin & self._finite(d)
       lag = lag + (dt - h)             # the state's time runs this far behind k dt after the cut
       out = (t + dt - lag, q1, qd1, tau[0]) if record else None
       return (d, target, found, q_T, qd_T, over, a1, a2, fin, lag), out
@@ -286,6 +287,20 @@ class SingleDofPlant:
       return TQ.follow_target(t, q, p, active, target, rise)
 
     return step
+
+  # The state's interface of _step_fn: the MJX data here, (θ, θ̇) in the reduced plant
+  # (diverjax.physics.reduced).
+  def _joint(self, d):
+    """The joint's (θ (1,), θ̇ (1,)) in state d."""
+    return d.qpos[7:8], d.qvel[6:7]
+
+  def _finite(self, d):
+    return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+
+  def _advance(self, m, d, tau, h):
+    """State d one RK4 step of h (s) on model m, the joint torque tau (1,) held."""
+    m = m.replace(opt=m.opt.replace(timestep=h)) if self.exact_end else m
+    return _step(m, d.replace(ctrl=tau), self.factor, self.rk4)
 
   def _outcome(self, jidx, th0, thetadot0, T, carry) -> OneDofOutcome:
     """The OneDofOutcome of a trial's final scan carry (zeros where it is not finite)."""

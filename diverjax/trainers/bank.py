@@ -196,7 +196,7 @@ def _bookkeeping(setup, info: dict, rows: list, wall: float) -> dict:
              dropped=int(sum(r["dropped"] for r in rows)),
              nonfinite=int(info["init_nonfinite"] + sum(r["nonfinite"] for r in rows)),
              wall_s=float(wall), device=device_name(), centres=info.get("centres_padded"),
-             mass_matrix=setup.plant.jacobian, mass_factor=setup.plant.factor,
+             engine=setup.plant.engine, mass_matrix=setup.plant.jacobian, mass_factor=setup.plant.factor,
              init=dict(kept=info["init_kept"], centres_kept=info.get("centres_kept"),
                        wall_s=info.get("init_wall_s")),
              phase_wall_s=dict(collect=info.get("init_wall_s"), fit=info.get("fit_wall_s"),

@@ -17,7 +17,7 @@ from diverjax.bank import rollouts as RO
 from diverjax.configs import bank as CF
 from diverjax.configs import checks as VAL
 from diverjax.physics import decoders as dec
-from diverjax.physics import plant as P
+from diverjax.physics import reduced as RD
 
 
 class Setup:
@@ -129,7 +129,7 @@ def plant_key(cfg, spec) -> dict:
   return dict(joints=spec.joints, modes=spec.modes, pose=spec.pose, dt=spec.dt, rise=spec.rise,
               substeps=spec.substeps, exact_end=spec.exact_end,
               hold_while_moving=spec.hold_while_moving, grid=[spec.thetadot0, spec.tau_accel],
-              controls=json.loads(cfg.controls.to_json_best_effort()),
+              controls=json.loads(cfg.controls.to_json_best_effort()), engine=cfg.get("engine", "mjx"),
               devices=len(SH.local_devices(int(cfg.get("devices", 0)))))
 
 
@@ -141,8 +141,9 @@ def _plant_side(cfg, spec, table) -> dict:
   mode = np.asarray(table["mode"])
   mesh = SH.bank_mesh(spec.n, [int(np.sum(mode == m)) for m in spec.modes],
                       SH.local_devices(int(cfg.get("devices", 0))))
-  plant = P.SingleDofPlant(spec.joints, spec.pose, spec.dt, spec.rise, substeps=spec.substeps,
-                           exact_end=spec.exact_end, hold_while_moving=spec.hold_while_moving)
+  make = RD.plant_class(cfg.get("engine", "mjx"))
+  plant = make(spec.joints, spec.pose, spec.dt, spec.rise, substeps=spec.substeps,
+               exact_end=spec.exact_end, hold_while_moving=spec.hold_while_moving)
   simulate = BK.make_simulator(plant, spec, cfg.controls, mesh=mesh)
   out = dict(plant=plant, simulate=simulate, sim=_chunked(simulate, mesh), mesh=mesh)
   _PLANT_SIDE[key] = out

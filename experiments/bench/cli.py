@@ -41,7 +41,7 @@ def parse_batches(text: str) -> list[int]:
 def build_parser() -> argparse.ArgumentParser:
   ap = argparse.ArgumentParser(prog="python -m experiments.bench",
                                description="MJX vs native MuJoCo simulation throughput.")
-  ap.add_argument("--plants", default=",".join(TP.PLANTS),
+  ap.add_argument("--plants", default=",".join(TP.DEFAULT_PLANTS),
                   help="comma list of: " + ", ".join(TP.PLANTS))
   ap.add_argument("--batches", default="64,256",
                   help="comma list of batch sizes (GPU: 1024,4096,16384,32768,65536,131072)")

@@ -29,10 +29,12 @@ with contextlib.redirect_stdout(sys.stderr):
   from diverjax.physics import decoders as dec
   from diverjax.physics import joints as J
   from diverjax.physics import plant as P
+  from diverjax.physics import reduced as RD
   from diverjax.physics import dive_plant as DP
   from diverjax import sharding as SH
 
-PLANTS = ("single_dof", "dive")
+PLANTS = ("single_dof", "dive", "single_dof_reduced")
+DEFAULT_PLANTS = ("single_dof", "dive")
 PNG_NAME = "steps_per_s.png"
 
 # random PHM controls: heights within +-HEIGHT_FRAC * torque_max, widths in [PW_MIN, PW_MAX]
@@ -69,6 +71,8 @@ NOTES = [
     "single_dof: the MJX rollout of make_single_dof_rollout (trial outcomes only, "
     "no trajectories), random PHM controls on one joint, whose model the compiled program "
     "takes whole; native uses plant.mj_models[0] (one actuator) from the same start state.",
+    "single_dof_reduced: single_dof's rollout on the reduced engine (diverjax.physics.reduced: "
+    "the joint's one equation, RK4 in float32, no MJX); native is single_dof's.",
     "dive: the timed MJX call is takeoff vmapped over the batch (one forward pass "
     "and a momentum solve per world) followed by DivePlant.segment with "
     "record=False; native starts every world from that takeoff state on "
@@ -145,8 +149,8 @@ class Case:
 
 
 def single_dof_case(joint: str, t_max: float, seed: int, substeps: int = P.SUBSTEPS,
-                    rk4: str | None = None) -> Case:
-  plant = P.SingleDofPlant([joint], substeps=substeps)
+                    rk4: str | None = None, engine: str = "mjx") -> Case:
+  plant = RD.plant_class(engine)([joint], substeps=substeps)
   plant.rk4 = rk4 or plant.rk4
   roll = P.make_single_dof_rollout(plant, t_max)
   n = roll.n_steps
@@ -165,7 +169,7 @@ def single_dof_case(joint: str, t_max: float, seed: int, substeps: int = P.SUBST
   qpos[3], qpos[7] = 1.0, float(plant.theta_start[0])     # as SingleDofPlant.trial
   m = plant.mj_models[0]
   state0 = native_state(m, qpos, np.zeros(m.nv))
-  return Case("single_dof", n, m, roll.jitted, args, ctrl, state0,
+  return Case("single_dof" if engine == "mjx" else f"single_dof_{engine}", n, m, roll.jitted, args, ctrl, state0,
               lambda out: float(np.mean(np.asarray(out.finite))))
 
 
@@ -203,8 +207,9 @@ def dive_case(n_steps: int, seed: int, substeps: int = P.SUBSTEPS, rk4: str | No
 
 
 def make_case(name: str, a: argparse.Namespace) -> Case:
-  if name == "single_dof":
-    return single_dof_case(a.joint, a.t_max, a.seed, a.substeps, a.rk4_stages)
+  if name in ("single_dof", "single_dof_reduced"):
+    engine = "reduced" if name == "single_dof_reduced" else "mjx"
+    return single_dof_case(a.joint, a.t_max, a.seed, a.substeps, a.rk4_stages, engine)
   return dive_case(a.dive_steps, a.seed, a.substeps, a.rk4_stages)
 
 
