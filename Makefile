@@ -5,10 +5,11 @@ STAMP  := $(VENV)/.installed
 PRESET ?= default
 OUT    ?= runs/train_grid_$(PRESET)
 
-.PHONY: setup lock train test demo bench clean ship-fig7 ship-dives
+.PHONY: setup lock train test demo bench clean ship-fig7 ship-bank-cpu ship-dives
 
 # The shipped artefacts, each trained by today's code and shipped with its provenance
-# (experiments.ship). checkpoints/bank_full is trained on a GPU: docs/gpu.md.
+# (experiments.ship). checkpoints/bank_full is trained on a GPU (docs/gpu.md); bank_cpu, its
+# 2-core CPU counterpart, here.
 SHIP_RUNS ?= runs/ship
 
 # constraints.txt pins every package to the versions the tests ran on; `make lock` rewrites it.
@@ -51,6 +52,10 @@ bench: setup
 ship-fig7: setup
 	$(PY) -m experiments.train_grid --preset fig7 --out $(SHIP_RUNS)/bank_fig7 --no-progress
 	$(PY) -m experiments.ship $(SHIP_RUNS)/bank_fig7 checkpoints/bank_fig7
+
+ship-bank-cpu: setup
+	$(PY) -m experiments.train_grid --preset full_cpu --out $(SHIP_RUNS)/bank_cpu --no-progress
+	$(PY) -m experiments.ship $(SHIP_RUNS)/bank_cpu checkpoints/bank_cpu
 
 ship-dives: setup
 	$(PY) -m experiments.train_dive --preset default --out $(SHIP_RUNS)/dives --no-progress

@@ -277,6 +277,21 @@ def full():
   return c
 
 
+def full_cpu():
+  """The full bank on the 2-core CPU: the same ten joints, modes and v_s grid as ``full``,
+  from the paper's 1,439 plant trials per controller, on the reduced engine."""
+  c = full()
+  c.preset = "full_cpu"
+  c.engine = "reduced"             # each joint's one reduced equation: the 719,500 trials in ~25 s
+  c.method = "rls"                 # least squares on the initial trials: every plant trial is one of
+                                   #   the 1,439 (the refit's target rollouts would add more)
+  c.init.n_trials = 1439           # the paper's Fig. 7 controller kept 1,439 trials
+  c.init.piece_trials = 0
+  c.sigma = 0.3                    # 32 centres: of σ = 0.12-0.4, the lowest dive-set |Δθ| whose |Δθ̇|
+                                   #   stays under 0.01 rad/s at 1,439 trials (CPU; docs/results.md §13)
+  return c
+
+
 def overlay(defaults: ml_collections.ConfigDict, d: dict) -> ml_collections.ConfigDict:
   """``d`` (a config read back from a checkpoint) laid over ``defaults``, in place."""
   def merge(dst, src):
@@ -297,7 +312,7 @@ def from_saved(d: dict) -> ml_collections.ConfigDict:
   return overlay(base(), MG.migrate(d))
 
 
-PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full}
+PRESETS = {"smoke": smoke, "fig7": fig7, "default": default, "full": full, "full_cpu": full_cpu}
 
 
 def get(name: str) -> ml_collections.ConfigDict:
