@@ -275,6 +275,32 @@ def test_synergies_move_joints_in_coupled_ratios_on_the_plant(scripted):
   assert np.max(np.abs(np.delete(throw, [la, ra]))) < 0.15 * abs(throw[la])
 
 
+def test_dives_also_run_on_the_cpu_made_bank(scripted):
+  """The same scripted pike and throw through checkpoints/bank_cpu (the full_cpu preset,
+  made on the 2-core CPU): the hips flex together and the left arm lowers, as on
+  bank_full, and the pike's hips land near where bank_full's put them."""
+  import jax
+  import jax.numpy as jnp
+  from diverjax.dive import episode as E
+  from diverjax.physics import joints as J
+  from diverjax.run import checkpoint as CK
+  r, to, ep = scripted
+  rc = E.Runner(r.spec, CK.load_bankset("checkpoints/bank_cpu"), lambda p, y, yd, key, k, ex: p[k])
+  run = jax.jit(jax.vmap(rc.episode, in_axes=(0, 0, 0, 0)))
+  A = {r.spec.action_name(a): a for a in range(r.spec.n_actions)}
+  seq = [[A["pike(a=1.00, wait=0.00s)"], 0, 0], [A["throw(a=1.00, wait=0.00s)"], 0, 0]]
+  to2 = jax.tree.map(lambda x: x[2:], to)
+  ec = jax.tree.map(np.asarray, run(jnp.asarray(seq, jnp.int32), to2, jnp.zeros((2, 4)),
+                                    jax.random.split(jax.random.PRNGKey(0), 2)))
+  assert ec.entered.all() and ec.finite.all()
+  rh, lh, la = J.joint_index("r_hip"), J.joint_index("l_hip"), J.joint_index("l_shoulder_abd")
+  pike, full = ec.ys[0, 1, 6:] - ec.ys[0, 0, 6:], ep.ys[2, 1, 6:] - ep.ys[2, 0, 6:]
+  throw = ec.ys[1, 1, 6:] - ec.ys[1, 0, 6:]
+  assert pike[rh] > 0.5 and pike[lh] / pike[rh] == pytest.approx(1.0, abs=0.15)
+  assert pike[rh] == pytest.approx(full[rh], abs=0.1) and pike[lh] == pytest.approx(full[lh], abs=0.1)
+  assert throw[la] < -0.5
+
+
 def test_episodes_record_what_each_synergy_asked_of_the_bank(scripted):
   """The queries a decision records are the bank's inputs: the moved joints, their
   velocity at the decision, T_d, and Δθ_d = the amplitude for both hips of a pike;

@@ -112,3 +112,34 @@ def test_full_bank_midpoint_cells_stay_within_twice_their_corners(full_bank, rec
     assert p["dtheta_err_median"] <= 0.001, (c, p)
     assert p["ratio_to_corners"] <= 2.0, (c, p)
     assert p["dthetadot_err_median"] <= 0.01, (c, p)
+
+
+# --------------------------------------------------------------------------- the CPU-made bank
+CPU_BANK = "checkpoints/bank_cpu"
+
+
+def test_cpu_bank_is_the_full_grid_from_the_papers_trial_count(tmp_path):
+  """checkpoints/bank_cpu (the full_cpu preset, made on the 2-core CPU): the full bank's
+  ten joints, modes and v_s grid, at most 1,439 plant trials per controller; on its own
+  engine (the reduced one, from its config) it answers its recorded Fig. 7 query, which
+  beats the paper's, and the first 20 movements of its stop and dive sets per controller
+  land near its recorded sets."""
+  from diverjax.bank import controllers as BK
+  meta = CK.read_meta(CPU_BANK)
+  rec = meta["provenance"]["metrics"]
+  spec, full = BK.BankSpec.from_dict(meta["spec"]), BK.BankSpec.from_dict(CK.read_meta(BANK)["spec"])
+  assert spec.joints == full.joints and spec.modes == full.modes and spec.n == full.n == 500
+  assert spec.thetadot0 == full.thetadot0 and spec.tau_accel == full.tau_accel
+  assert meta["config"]["engine"] == "reduced" and rec["trials"] <= 1439 * spec.n
+  assert "CPU" in meta["provenance"]["hardware"]
+  m = E.main(["--checkpoint", CPU_BANK, "--out", str(tmp_path), "--no-progress", "--sample", "20",
+              "--sets", "stop,dive"])
+  assert m["engine"] == "reduced"
+  assert m["fig7"]["dtheta_err"] == pytest.approx(rec["fig7"]["dtheta_err"], rel=1e-3, abs=2e-5)
+  assert m["fig7"]["dthetadot_err"] == pytest.approx(rec["fig7"]["dthetadot_err"], rel=1e-3, abs=2e-4)
+  assert m["fig7"]["dtheta_err"] < 0.098 / 10 and m["fig7"]["dthetadot_err"] < 0.132 / 10
+  for name in ("random", "stop"):
+    got, want = m["sets"][name]["dtheta_err_median"], rec["sets"][name]["dtheta_err_median"]
+    assert want / 2 <= got <= 2 * want, (name, got, want)
+  d = m["sets"]["dive"]
+  assert d["inside_grid"]["n"] >= 20 and d["inside_grid"]["dtheta_err_median"] <= 0.005, d
