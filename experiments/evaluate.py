@@ -254,6 +254,9 @@ def main(argv=None):
 
   setup, bank, meta = load(a.checkpoint, over, check)
   say(f"loaded {a.checkpoint} (step {meta['step']}, {setup.spec.n} controllers) and built its plant")
+  import jax
+  if setup.plant.engine == "mjx" and jax.default_backend() == "cpu":
+    say("on a CPU, --config.engine=reduced gives the same outcomes to float32 round-off ~100x faster")
   setup.block_sim.progress = say.bar
   from diverjax.bank import evaluate as EV
   if grid is not None:

@@ -282,13 +282,15 @@ def full_cpu():
   from the paper's 1,439 plant trials per controller, on the reduced engine."""
   c = full()
   c.preset = "full_cpu"
-  c.engine = "reduced"             # each joint's one reduced equation: the 719,500 trials in ~25 s
-  c.method = "rls"                 # least squares on the initial trials: every plant trial is one of
-                                   #   the 1,439 (the refit's target rollouts would add more)
-  c.init.n_trials = 1439           # the paper's Fig. 7 controller kept 1,439 trials
+  c.engine = "reduced"             # each joint's one reduced equation: a round of the whole bank in ~15 s
+  c.method = "rls"                 # least squares, then the paper's online RLS rounds
+  c.init.n_trials = 719            # 719 + 2 rounds x 2 blocks x 180 = 1,439 plant trials per controller,
+  c.train.rounds = 2               #   the count the paper's Fig. 7 controller kept: half the stop-set
+  c.train.blocks_per_round = 2     #   |Δθ| of least squares on all 1,439 (CPU; docs/results.md §12)
+  c.rls.block = 180
   c.init.piece_trials = 0
-  c.sigma = 0.3                    # 32 centres: of σ = 0.12-0.4, the lowest dive-set |Δθ| whose |Δθ̇|
-                                   #   stays under 0.01 rad/s at 1,439 trials (CPU; docs/results.md §13)
+  c.sigma = 0.3                    # 32 centres: of σ = 0.12-0.4 (least squares on 1,439), the lowest
+                                   #   dive-set |Δθ| whose |Δθ̇| stays under 0.01 rad/s (§13)
   return c
 
 
