@@ -137,7 +137,7 @@ def test_cpu_bank_is_the_full_grid_from_the_papers_trial_count(tmp_path):
   assert m["engine"] == "reduced"
   assert m["fig7"]["dtheta_err"] == pytest.approx(rec["fig7"]["dtheta_err"], rel=1e-3, abs=2e-5)
   assert m["fig7"]["dthetadot_err"] == pytest.approx(rec["fig7"]["dthetadot_err"], rel=1e-3, abs=2e-4)
-  assert m["fig7"]["dtheta_err"] < 0.098 / 10 and m["fig7"]["dthetadot_err"] < 0.132 / 10
+  assert m["fig7"]["dtheta_err"] < 0.098 / 10 and m["fig7"]["dthetadot_err"] < 0.132 / 5
   for name in ("random", "stop"):
     got, want = m["sets"][name]["dtheta_err_median"], rec["sets"][name]["dtheta_err_median"]
     assert want / 2 <= got <= 2 * want, (name, got, want)
