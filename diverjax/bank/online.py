@@ -23,7 +23,8 @@ _HI = jax.lax.Precision.HIGHEST
 class RoundOptions:
   """An online round's settings: ``blocks_per_round`` blocks of ``block`` desired
   movements per controller, a share ``data_frac`` of them drawn from the data pool
-  (jittered by ``data_jitter`` of the range), rows weighted by ``weighting``
+  (jittered by ``data_jitter`` of the range) and a share ``stop_frac`` asked to end
+  at rest (Δθ̇_d = 0, as the stop set and the dives ask), rows weighted by ``weighting``
   (bank.fit.sample_weight), the joint-limit's effect taken out where
   ``virtual_error``; the RLS forgetting factor ``lam``, and the guard that resets a
   covariance to ``reset_p0`` I when its trace passes ``max_trace`` or it loses
@@ -37,6 +38,7 @@ class RoundOptions:
   virtual_error: bool
   data_frac: float
   data_jitter: float
+  stop_frac: float = 0.0
 
 
 @struct.dataclass
@@ -63,9 +65,10 @@ def update_controllers(state: rls.RLSState, phi, y, ok, opt: RoundOptions) -> rl
   return state
 
 
-def _desired_movements(bank: BK.Bank, key, K: int, frac: float, jitter: float):
+def _desired_movements(bank: BK.Bank, key, K: int, frac: float, jitter: float, stop_frac: float = 0.0):
   """(v_d (C, K, 3), from the data pool (C, K)): one block of desired movements per
-  controller, uniform over its range box or, a share frac of them, from its pool."""
+  controller, uniform over its range box or, a share frac of them, from its pool;
+  a share stop_frac of either kind asks to end at rest (Δθ̇_d = 0 where the range holds it)."""
   C = bank.vlo.shape[0]
   k1, k2, k3, k4 = jax.random.split(key, 4)
   span = (bank.vhi - bank.vlo)[:, None]
@@ -81,6 +84,10 @@ def _desired_movements(bank: BK.Bank, key, K: int, frac: float, jitter: float):
     vd = jnp.where(use[..., None], vp0, vd)
   else:
     use = jnp.zeros((C, K), bool)
+  if stop_frac > 0:
+    rest = jnp.clip(0.0, bank.vlo[:, None, 1], bank.vhi[:, None, 1])
+    stop = jax.random.uniform(jax.random.fold_in(key, 5), (C, K)) < stop_frac
+    vd = vd.at[..., 1].set(jnp.where(stop, rest, vd[..., 1]))
   return vd, use
 
 
@@ -123,7 +130,7 @@ def make_round(simulate, spec: BK.BankSpec, table, opt: RoundOptions, plot_index
   by_ctrl = lambda x: SH.constrain(x, mesh, rls_axes)
 
   def block(bank: BK.Bank, key, beta, u_clip):
-    vd, use = _desired_movements(bank, key, K, frac, jitter)
+    vd, use = _desired_movements(bank, key, K, frac, jitter, opt.stop_frac)
     u = BK.predict_u(bank, vd, sigma, u_clip, spec.tail, None if spec.width is None else (beta, spec.rise))
     o = simulate(BK.u_to_controls(bank, u, beta), bank.joint, mode_np, bank.vs)
     o, u, vd, use = by_ctrl((o, u, vd, use))

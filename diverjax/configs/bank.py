@@ -147,6 +147,7 @@ def _train() -> ml_collections.ConfigDict:
   b.virtual_error = True     # joint-limit overshoot -> virtual error instead of dropping
   b.data_frac = 0.5          # share of online v_d drawn from kept initial outcomes (0 = paper: box only)
   b.data_jitter = 0.02       # their jitter, as a share of the range
+  b.stop_frac = 0.0          # share of online v_d asked to end at rest (Δθ̇_d = 0), as dives ask
   b.ckpt_every = 5           # rounds between checkpoints
   b.max_to_keep = 2
   return b
@@ -288,6 +289,8 @@ def full_cpu():
   c.train.rounds = 2               #   the count the paper's Fig. 7 controller kept: half the stop-set
   c.train.blocks_per_round = 2     #   |Δθ| of least squares on all 1,439 (CPU; docs/results.md §12)
   c.rls.block = 180
+  c.train.stop_frac = 1.0          # the rounds ask movements that end at rest, as dives do: dive-set
+                                   #   |Δθ| 2.1x and |Δθ̇| 3.8x lower than box and pool draws (§13)
   c.init.piece_trials = 0
   c.sigma = 0.3                    # 32 centres: of σ = 0.12-0.4 (least squares on 1,439), the lowest
                                    #   dive-set |Δθ| whose |Δθ̇| stays under 0.01 rad/s (§13)

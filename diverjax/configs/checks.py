@@ -124,6 +124,7 @@ def _check_train_eval(c) -> None:
   _req(t.ckpt_every >= 1, "config.train.ckpt_every must be >= 1")
   _req(0 <= t.data_frac <= 1, f"config.train.data_frac={t.data_frac} must be in [0, 1]")
   _req(0 <= t.data_jitter <= 0.5, f"config.train.data_jitter={t.data_jitter} must be in [0, 0.5]")
+  _req(0 <= t.get("stop_frac", 0.0) <= 1, f"config.train.stop_frac={t.get('stop_frac')} must be in [0, 1]")
   e = c.eval
   _req(e.n_heldout >= 1 and e.n_fresh >= e.n_heldout,
        "config.eval: need n_heldout >= 1 and n_fresh >= n_heldout")

@@ -121,7 +121,7 @@ def round_options(cfg) -> ON.RoundOptions:
   return ON.RoundOptions(block=int(r.block), blocks_per_round=int(t.blocks_per_round), lam=float(r.lam),
                          reset_p0=float(r.reset_p0), max_trace=float(r.max_trace), weighting=str(r.weighting),
                          virtual_error=bool(t.virtual_error), data_frac=float(t.data_frac),
-                         data_jitter=float(t.data_jitter))
+                         data_jitter=float(t.data_jitter), stop_frac=float(t.get("stop_frac", 0.0)))
 
 
 def plant_key(cfg, spec) -> dict:
