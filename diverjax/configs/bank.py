@@ -52,7 +52,8 @@ def base() -> ml_collections.ConfigDict:
                                    #   (not for pwm, whose T is |pw1| + |pw2|)
   c.engine = "mjx"                 # the single-DOF plant: mjx (MJX's RK4 of the two floating bodies) |
                                    #   reduced (the same trials on the joint's one reduced equation,
-                                   #   diverjax.physics.reduced: float32 round-off apart, ~100x cheaper)
+                                   #   diverjax.physics.reduced: float32 round-off apart, 100-200x the
+                                   #   trial-steps/s on a CPU)
   c.devices = 0                    # local devices to shard over (0 = all; fewer for scaling runs)
   c.distributed = False            # jax.distributed.initialize() first (multi-host; or DIVERJAX_DISTRIBUTED=1)
 

@@ -16,9 +16,11 @@ float64 round-off.
 ``ReducedDofPlant`` steps (θ, θ̇) by the classic RK4 with the same torque law, the same
 quadrature and the same cut of the last step as ``SingleDofPlant``: every outcome field is
 the MJX plant's to float32 round-off and the two RK4 discretisations' difference
-(tests/test_reduced.py), at about a hundredth of the work per step. The bank's
-evaluation runs on it where ``config.engine = "reduced"``; MJX stays the engine of
-training and of the whole diver.
+(tests/test_reduced.py), at about a hundredth of the work per step. A bank runs on it
+where ``config.engine = "reduced"`` (the ``full_cpu`` preset, and any evaluation that asks);
+the other presets and the whole diver stay on MJX. The MJX models are still built
+(``SingleDofPlant.__init__``): the base velocity, i_eff and the benchmark's native state
+come from them, for a tenth of a second.
 """
 from __future__ import annotations
 
@@ -126,9 +128,6 @@ class ReducedDofPlant(P.SingleDofPlant):
 
   def _joint(self, d):
     return d.qpos, d.qvel
-
-  def _finite(self, d):
-    return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
 
   def _advance(self, m, d, tau, h):
     q, qd = rk4(m, d.qpos[0], d.qvel[0], tau[0], h)
