@@ -21,7 +21,7 @@ def test_shipped_fig7_bank_config_validates():
   _, meta, _ = CK.restore("checkpoints/bank_fig7")
   c = CF.from_saved(meta["config"])
   VAL.validate(c)
-  assert c.joints == "r_shoulder_abd" and c.sigma == 0.06
+  assert c.joints == "r_shoulder_abd" and c.sigma == 0.3 and c.modes == "phml"
 
 
 def test_full_bank_config_of_version_1_migrates_and_validates():

@@ -111,8 +111,9 @@ def test_midpoints_ask_the_random_and_stop_sets_between_grid_points(tmp_path):
 
 
 def test_shipped_fig7_bank_answers_its_recorded_fig7_query_and_stop_set(tmp_path):
-  """checkpoints/bank_fig7 on the CPU: the Fig. 7 query it recorded when it shipped
-  (beating the paper's 0.098 rad and 0.132 rad/s), the first 50 movements of its stop
+  """checkpoints/bank_fig7 on the CPU: made from at most the paper's 1,439 plant trials
+  in under 5 minutes (its provenance), the Fig. 7 query it recorded when it shipped
+  (within the bank issue's 0.001 rad and 0.01 rad/s), the first 50 movements of its stop
   set near the recorded whole set's median, and its dive set over the same queries
   (the one-point grid holds a fifth of their v_s: that set's errors are wide)."""
   rec = CK.read_meta("checkpoints/bank_fig7")["provenance"]["metrics"]
@@ -121,7 +122,8 @@ def test_shipped_fig7_bank_answers_its_recorded_fig7_query_and_stop_set(tmp_path
   f = m["fig7"]
   assert f["dtheta_err"] == pytest.approx(rec["fig7"]["dtheta_err"], rel=1e-3, abs=1e-5)
   assert f["dthetadot_err"] == pytest.approx(rec["fig7"]["dthetadot_err"], rel=1e-3, abs=1e-5)
-  assert f["dtheta_err"] < 0.098 and f["dthetadot_err"] < 0.132
+  assert f["dtheta_err"] <= 0.001 and f["dthetadot_err"] <= 0.01
+  assert rec["trials"] <= 1439 and rec["wall_s"] <= 300
   got, want = m["sets"]["stop"], rec["sets"]["stop"]
   assert got["n"] >= 10 and 0.5 * want["dtheta_err_median"] <= got["dtheta_err_median"] <= 2.0 * \
       want["dtheta_err_median"], (got, want)

@@ -206,23 +206,6 @@ def smoke():
   return c
 
 
-def fig7():
-  c = base()
-  c.preset = "fig7"
-  c.sigma = 0.06
-  c.beta = 0.8
-  c.init.n_trials = 8192
-  c.rls.block = 256
-  c.train.rounds = 12
-  c.train.blocks_per_round = 4
-  c.train.ckpt_every = 4
-  c.hold_while_moving = False      # only the pulses act from t0 to T: half the velocity saw-tooth,
-                                   #   and the sobolev rows then halve |Δθ̇| too (CPU; docs/results.md, §3.1)
-  c.exact_width = True             # the width output is the decoder's inverse of T_d: at θ̇0 = ±2 rad/s
-                                   #   the learned width's T error is most of |Δθ| (CPU; docs/results.md)
-  return c
-
-
 def default():
   c = base()
   c.preset = "default"
@@ -295,6 +278,18 @@ def full_cpu():
   c.init.piece_trials = 0
   c.sigma = 0.3                    # 32 centres: of σ = 0.12-0.4 (least squares on 1,439), the lowest
                                    #   dive-set |Δθ| whose |Δθ̇| stays under 0.01 rad/s (§13)
+  return c
+
+
+def fig7():
+  """The paper's Fig. 7 controller (PHM right shoulder abduction at v_s = (0, 0)) from at
+  most the 1,439 plant trials it was learned from: ``full_cpu``'s recipe at one grid point."""
+  c = full_cpu()
+  c.preset = "fig7"
+  c.joints = "r_shoulder_abd"
+  c.modes = "phml"                 # PHM in linear-plant coordinates (§2.4)
+  c.grid.n_thetadot0 = 1
+  c.grid.n_tau = 1
   return c
 
 
