@@ -15,8 +15,8 @@ VARIANTS = {
     "no_vel_prune": ["init.vel_prune=False"],
     "cov_reset": ["rls.reset_every=3"],
     "no_virtual_error": ["train.virtual_error=False"],
-    "sigma_0.04": ["sigma=0.04"],
-    "sigma_0.08": ["sigma=0.08"],
+    "sigma_0.2": ["sigma=0.2"],
+    "sigma_0.4": ["sigma=0.4"],
 }
 
 
