@@ -150,7 +150,9 @@ def _bank_flight(a, query):
   if joint not in spec.joints:
     _cli.fail(f"--query joint {joint!r} is not in this bank; allowed: {', '.join(spec.joints)}")
   j = spec.joints.index(joint)
-  grid = (np.asarray(spec.thetadot0, float), np.asarray(spec.tau_values(j), float))
+  from diverjax.bank import controllers as BK
+  mode = BK.select_mode(spec, float(vd[2]))
+  grid = (np.asarray(spec.thetadot0, float), np.asarray(spec.tau_values(j, mode), float))
   on = [bool(np.any(np.isclose(v, g, rtol=0, atol=1e-6))) for v, g in zip(vs, grid)]
   if not all(on):
     where = ", ".join(f"{n} {v:g} not in [{', '.join(f'{x:g}' for x in g)}]"

@@ -55,7 +55,8 @@ def test_dive_config_errors_are_one_line():
            ("actions.wait_max", -0.2, "config.actions.wait_max=-0.2 must be >= 0 s"),
            ("actions.pike_amplitudes", "", "config.actions.pike_amplitudes is empty"),
            ("q.gamma", 1.5, "config.q.gamma=1.5 must be in (0, 1]"),
-           ("devices", -1, "config.devices=-1 must be an integer >= 0")]
+           ("devices", -1, "config.devices=-1 must be an integer >= 0"),
+           ("actions.torque_estimate", "pd", "config.actions.torque_estimate='pd' must be one of bias, hold")]
   for field, value, msg in cases:
     c = DC.get("smoke")
     node = c
@@ -198,13 +199,16 @@ def test_select_greedy_and_exploring(rng):
 
 def test_saved_dive_configs_load_with_what_they_were_trained_with():
   """A saved config without ``actions.inertia_comp`` is a coordinator trained without
-  the compensation: it loads with False, not the default True."""
+  the compensation: it loads with False, not the default True; one without
+  ``actions.torque_estimate`` read v_s with the hold estimate."""
   from diverjax.configs import dive as DC
   saved = json.loads(DC.get("default").to_json())
   assert DC.from_saved(saved).actions.inertia_comp is True
-  del saved["actions"]["inertia_comp"]
+  assert DC.episode_spec(DC.from_saved(saved)).torque_estimate == "bias"
+  del saved["actions"]["inertia_comp"], saved["actions"]["torque_estimate"]
   assert DC.from_saved(saved).actions.inertia_comp is False
-  assert DC.episode_spec(DC.from_saved(saved)).inertia_comp is False
+  spec = DC.episode_spec(DC.from_saved(saved))
+  assert spec.inertia_comp is False and spec.torque_estimate == "hold"
 
 
 # --------------------------------------------------------------------------- episodes

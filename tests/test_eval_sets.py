@@ -98,6 +98,33 @@ def test_coverage_counts_the_queries_inside_the_grid():
   assert cov["r_shoulder_abd"]["thetadot0_p1_p99"][1] == pytest.approx(0.99 * 2.5, rel=1e-4)
 
 
+def test_slow_modes_have_their_own_torque_axis():
+  """grid.tau_accel_slow: the PWM controllers sit on their own external-torque axis (as
+  many points), the PHM ones on tau_accel; a query's mode (its T_d) picks the axis its
+  coverage, its controller row and its bilinear weights use."""
+  from diverjax.configs import bank as CF
+  c = CF.get("full")
+  c.grid.tau_accel, c.grid.tau_accel_slow = 40.0, 5.0
+  spec = CF.spec_from_config(c)
+  assert spec.tau_axis(3) == (-40.0, -20.0, 0.0, 20.0, 40.0) and spec.tau_axis(4) == (-5.0, -2.5, 0.0, 2.5, 5.0)
+  t = BK.controller_table(spec, c.controls)
+  j = spec.joints.index("r_shoulder_abd")
+  inertia = J.JOINTS[RA].inertia
+  for m, a in ((3, 40.0), (4, 5.0)):
+    sel = (t["joint"] == j) & (t["mode"] == m)
+    np.testing.assert_allclose(np.abs(t["vs"][sel, 1]).max(), a * inertia, rtol=1e-6)
+  assert BK.BankSpec.from_dict(spec.to_dict()) == spec
+  tau = 10.0 * inertia                                  # inside the fast axis, outside the slow one
+  q = _queries([RA, RA], [[0.0, tau], [0.0, tau]])
+  q = QB.Queries(q.joint, q.vs, q.vd.copy(), q.dive, q.meta)
+  q.vd[1, 2] = 0.5                                      # T_d above t_crit: the slow mode
+  assert QB.inside_grid(spec, np.array([j, j]), q.vs, q.vd[:, 2]).tolist() == [True, False]
+  idx, w = BK.interp_weights(spec, j, 3, 0.0, tau)
+  assert sorted(float(x) for x in w if x > 1e-6) == pytest.approx([0.5, 0.5])        # 10 of 0..20
+  idx, w = BK.interp_weights(spec, j, 4, 0.0, tau)
+  assert float(np.asarray(w).max()) == pytest.approx(1.0)                         # clamped at 5
+
+
 def test_stop_targets_end_at_rest_and_a_subset_takes_rows_and_prefixes():
   import jax
   lo = np.array([[-1.0, -2.0, 0.05], [-0.5, -1.0, 0.1]], np.float32)
@@ -147,3 +174,34 @@ def test_the_digest_follows_the_queries():
   b = _queries([RA, RH], [[0.5, 1.0], [0.0, -2.0]])
   c = _queries([RA, RH], [[0.5, 1.0], [0.0, -2.5]])
   assert QB.digest(a) == QB.digest(b) != QB.digest(c)
+
+
+def test_required_coverage_refuses_a_grid_that_misses_the_dive_queries():
+  """config.eval.min_coverage: training stops in one line naming the joint and its
+  queries' span when the grid holds less than that share of some joint's queries;
+  the field's range and its need for a dive set are checked with the config."""
+  from diverjax.configs import bank as CF
+  from diverjax.configs import checks as VAL
+  from diverjax.configs.errors import ConfigError
+  from diverjax.trainers import bank as training
+  c = CF.get("full")
+  c.grid.tau_accel = 5.0
+  inertia = J.JOINTS[RA].inertia
+  q = _queries([RA, RA, RA, RH], [[0.0, 0.0], [1.0, 4.0 * inertia], [0.0, 30.0 * inertia], [0.0, 0.0]])
+  training.check_coverage(c, q)                          # not required: nothing checked
+  c.eval.min_coverage = 0.7
+  with pytest.raises(ConfigError) as e:
+    training.check_coverage(c, q)
+  msg = str(e.value)
+  assert "\n" not in msg and msg.startswith("config.eval.min_coverage=0.7: the grid holds 66.7% of "
+                                            "r_shoulder_abd's 3 dive queries")
+  assert "widen config.grid" in msg
+  c.grid.tau_accel = 40.0
+  training.check_coverage(c, q)
+  for field, value, want in (("min_coverage", 1.5, "config.eval.min_coverage=1.5 must be in [0, 1]"),
+                             ("sets", "box,stop", "config.eval.min_coverage=0.7 needs the dive set")):
+    bad = CF.get("full")
+    bad.eval.min_coverage = 0.7
+    bad.eval[field] = value
+    with pytest.raises(ConfigError, match=want.replace("[", r"\[").replace("]", r"\]")):
+      VAL.validate(bad)

@@ -87,3 +87,40 @@ def test_compensation_asks_for_the_movement_the_joints_make_together():
   ask = SY.compensate(bs, d, mask, jnp.asarray(MO.joint_inertia_native(m, qpos)))
   np.testing.assert_allclose(np.asarray(ask)[[rh, lh]], 0.419, atol=0.005)
   assert np.all(np.asarray(ask)[~mask] == 0.0)
+
+
+def test_interaction_torque_is_what_the_moving_body_puts_on_each_joint():
+  """momentum.interaction_torque at a moving dive state against native MuJoCo in float64:
+  with no actuator torque and joint j's own velocity zero, K θ̈_J (K the joints'
+  free-flight inertia, θ̈ from mj_forward) has entry j equal to it; a body at rest in
+  uniform gravity feels none. The hold estimate instead counts the PD's damping."""
+  import jax
+  import jax.numpy as jnp
+  import mujoco
+  from diverjax.dive import synergies as SY
+  from diverjax.physics import dive_plant as DP
+  from diverjax.physics import joints as J
+  from diverjax.physics import momentum as MO
+  p = DP.default_dive_plant()
+  rng = np.random.default_rng(0)
+  q = jnp.asarray(np.asarray(J.pose("overhead")) + rng.normal(0, 0.3, J.NJ), jnp.float32)
+  q = jnp.clip(q, p.law.lo, p.law.hi)                   # inside the range: the hold's P term is 0 at take-off
+  qd = jnp.asarray(rng.normal(0, 1.0, J.NJ), jnp.float32)
+  f = jax.jit(lambda d: SY.external_torque("bias", p.mx, d, None, None))
+  moving = p.takeoff(q, qd, jnp.array([0, 0.5, 3.0]), jnp.array([-60.0, 0, 0])).d
+  tau = np.asarray(f(moving))
+  dd = mujoco.MjData(p.mj_model)
+  want = np.zeros(J.NJ)
+  for j in range(J.NJ):
+    dd.qpos[:], dd.qvel[:] = np.asarray(moving.qpos, np.float64), np.asarray(moving.qvel, np.float64)
+    dd.qvel[6 + j], dd.ctrl[:] = 0.0, 0.0
+    mujoco.mj_forward(p.mj_model, dd)
+    want[j] = (MO.joint_inertia_native(p.mj_model, dd.qpos) @ dd.qacc[6:])[j]
+  np.testing.assert_allclose(tau, want, rtol=1e-4, atol=2e-4)
+  assert np.abs(want).max() > 1.0                                    # a state that has some
+  rest = p.takeoff(q, jnp.zeros(J.NJ), jnp.array([0, 0.5, 3.0]), jnp.zeros(3)).d
+  assert np.abs(np.asarray(f(rest))).max() < 1e-4
+  hold = SY.external_torque("hold", p.mx, moving, q, p.law)
+  np.testing.assert_allclose(np.asarray(hold), np.asarray(p.law.hold_kd) * np.asarray(qd), rtol=1e-5)
+  with pytest.raises(ValueError, match="torque_estimate='pd' must be one of bias, hold"):
+    SY.external_torque("pd", p.mx, moving, q, p.law)

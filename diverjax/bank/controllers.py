@@ -71,6 +71,7 @@ class BankSpec:
   u_clip: float = 1e9         # |u| bound (pre-squash); outputs beyond it are clipped
   tail: str = "none"          # polynomial tail of the RBF features (rbf.TAILS)
   exact_width: bool = False   # the width output is the decoder's inverse of T_d, not the network's
+  tau_accel_slow: tuple[float, ...] = ()  # the slow modes' axis 2 (as many points); () = tau_accel
 
   @property
   def width(self):
@@ -85,9 +86,14 @@ class BankSpec:
     m = self.modes.index(mode)
     return ((joint * len(self.modes) + m) * len(self.thetadot0) + a) * len(self.tau_accel) + b
 
-  def tau_values(self, joint: int) -> np.ndarray:
+  def tau_axis(self, mode: int) -> tuple[float, ...]:
+    """Axis 2 of mode's controllers (rad/s^2): a slow mode's own, where the spec has one."""
+    return self.tau_accel_slow if (self.tau_accel_slow and mode in dec.SLOW) else self.tau_accel
+
+  def tau_values(self, joint: int, mode: int) -> np.ndarray:
+    """The external torques (N m) of a joint's mode's controllers."""
     inertia = J.JOINTS[J.joint_index(self.joints[joint])].inertia
-    return np.asarray(self.tau_accel) * inertia
+    return np.asarray(self.tau_axis(mode)) * inertia
 
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
@@ -102,8 +108,8 @@ class BankSpec:
     """A saved spec; a field it lacks takes the value that a spec without the field
     is trained with (SAVED_WITHOUT), not the field's default."""
     d = {**SAVED_WITHOUT, **dict(d)}
-    for k in ("joints", "modes", "thetadot0", "tau_accel"):
-      d[k] = tuple(d[k])
+    for k in ("joints", "modes", "thetadot0", "tau_accel", "tau_accel_slow"):
+      d[k] = tuple(d.get(k, ()))
     return cls(**d)
 
 
@@ -112,8 +118,8 @@ def controller_table(spec: BankSpec, controls) -> dict[str, np.ndarray]:
   rows = []
   for j, name in enumerate(spec.joints):
     js = J.JOINTS[J.joint_index(name)]
-    taus = spec.tau_values(j)
     for m in spec.modes:
+      taus = spec.tau_values(j, m)
       lo, hi = dec.control_bounds(m, js.torque_max, js.inertia, pw_min=controls.pw_min,
                                   pw_max_phm=controls.pw_max_phm, pw_max_pwm=controls.pw_max_pwm,
                                   height_frac=controls.height_frac,
@@ -323,7 +329,7 @@ def interp_weights(spec: BankSpec, joint: int, mode: int, thetadot0, tau):
 
   Queries outside the grid are clamped to its edge."""
   ax0 = np.asarray(spec.thetadot0, np.float32)
-  ax1 = np.asarray(spec.tau_values(joint), np.float32)
+  ax1 = np.asarray(spec.tau_values(joint, mode), np.float32)
 
   def locate(ax, x):
     if len(ax) == 1:

@@ -203,7 +203,7 @@ def dive_set(block_sim, bank, spec, cfg, q: QF.Queries, rows, n: int, v, keep, n
   else:
     err, ok = np.zeros((0, 3), np.float32), np.zeros(0, bool)
   res = result(grid(err), grid(ok, False), grid(ok_t, False), names, target)
-  inside = QF.inside_grid(spec, t["joint"], vs)
+  inside = QF.inside_grid(spec, t["joint"], vs, vd[:, 2])
   res["inside_grid"] = summarise(err[None], (ok & inside)[None], ["all"])[0]   # v_s the grid holds
   res.update(counts, out_of_range=int((~inr).sum()), outside_grid=int((~inside).sum()),
              coverage=QF.coverage(spec, q), source=dict(q.meta.get("source", {}), n_queries=q.n))

@@ -164,8 +164,8 @@ def midpoint_rows(spec, table, bank):
   if na == 1 and nb == 1:
     return None
   for j in range(len(spec.joints)):
-    taus = spec.tau_values(j)
     for m in spec.modes:
+      taus = spec.tau_values(j, m)
       for a in range(max(na - 1, 1)):
         for b in range(max(nb - 1, 1)):
           v0 = spec.thetadot0[a] if na == 1 else 0.5 * (spec.thetadot0[a] + spec.thetadot0[a + 1])

@@ -16,6 +16,7 @@ import hashlib
 import numpy as np
 
 from diverjax.bank import controllers as BK
+from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 
 @dataclasses.dataclass(frozen=True)
@@ -63,15 +64,18 @@ def bank_joints(spec: BK.BankSpec, q: Queries) -> np.ndarray:
   return jm[np.where((q.joint >= 0) & (q.joint < J.NJ), q.joint, J.NJ)]
 
 
-def inside_grid(spec: BK.BankSpec, bj: np.ndarray, vs: np.ndarray, tol: float = 1e-6) -> np.ndarray:
-  """(Q,) whether each v_s lies inside its bank joint's grid (bj < 0: False)."""
+def inside_grid(spec: BK.BankSpec, bj: np.ndarray, vs: np.ndarray, T_d, tol: float = 1e-6) -> np.ndarray:
+  """(Q,) whether each v_s lies inside the grid of its bank joint and of the mode
+  its movement time T_d (Q,) selects (bj < 0: False)."""
   vs = np.asarray(vs, np.float64)
   a = np.asarray(spec.thetadot0, np.float64)
   ok = (bj >= 0) & (vs[:, 0] >= a.min() - tol) & (vs[:, 0] <= a.max() + tol)
+  modes = np.array([BK.select_mode(spec, float(t)) for t in np.asarray(T_d)], np.int32)
   for j in range(len(spec.joints)):
-    t = spec.tau_values(j)
-    sel = bj == j
-    ok[sel] &= (vs[sel, 1] >= t.min() - tol) & (vs[sel, 1] <= t.max() + tol)
+    for m in spec.modes:
+      t = spec.tau_values(j, m)
+      sel = (bj == j) & (modes == m)
+      ok[sel] &= (vs[sel, 1] >= t.min() - tol) & (vs[sel, 1] <= t.max() + tol)
   return ok
 
 
@@ -80,7 +84,7 @@ def coverage(spec: BK.BankSpec, q: Queries) -> dict:
   joint's inertia (the grid's tau_accel units), the grid's span, and the share
   inside the grid; ``all``: the share over every query with a controller."""
   bj = bank_joints(spec, q)
-  inside = inside_grid(spec, bj, q.vs)
+  inside = inside_grid(spec, bj, q.vs, q.vd[:, 2])
   out = {}
   for j in sorted(set(q.joint.tolist())):
     sel = q.joint == j
@@ -94,6 +98,8 @@ def coverage(spec: BK.BankSpec, q: Queries) -> dict:
     if bj[sel][0] >= 0:
       row.update(grid_thetadot0=[float(min(spec.thetadot0)), float(max(spec.thetadot0))],
                  grid_tau_accel=[float(min(spec.tau_accel)), float(max(spec.tau_accel))],
+                 grid_tau_accel_slow=[float(min(spec.tau_axis(m))) for m in dec.SLOW if m in spec.modes][:1]
+                 + [float(max(spec.tau_axis(m))) for m in dec.SLOW if m in spec.modes][:1],
                  inside=float(inside[sel].mean()))
     out[name] = row
   has = bj >= 0

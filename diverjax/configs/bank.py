@@ -89,6 +89,8 @@ def _grid() -> ml_collections.ConfigDict:
   b.n_thetadot0 = 1           # 1 = only 0
   b.tau_accel = 5.0           # external torque in [-a, a] x joint inertia (a in rad/s^2)
   b.n_tau = 1
+  b.tau_accel_slow = 0.0      # the slow (PWM) modes' own a, as many points (0 = tau_accel): PWM
+                              #   heights, at most 40 rad/s^2, cannot hold a long movement against more
   return b
 
 
@@ -165,6 +167,8 @@ def _eval() -> ml_collections.ConfigDict:
   b.reach_tol = 0.03          # normalised distance to a fresh outcome that counts as reachable
   b.seed = 12345
   b.midpoints = False         # also evaluate at v_s midway between grid points
+  b.min_coverage = 0.0        # > 0: refuse to train unless the grid holds this share of each
+                              #   joint's dive queries (their v_s), checked before anything compiles
 
   # method rls+grad: after least squares, the sobolev stage (diverjax.bank.jacls): one more
   # least-squares solve of the initial data with each kept trial's rollout Jacobian as three
@@ -247,6 +251,10 @@ def full():
   c.grad.sobolev_targets = 1024    # targets fill the rows a controller would pad, + 1024 (§3.1)
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
+  c.grid.tau_accel = 40.0          # the fast (PHM) controllers to ±40 rad/s² x inertia: the interaction
+                                   #   torques the dives present (p1-p99 -31..31 rad/s²; ±5 held 46 %)
+  c.grid.tau_accel_slow = 5.0      # the slow ones stay at ±5: PWM heights (<= 40 rad/s²) cannot hold a
+                                   #   long movement against more (their trials all leave the joint range)
   c.init.n_trials = 8192           # with the Cholesky solve and 4-point quadrature, 8192 put all 80
                                    #   corner controllers 6.7x under the per-controller bound (CPU,
                                    #   docs/results.md §2.9)
@@ -387,6 +395,8 @@ def spec_from_config(c) -> BK.BankSpec:
   g = c.grid
   td = np.linspace(-g.thetadot0_max, g.thetadot0_max, g.n_thetadot0) if g.n_thetadot0 > 1 else [0.0]
   tf = np.linspace(-g.tau_accel, g.tau_accel, g.n_tau) if g.n_tau > 1 else [0.0]
+  a_slow = float(g.get("tau_accel_slow", 0.0))
+  ts = np.linspace(-a_slow, a_slow, g.n_tau) if (g.n_tau > 1 and a_slow > 0) else []
   return BK.BankSpec(joints=tuple(joint_list(c)), modes=tuple(mode_list(c)),
                   thetadot0=tuple(float(x) for x in td), tau_accel=tuple(float(x) for x in tf),
                   sigma=float(c.sigma), beta=float(c.beta), t_crit=float(c.t_crit),
@@ -394,4 +404,5 @@ def spec_from_config(c) -> BK.BankSpec:
                   substeps=int(c.substeps), exact_end=bool(c.exact_end),
                   hold_while_moving=bool(c.hold_while_moving),
                   u_clip=float(math.log((1 - c.controls.eps) / c.controls.eps) / c.beta),
-                  tail=str(c.rbf.tail), exact_width=bool(c.exact_width))
+                  tail=str(c.rbf.tail), exact_width=bool(c.exact_width),
+                  tau_accel_slow=tuple(float(x) for x in ts))

@@ -78,6 +78,8 @@ def _check_grid(c) -> None:
        "config.grid.thetadot0_max must be > 0 when n_thetadot0 > 1")
   _req(g.n_tau == 1 or g.tau_accel > 0, "config.grid.tau_accel must be > 0 when n_tau > 1")
   _req(g.tau_accel <= 100.0, f"config.grid.tau_accel={g.tau_accel} must be in [0, 100] rad/s^2")
+  ts = g.get("tau_accel_slow", 0.0)
+  _req(0 <= ts <= 100.0, f"config.grid.tau_accel_slow={ts} must be in [0, 100] rad/s^2 (0: tau_accel)")
 
 
 def _check_init(c) -> None:
@@ -137,6 +139,11 @@ def _check_train_eval(c) -> None:
     raise ConfigError(f"config.eval.sets={e.sets!r}: {err}") from None
   _req(isinstance(e.dive_queries, str), f"config.eval.dive_queries={e.dive_queries!r} must be a path, "
        "empty (the shipped file) or none")
+  mc = e.get("min_coverage", 0.0)
+  _req(0 <= mc <= 1, f"config.eval.min_coverage={mc} must be in [0, 1]")
+  _req(mc == 0 or ("dive" in ES.parse(e.sets) and e.dive_queries.strip() != "none"),
+       f"config.eval.min_coverage={mc} needs the dive set: add dive to config.eval.sets and name "
+       "its config.eval.dive_queries")
 
 
 def _check_grad(c) -> None:

@@ -38,6 +38,9 @@ def base() -> ml_collections.ConfigDict:
   c.actions.T_d = 0.2                       # movement time of every synergy (s)
   c.actions.inertia_comp = True             # ask each controller for its Δθ as the synergy's joints
                                             #   move together (dive.synergies.compensate)
+  c.actions.torque_estimate = "bias"        # the v_s external torque: bias (the interaction torque of
+                                            #   the moving body, momentum.interaction_torque) | hold
+                                            #   (minus the PD hold torque; docs/results.md §11)
 
   c.q = ml_collections.ConfigDict()
   c.q.n_centres = 96
@@ -113,7 +116,7 @@ PRESETS = {"smoke": smoke, "default": default, "full": full}
 
 # Fields a saved dive config may lack, and the value its coordinator was trained
 # with (where that is not the field's default).
-SAVED_WITHOUT = {"actions.inertia_comp": False}
+SAVED_WITHOUT = {"actions.inertia_comp": False, "actions.torque_estimate": "hold"}
 
 
 def from_saved(d: dict) -> ml_collections.ConfigDict:
@@ -199,6 +202,9 @@ def validate(c) -> None:
   _req(0.05 <= a.T_d <= 0.8, f"config.actions.T_d={a.T_d} must be in [0.05, 0.8] s")
   _req(isinstance(a.get("inertia_comp", False), bool),
        f"config.actions.inertia_comp={a.get('inertia_comp')!r} must be True or False")
+  _req(a.get("torque_estimate", "hold") in SY.TORQUE_ESTIMATES,
+       f"config.actions.torque_estimate={a.get('torque_estimate')!r} must be one of "
+       f"{', '.join(SY.TORQUE_ESTIMATES)}")
   q = c.q
   _req(1 <= q.n_centres <= 2048, f"config.q.n_centres={q.n_centres} must be in [1, 2048]")
   _req(0 <= q.sigma <= 2, f"config.q.sigma={q.sigma} must be in [0, 2] (0 = auto)")
@@ -244,4 +250,5 @@ def episode_spec(c):
   return E.make_spec(names, {n: float(c.actions.T_d) for n in names}, amps, waits(c),
                      max_decisions=int(c.episode.max_decisions), tick_steps=int(c.episode.tick_steps),
                      horizon=float(c.episode.horizon), dt=float(c.dt), rise=float(c.rise),
-                     inertia_comp=bool(c.actions.get("inertia_comp", False)))
+                     inertia_comp=bool(c.actions.get("inertia_comp", False)),
+                     torque_estimate=str(c.actions.get("torque_estimate", "hold")))

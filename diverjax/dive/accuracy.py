@@ -34,7 +34,7 @@ def movements(ep, spec, bank_spec) -> dict:
   return dict(synergy=syn, joint=np.asarray(J.JOINT_NAMES, object)[j],
               wanted=np.asarray(ep.wanted, np.float32)[b, k, j],
               clipped=np.asarray(ep.clipped, bool)[b, k, j], dtheta=reached[:, 0],
-              dthetadot=reached[:, 1], inside=QB.inside_grid(bank_spec, bj, q[:, :2]),
+              dthetadot=reached[:, 1], inside=QB.inside_grid(bank_spec, bj, q[:, :2], q[:, 3]),
               unfinished=int((asked & ~np.asarray(ep.reached_ok, bool)).sum()))
 
 

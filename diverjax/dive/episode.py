@@ -51,6 +51,7 @@ class EpisodeSpec:
   rise: float = 0.004
   inertia_comp: bool = False                 # ask controllers for Δθ as the joints move together
                                              #   (synergies.compensate)
+  torque_estimate: str = "hold"              # the v_s external torque (synergies.TORQUE_ESTIMATES)
 
   @property
   def tick(self) -> float:
@@ -236,11 +237,12 @@ class Runner:
     new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), st.t
     new_d, new_T, new_w, new_c = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ), jnp.zeros(J.NJ, bool)
     K_j = MO.joint_inertia(self.plant.mx, st.d) if spec.inertia_comp else None
+    tau = SY.external_torque(spec.torque_estimate, self.plant.mx, st.d, st.target, law)
     for i, syn in enumerate(self.syns):
       if syn is None:
         continue
       p, m, tend, dth, want, clip = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd,
-                                                      st.target, law, K_j)
+                                                      tau, K_j)
       pick = s == i
       new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
       new_m = jnp.where(pick, m, new_m)
@@ -262,7 +264,7 @@ class Runner:
         acts=jnp.where(ready, c.acts.at[kk].set(a), c.acts),
         dec_t=jnp.where(ready, c.dec_t.at[kk].set(st.t), c.dec_t),
         queries=jnp.where(take, c.queries.at[kk].set(jnp.stack(
-            [qd, SY.external_torque(q, qd, st.target, law), new_d, jnp.broadcast_to(new_T, new_d.shape)],
+            [qd, tau, new_d, jnp.broadcast_to(new_T, new_d.shape)],
             -1)), c.queries),
         asked=jnp.where(take, c.asked.at[kk].set(new_m), c.asked),
         wanted=jnp.where(take, c.wanted.at[kk].set(new_w), c.wanted),

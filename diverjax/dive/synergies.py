@@ -14,9 +14,11 @@ Two kinds:
 Execution: each involved joint gets the desired movement v_d = (Δθ_j, 0, T_d),
 clipped into its controller's effective range, and its controller is chosen
 by v_s = (current joint velocity, estimated external torque) and interpolated
-bilinearly within the bank (``bank.interp_controls``). The external-torque
-estimate is minus the PD hold torque that keeps the joint still just before
-the movement: in a steady hold the two balance. Joints without a bank of
+bilinearly within the bank (``bank.interp_controls``). The external torque is
+the interaction torque the rest of the moving body puts on the joint at the
+decision (``momentum.interaction_torque``: what a controller trained with the
+other joints locked calls external), or, as an ablation, minus the PD hold
+torque, which balances it only while the joint is held still. Joints without a bank of
 their own use their mirror (``l_`` <-> ``r_``; the diver is symmetric and the
 hinge axes are mirrored so positive angles mean the same movement).
 """
@@ -32,6 +34,7 @@ from flax import struct
 from diverjax.bank import controllers as BK
 from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
+from diverjax.physics import momentum as MO
 from diverjax.physics import plant as P
 from diverjax.physics import torque as TQ
 
@@ -117,9 +120,18 @@ def check_bankset(bs: BankSet, synergies) -> None:
                          f"(bank joints: {', '.join(bs.spec.joints)})")
 
 
-def external_torque(q, qd, target, law: TQ.TorqueLaw):
-  """Estimate of the external torque on each joint: minus the PD hold torque."""
-  return -TQ.hold_torque(q, qd, target, law)
+TORQUE_ESTIMATES = ("bias", "hold")
+
+
+def external_torque(estimate: str, mx, d, target, law: TQ.TorqueLaw):
+  """(nj,) estimate of the external torque on each joint at the dive state d:
+  bias, the interaction torque (``momentum.interaction_torque``); hold, minus the
+  PD hold torque (its damping counts a moving joint's own velocity as torque)."""
+  if estimate == "bias":
+    return MO.interaction_torque(mx, d)
+  if estimate == "hold":
+    return -TQ.hold_torque(d.qpos[7:], d.qvel[6:], target, law)
+  raise ValueError(f"torque_estimate={estimate!r} must be one of {', '.join(TORQUE_ESTIMATES)}")
 
 
 def joint_controls(bs: BankSet, joint: int, dtheta, T_d: float, thetadot0, tau):
@@ -149,18 +161,17 @@ def compensate(bs: BankSet, dth, mask, K):
   return dth.at[idx].set(ks @ dth[idx] / bs.i_train[idx])
 
 
-def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, target,
-                   law: TQ.TorqueLaw, K=None):
+def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, tau, K=None):
   """Pulses (nj) starting at t0, the involved mask (nj,), the movement end time, the
   Δθ_d asked of each joint's controller (nj,: before clipping), the synergy's wanted
   Δθ (nj,) and whether the ask was clipped into the controller's range (nj,).
-  K (nj, nj): the joints' inertia at the dive's state, to ask for the wanted Δθ
-  as the joints move together (``compensate``); None: ask for it as it is.
+  tau (nj,): the external torque on each joint (``external_torque``). K (nj, nj):
+  the joints' inertia at the dive's state, to ask for the wanted Δθ as the joints
+  move together (``compensate``); None: ask for it as it is.
 
   Joints outside the synergy get zero pulses (mask False)."""
   dth, mask = coupled_deltas(syn, amplitude, q)
   ask = dth if K is None else compensate(bs, dth, mask, K)
-  tau = external_torque(q, qd, target, law)
   z = jnp.zeros(J.NJ, jnp.float32)
   w1, h1, w2, h2, clipped = z, z, z, z, jnp.zeros(J.NJ, bool)
   for j in np.nonzero(mask)[0]:

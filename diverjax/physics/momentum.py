@@ -77,3 +77,25 @@ def joint_inertia_native(mj_model, qpos) -> np.ndarray:
   M = np.zeros((mj_model.nv, mj_model.nv))
   mujoco.mj_fullM(mj_model, dd, M)
   return M[6:, 6:] - M[6:, :6] @ np.linalg.solve(M[:6, :6], M[:6, 6:])
+
+
+def interaction_torque(m: mjx.Model, d: mjx.Data):
+  """(nj,) the torque the rest of the moving body puts on each joint in free flight:
+  minus the joint's bias force with the free base eliminated (c_J - M_Jb M_bb^-1 c_b,
+  c = MuJoCo's qfrc_bias), taken with that joint's own velocity set to zero.
+
+  It is the external torque of a single-DOF controller's v_s (``SingleDofPlant``
+  trains each joint with the others locked, its own velocity terms in its plant):
+  with no actuator torque, K_jj θ̈_j = this + the other joints' accelerations'
+  share. Uniform gravity cancels with the base, so a body at rest feels zero."""
+  dp = mjx.crb(m, _positions(m, d))
+  M = mjx.full_m(m, dp)
+  nj = m.nv - 6
+  coupling = M[6:, :6] @ jnp.linalg.inv(M[:6, :6])
+
+  def minus_bias(j):
+    qv = d.qvel.at[6 + j].set(0.0)
+    c = mjx.rne(m, mjx.com_vel(m, dp.replace(qvel=qv))).qfrc_bias
+    return -(c[6 + j] - coupling[j] @ c[:6])
+
+  return jax.vmap(minus_bias)(jnp.arange(nj))

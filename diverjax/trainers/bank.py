@@ -23,6 +23,7 @@ from diverjax.bank import controllers as BK
 from diverjax.bank import eval_sets as ES
 from diverjax.bank import evaluate as EV
 from diverjax.bank import export as BX
+from diverjax.bank import queries as QF
 from diverjax.configs import bank as CF
 from diverjax.configs.errors import ConfigError
 from diverjax.run import checkpoint as CK
@@ -52,6 +53,7 @@ def train(cfg, workdir: str, progress: bool = True, progress_fn=None, stop_after
     t0 = time.time()
     setup = get_setup(cfg)
     queries = dive_queries(cfg) if "dive" in ES.parse(cfg.eval.sets) else None   # a bad file stops here
+    check_coverage(cfg, queries)                                                  # and a grid that misses it
     _write_config(cfg, workdir)
     base = jax.random.PRNGKey(int(cfg.seed))
     fp = BS.fingerprints(setup, queries=queries)
@@ -91,6 +93,22 @@ def dive_queries(cfg):
     return DQ.from_config(cfg)
   except DQ.QueryFileError as e:
     raise ConfigError(str(e)) from None
+
+
+def check_coverage(cfg, q) -> None:
+  """ConfigError if the grid holds less than config.eval.min_coverage of some joint's
+  dive queries q (None: no dive set)."""
+  need = float(cfg.eval.get("min_coverage", 0.0))
+  if q is not None and need > 0:
+    cov = QF.coverage(CF.spec_from_config(cfg), q)
+    for name, row in cov.items():
+      if name != "all" and row.get("inside", 1.0) < need:
+        lo, hi = row["tau_accel_p1_p99"]
+        a, b = row["thetadot0_p1_p99"]
+        raise ConfigError(
+            f"config.eval.min_coverage={need}: the grid holds {row['inside']:.1%} of {name}'s "
+            f"{row['n']} dive queries (θ̇0 p1..p99 {a:.2f}..{b:.2f} rad/s, τ/I {lo:.1f}..{hi:.1f} "
+            f"rad/s²); widen config.grid.thetadot0_max / tau_accel")
 
 
 def _finished_metrics(workdir: str, fp: str):

@@ -128,7 +128,7 @@ def plant_key(cfg, spec) -> dict:
   """The fields that decide the plant, its rollouts and their layout."""
   return dict(joints=spec.joints, modes=spec.modes, pose=spec.pose, dt=spec.dt, rise=spec.rise,
               substeps=spec.substeps, exact_end=spec.exact_end,
-              hold_while_moving=spec.hold_while_moving, grid=[spec.thetadot0, spec.tau_accel],
+              hold_while_moving=spec.hold_while_moving, grid=[spec.thetadot0, spec.tau_accel, spec.tau_accel_slow],
               controls=json.loads(cfg.controls.to_json_best_effort()), engine=cfg.get("engine", "mjx"),
               devices=len(SH.local_devices(int(cfg.get("devices", 0)))))
 

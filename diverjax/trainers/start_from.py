@@ -70,7 +70,7 @@ def start_from_checkpoint(setup: SU.Setup):
 def check_compatible(meta, spec: BK.BankSpec):
   """A checkpoint's spec against this run's: one line naming the first field that differs."""
   old = BK.BankSpec.from_dict(meta["spec"])
-  for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "pose", "dt", "rise",
+  for field in ("sigma", "beta", "joints", "modes", "thetadot0", "tau_accel", "tau_accel_slow", "pose", "dt", "rise",
                 "substeps", "exact_end", "hold_while_moving", "t_crit", "tail", "exact_width"):
     a, b = getattr(old, field), getattr(spec, field)
     if a != b:
