@@ -56,7 +56,10 @@ def test_dive_config_errors_are_one_line():
            ("actions.pike_amplitudes", "", "config.actions.pike_amplitudes is empty"),
            ("q.gamma", 1.5, "config.q.gamma=1.5 must be in (0, 1]"),
            ("devices", -1, "config.devices=-1 must be an integer >= 0"),
-           ("actions.torque_estimate", "pd", "config.actions.torque_estimate='pd' must be one of bias, hold")]
+           ("actions.torque_estimate", "pd", "config.actions.torque_estimate='pd' must be one of mean, bias, hold"),
+           ("actions.takeoff_L", "40,100", "config.actions.takeoff_L='40,100' must be lo,hi,n"),
+           ("actions.takeoff_L", "40,100,1", "the count must be an integer in [2, 64]"),
+           ("actions.takeoff_L", "20,30,4", "somersaults before entry; 103B needs 1.5")]
   for field, value, msg in cases:
     c = DC.get("smoke")
     node = c
@@ -169,6 +172,44 @@ def test_mc_bound_targets_never_below_the_achieved_return(rng):
   td, mse = _jitted_td()
   assert float(mse(td(qs, tr, gamma=1.0, lam=1.0, mc_bound=True), tr, gamma=1.0, mc_bound=True)) < float(
       mse(qs, tr, gamma=1.0, mc_bound=True))
+
+
+def test_td_targets_take_the_max_over_the_allowed_next_actions(rng):
+  """next_allowed: after take-off the take-off actions are not on offer, so their Q
+  never enters a TD target."""
+  import jax.numpy as jnp
+  from diverjax.dive import qfunction as Q
+  b = _fake_batch(rng, 50, 3)
+  tr = {k: jnp.asarray(v) for k, v in b.items()}
+  qs = Q.init([(1, 1.0, 0.0), (2, 1.0, 0.0), (3, 0.0, 0.0)], Q.farthest_points(
+      np.asarray(Q.z_of(tr["y"], tr["yd"])), 8), 0.3, q_init=-3.0)
+  qs = qs.replace(W=qs.W.at[2].add(5.0))                    # the third action looks best everywhere
+  nt = ~b["term"]
+  allq = np.asarray(Q.td_targets(qs, tr, 1.0))
+  some = np.asarray(Q.td_targets(qs, tr, 1.0, next_allowed=jnp.array([True, True, False])))
+  assert np.all(allq[nt] > some[nt] + 4.0) and np.allclose(some[nt], -3.0, atol=1e-4)
+
+
+def test_takeoff_actions_and_the_somersaults_a_range_can_turn():
+  """The take-off decision's actions follow the synergies' (one group, L on the wait
+  axis); a straight body at the range's bottom turns fewer somersaults than a piked
+  one at its top, and the flight bound lies above the ~1.76 s to hand entry."""
+  from diverjax.dive import episode as E
+  from diverjax.dive import takeoff as TO
+  from diverjax.dive import qfunction as Q
+  Ls = TO.L_grid("40,100,4")
+  assert Ls == (40.0, 60.0, 80.0, 100.0) and TO.L_grid("") == ()
+  spec = E.make_spec(["pike", "open"], {}, {"pike": (1.4,)}, (0.0, 0.4), L_values=Ls)
+  m = spec.takeoff_mask
+  assert m.sum() == 4 and m[-4:].all() and spec.synergies[-1] == TO.NAME
+  assert spec.action_name(spec.n_actions - 1) == "takeoff(L=100.0)" and spec.action_L()[-4] == 40.0
+  group, wait = Q.action_groups(spec.actions)
+  assert len(set(group[m])) == 1 and np.allclose(wait[m], np.linspace(0.0, 0.4, 4))
+  assert 1.76 < TO.flight_time(3.0) < 1.9
+  assert TO.somersault_inertia("pike") < 0.6 * TO.somersault_inertia("overhead")
+  lo, hi = TO.reach(60.0, 60.0, 3.0)
+  assert lo < 1.5 < hi                       # 103B at 60 kg m²/s needs the pike
+  assert TO.reach(40.0, 100.0, 3.0)[1] > 2.5 > TO.reach(40.0, 60.0, 3.0)[1] - 0.5
 
 
 def test_select_greedy_and_exploring(rng):
@@ -403,6 +444,7 @@ def _smoke_dive_config():
   cfg = DC.get("smoke")
   cfg.bank = BANK
   cfg.train.episodes_per_dive = 4
+  cfg.actions.takeoff_L = "40,100,4"       # the take-off decision rides along the loop's tests
   return cfg
 
 
@@ -431,6 +473,10 @@ def test_train_dive_resumes_to_the_same_result(dive_run, tmp_path):
   for k in ("somersault_rev", "twist_rev", "tilt_deg_at_entry", "entry_from_vertical_deg",
             "hip_error_deg", "arm_error_deg", "energy_J", "flight_s"):
     assert math.isfinite(a["dives"]["103B"][k])
+  # the first decision chose the take-off L from the range, and only the first
+  acts = a["dives"]["103B"]["actions"]
+  assert acts[0]["action"].startswith("takeoff(L=") and a["dives"]["103B"]["takeoff_L"] in (40.0, 60.0, 80.0, 100.0)
+  assert all(not x["action"].startswith("takeoff") for x in acts[1:])
   rows = [json.loads(l) for l in open(tmp_path / "b" / "metrics.jsonl")]
   assert [r["iteration"] for r in rows] == [0, 1]
   assert (da / "plots" / "learning_curve.png").exists()

@@ -122,5 +122,12 @@ def test_interaction_torque_is_what_the_moving_body_puts_on_each_joint():
   assert np.abs(np.asarray(f(rest))).max() < 1e-4
   hold = SY.external_torque("hold", p.mx, moving, q, p.law)
   np.testing.assert_allclose(np.asarray(hold), np.asarray(p.law.hold_kd) * np.asarray(qd), rtol=1e-5)
-  with pytest.raises(ValueError, match="torque_estimate='pd' must be one of bias, hold"):
+  with pytest.raises(ValueError, match="torque_estimate='pd' must be one of mean, bias, hold"):
     SY.external_torque("pd", p.mx, moving, q, p.law)
+  # the mean estimate's end: the pose a movement ends in, the joints at rest, the momentum kept
+  still = p.takeoff(q, jnp.zeros(J.NJ), jnp.array([0, 0.5, 3.0]), jnp.array([-60.0, 0, 0])).d
+  end = jax.jit(lambda d, x: SY.end_torque(p.mx, d, x))
+  np.testing.assert_allclose(np.asarray(end(still, jnp.zeros(J.NJ))), np.asarray(f(still)), rtol=1e-4, atol=1e-3)
+  pike = jnp.zeros(J.NJ).at[J.joint_index("r_hip")].set(1.2).at[J.joint_index("l_hip")].set(1.2)
+  t_end = np.asarray(end(still, pike))
+  assert np.all(np.isfinite(t_end)) and not np.allclose(t_end, np.asarray(f(still)), atol=0.1)

@@ -38,6 +38,9 @@ def base() -> ml_collections.ConfigDict:
   c.actions.T_d = 0.2                       # movement time of every synergy (s)
   c.actions.inertia_comp = True             # ask each controller for its Δθ as the synergy's joints
                                             #   move together (dive.synergies.compensate)
+  c.actions.takeoff_L = ""                  # "lo,hi,n": the first decision picks the take-off L
+                                            #   from n values in [lo, hi] kg m²/s (dive.takeoff);
+                                            #   "" = each dive's L from the dive table
   c.actions.torque_estimate = "bias"        # the v_s external torque: bias (the interaction torque of
                                             #   the moving body, momentum.interaction_torque) | hold
                                             #   (minus the PD hold torque; docs/results.md §11)
@@ -202,6 +205,7 @@ def validate(c) -> None:
   _req(0.05 <= a.T_d <= 0.8, f"config.actions.T_d={a.T_d} must be in [0.05, 0.8] s")
   _req(isinstance(a.get("inertia_comp", False), bool),
        f"config.actions.inertia_comp={a.get('inertia_comp')!r} must be True or False")
+  takeoff_range(c)
   _req(a.get("torque_estimate", "hold") in SY.TORQUE_ESTIMATES,
        f"config.actions.torque_estimate={a.get('torque_estimate')!r} must be one of "
        f"{', '.join(SY.TORQUE_ESTIMATES)}")
@@ -242,6 +246,24 @@ def perturbation(c):
     raise ConfigError(f"config.train.perturb: {e}") from None
 
 
+def takeoff_range(c) -> tuple[float, ...]:
+  """config.actions.takeoff_L as the take-off decision's L values; ConfigError if a
+  dive's somersaults lie outside what the range can turn (dive.takeoff.reach)."""
+  from diverjax.dive import takeoff as TO
+  text = str(c.actions.get("takeoff_L", ""))
+  try:
+    Ls = TO.L_grid(text)
+  except ValueError as e:
+    raise ConfigError(f"config.actions.takeoff_L={e}") from None
+  for code in (dive_codes(c) if Ls else ()):
+    d = DV.get(code)
+    lo, hi = TO.reach(Ls[0], Ls[-1], d.v_up)
+    _req(lo <= d.somersault_rev <= hi,
+         f"config.actions.takeoff_L={text!r}: L in [{Ls[0]:g}, {Ls[-1]:g}] kg m²/s turns {lo:.2f} to "
+         f"{hi:.2f} somersaults before entry; {code} needs {d.somersault_rev:g}")
+  return Ls
+
+
 def episode_spec(c):
   from diverjax.dive import episode as E
   names = synergy_list(c)
@@ -251,4 +273,5 @@ def episode_spec(c):
                      max_decisions=int(c.episode.max_decisions), tick_steps=int(c.episode.tick_steps),
                      horizon=float(c.episode.horizon), dt=float(c.dt), rise=float(c.rise),
                      inertia_comp=bool(c.actions.get("inertia_comp", False)),
-                     torque_estimate=str(c.actions.get("torque_estimate", "hold")))
+                     torque_estimate=str(c.actions.get("torque_estimate", "hold")),
+                     L_values=takeoff_range(c))

@@ -31,6 +31,7 @@ from diverjax.physics import momentum as MO
 from diverjax.physics import plant as P
 from diverjax.physics import dive_plant as DP
 from diverjax.dive import synergies as SY
+from diverjax.dive import takeoff as TO
 
 NY = 6 + J.NJ
 NONE = "none"
@@ -52,6 +53,7 @@ class EpisodeSpec:
   inertia_comp: bool = False                 # ask controllers for Δθ as the joints move together
                                              #   (synergies.compensate)
   torque_estimate: str = "hold"              # the v_s external torque (synergies.TORQUE_ESTIMATES)
+  L_values: tuple[float, ...] = ()           # the take-off decision's L (dive.takeoff); () = the dive's L
 
   @property
   def tick(self) -> float:
@@ -65,16 +67,34 @@ class EpisodeSpec:
   def n_actions(self) -> int:
     return len(self.actions)
 
+  @property
+  def takeoff_mask(self) -> np.ndarray:
+    """(A,) bool: the take-off actions (the last len(L_values) of the table)."""
+    m = np.zeros(self.n_actions, bool)
+    if self.L_values:
+      m[-len(self.L_values):] = True
+    return m
+
+  def action_L(self) -> np.ndarray:
+    """(A,) the take-off L of each action (0 for the others)."""
+    out = np.zeros(self.n_actions, np.float32)
+    if self.L_values:
+      out[-len(self.L_values):] = self.L_values
+    return out
+
   def action_name(self, a: int) -> str:
     s, amp, wait = self.actions[a]
     nm = self.synergies[s]
     if nm == NONE:
       return NONE
+    if nm == TO.NAME:
+      return f"takeoff(L={self.action_L()[a]:.1f})"
     return f"{nm}(a={amp:.2f}, wait={wait:.2f}s)"
 
 
 def make_spec(synergies, T_d, amplitudes: dict, waits, **kw) -> EpisodeSpec:
-  """Action set: 'none' plus every (synergy, amplitude, wait) combination.
+  """Action set: 'none' plus every (synergy, amplitude, wait) combination, then
+  with kw L_values the take-off actions (``dive.takeoff``).
 
   amplitudes: {synergy: tuple of amplitudes} (pose synergies use (1.0,))."""
   names = list(synergies)
@@ -100,6 +120,10 @@ def make_spec(synergies, T_d, amplitudes: dict, waits, **kw) -> EpisodeSpec:
   for n, t in zip(names, T):
     if not t > 0:
       raise ValueError(f"synergy {n}: T_d={t} must be > 0 s")
+  L_values = tuple(kw.get("L_values", ()))
+  if L_values:
+    acts += TO.actions(len(names) + 1, L_values, waits)
+    names, T = names + [TO.NAME], T + (0.0,)
   return EpisodeSpec(synergies=(NONE,) + tuple(names), T_d=(0.0,) + T, actions=tuple(acts), **kw)
 
 
@@ -112,6 +136,7 @@ class Takeoff:
   y_d: jax.Array        # (2,) desired (somersault rev, |twist| rev)
   tol: jax.Array        # (5,) reward tolerances
   dq: jax.Array         # (nj,) joint angles at take-off away from the overhead pose (rad)
+  L_nom: jax.Array      # the dive table's L: with the take-off decision, L / L_nom scales its choice
 
 
 def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
@@ -126,7 +151,7 @@ def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
       which.append(k)
   f = lambda i: jnp.asarray(np.stack([np.asarray(r[i], np.float32) for r in rows]))
   return (Takeoff(L=f(0), v_up=f(1), v_fwd=f(2), y_d=f(3), tol=f(4),
-                  dq=jnp.zeros((len(rows), J.NJ), jnp.float32)), np.asarray(which))
+                  dq=jnp.zeros((len(rows), J.NJ), jnp.float32), L_nom=f(0)), np.asarray(which))
 
 
 @struct.dataclass
@@ -149,6 +174,11 @@ class Carry:
   clipped: jax.Array       # (K, nj) bool: the ask was clipped into the controller's range
   reached: jax.Array       # (K, nj, 2) the movement's achieved (Δθ, Δθ̇), start to end
   reached_ok: jax.Array    # (K, nj) bool: the movement ended inside the horizon
+  pend: jax.Array          # a decided synergy waits for its start time
+  pend_s: jax.Array        # its synergy id, amplitude, start time (s) and decision index
+  pend_amp: jax.Array
+  pend_t0: jax.Array
+  pend_k: jax.Array
 
 
 @struct.dataclass
@@ -195,7 +225,9 @@ class Runner:
   """Batched jitted episodes for one EpisodeSpec, BankSet and policy function.
 
   policy(params, y_s (NY,), y_d (2,), key, k, explore) -> action index (int32), pure;
-  explore is the episode's own (temperature, eps)."""
+  explore is the episode's own (temperature, eps). With the take-off decision
+  (spec.L_values) it is called with a seventh argument, the (A,) mask of the
+  actions allowed: the take-off ones before take-off, the others after."""
 
   def __init__(self, spec: EpisodeSpec, bs: SY.BankSet, policy, plant: DP.DivePlant | None = None):
     self.spec = spec
@@ -204,8 +236,10 @@ class Runner:
     self.plant = plant or DP.default_dive_plant(spec.dt, spec.rise,
                                                substeps=bs.spec.substeps,
                                                hold_while_moving=bs.spec.hold_while_moving)
-    self.syns = [None] + [SY.get(n) for n in spec.synergies[1:]]
-    SY.check_bankset(bs, self.syns[1:])
+    self.syns = [None] + [None if n == TO.NAME else SY.get(n) for n in spec.synergies[1:]]
+    SY.check_bankset(bs, [s for s in self.syns if s is not None])
+    self.is_takeoff = jnp.asarray(spec.takeoff_mask)
+    self.a_L = jnp.asarray(spec.action_L())
     self.policy = policy
     acts = np.asarray(spec.actions, np.float32)
     self.a_syn = jnp.asarray(acts[:, 0].astype(np.int32))
@@ -221,55 +255,70 @@ class Runner:
                               jnp.stack([-to.L, 0.0, 0.0]))
 
   def _decide(self, c: Carry, params, to: Takeoff, explore, key, cont=None):
+    """c after the decision of this tick, if the episode is ready for one: the action
+    is recorded and its synergy left pending until its start time (``_launch``)."""
     spec, st = self.spec, c.st
     K = spec.max_decisions
     ready = (st.t >= c.busy_until - 1e-6) & (c.k < K) & ~c.stopped & ~st.entered
     y = state_vector(st, c.prev_angles, spec.tick)
-    a = jnp.asarray(self.policy(params, y, to.y_d, jax.random.fold_in(key, c.k), c.k,
-                                explore), jnp.int32)
+    a = jnp.asarray(self._policy(params, y, to.y_d, jax.random.fold_in(key, c.k), c.k,
+                                 explore, ~self.is_takeoff), jnp.int32)
     s, amp, wait = self.a_syn[a], self.a_amp[a], self.a_wait[a]
     if cont is not None:        # continuous (amplitude, wait) per decision: the gradient baseline
       kc = jnp.minimum(c.k, K - 1)
       amp, wait = cont[kc, 0], jnp.maximum(cont[kc, 1], 0.0)
-    q, qd = st.d.qpos[7:], st.d.qvel[6:]
+    take = ready & (s > 0)
     t0 = st.t + wait
-    law = self.plant.law
-    new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), st.t
-    new_d, new_T, new_w, new_c = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ), jnp.zeros(J.NJ, bool)
+    kk = jnp.minimum(c.k, K - 1)
+    return c.replace(
+        busy_until=jnp.where(take, t0 + jnp.asarray(spec.T_d)[s] + spec.rise, c.busy_until),
+        stopped=c.stopped | (ready & (s == 0)),
+        pend=c.pend | take, pend_s=jnp.where(take, s, c.pend_s), pend_amp=jnp.where(take, amp, c.pend_amp),
+        pend_t0=jnp.where(take, t0, c.pend_t0), pend_k=jnp.where(take, kk, c.pend_k),
+        ys=jnp.where(ready, c.ys.at[kk].set(y), c.ys),
+        acts=jnp.where(ready, c.acts.at[kk].set(a), c.acts),
+        dec_t=jnp.where(ready, c.dec_t.at[kk].set(st.t), c.dec_t),
+        k=c.k + ready.astype(jnp.int32))
+
+  def _launch(self, c: Carry) -> Carry:
+    """c with the pending synergy's pulses once its start time is in this tick: each
+    joint's controller is picked by v_s at the movement's own start."""
+    spec, st = self.spec, c.st
+    go = c.pend & (c.pend_t0 <= st.t + 1e-6)
+    q, qd = st.d.qpos[7:], st.d.qvel[6:]
     K_j = MO.joint_inertia(self.plant.mx, st.d) if spec.inertia_comp else None
-    tau = SY.external_torque(spec.torque_estimate, self.plant.mx, st.d, st.target, law)
+    tau = SY.external_torque(spec.torque_estimate, self.plant.mx, st.d, st.target, self.plant.law)
+    t0, s = jnp.maximum(c.pend_t0, st.t), c.pend_s
+    if spec.torque_estimate == "mean":    # the mean of the movement's start and end
+      dth = jnp.zeros(J.NJ, jnp.float32)
+      for i, syn in enumerate(self.syns):
+        if syn is not None:
+          dth = jnp.where(s == i, SY.coupled_deltas(syn, c.pend_amp, q)[0], dth)
+      tau = 0.5 * (tau + SY.end_torque(self.plant.mx, st.d, dth))
+    new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), c.busy_until
+    new_d, new_T, new_w, new_c = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ), jnp.zeros(J.NJ, bool)
     for i, syn in enumerate(self.syns):
       if syn is None:
         continue
-      p, m, tend, dth, want, clip = SY.synergy_pulses(self.bs, syn, amp, spec.T_d[i], t0, q, qd,
+      p, m, tend, dth, want, clip = SY.synergy_pulses(self.bs, syn, c.pend_amp, spec.T_d[i], t0, q, qd,
                                                       tau, K_j)
       pick = s == i
       new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
       new_m = jnp.where(pick, m, new_m)
       new_end = jnp.where(pick, tend + spec.rise, new_end)
-      new_d = jnp.where(pick, dth, new_d)
-      new_w = jnp.where(pick, want, new_w)
-      new_c = jnp.where(pick, clip, new_c)
-      new_T = jnp.where(pick, spec.T_d[i], new_T)
-    take = ready & (s > 0)
-    upd = take & new_m
-    pulses = jax.tree.map(lambda x, y: jnp.where(upd, x, y), new_p, c.pulses)
-    active = jnp.where(upd, 1.0, c.active)
-    kk = jnp.minimum(c.k, K - 1)
+      new_d, new_w = jnp.where(pick, dth, new_d), jnp.where(pick, want, new_w)
+      new_c, new_T = jnp.where(pick, clip, new_c), jnp.where(pick, spec.T_d[i], new_T)
+    upd = go & new_m
+    kk = c.pend_k
     return c.replace(
-        pulses=pulses, active=active,
-        busy_until=jnp.where(take, new_end, c.busy_until),
-        stopped=c.stopped | (ready & (s == 0)),
-        ys=jnp.where(ready, c.ys.at[kk].set(y), c.ys),
-        acts=jnp.where(ready, c.acts.at[kk].set(a), c.acts),
-        dec_t=jnp.where(ready, c.dec_t.at[kk].set(st.t), c.dec_t),
-        queries=jnp.where(take, c.queries.at[kk].set(jnp.stack(
-            [qd, tau, new_d, jnp.broadcast_to(new_T, new_d.shape)],
-            -1)), c.queries),
-        asked=jnp.where(take, c.asked.at[kk].set(new_m), c.asked),
-        wanted=jnp.where(take, c.wanted.at[kk].set(new_w), c.wanted),
-        clipped=jnp.where(take, c.clipped.at[kk].set(new_c), c.clipped),
-        k=c.k + ready.astype(jnp.int32))
+        pulses=jax.tree.map(lambda x, y: jnp.where(upd, x, y), new_p, c.pulses),
+        active=jnp.where(upd, 1.0, c.active), pend=c.pend & ~go,
+        busy_until=jnp.where(go, new_end, c.busy_until),
+        queries=jnp.where(go, c.queries.at[kk].set(jnp.stack(
+            [qd, tau, new_d, jnp.broadcast_to(new_T, new_d.shape)], -1)), c.queries),
+        asked=jnp.where(go, c.asked.at[kk].set(new_m), c.asked),
+        wanted=jnp.where(go, c.wanted.at[kk].set(new_w), c.wanted),
+        clipped=jnp.where(go, c.clipped.at[kk].set(new_c), c.clipped))
 
   def _reached(self, c: Carry, st: DP.DiveState) -> Carry:
     """c with the latest decision's movements' achieved (Δθ, Δθ̇) once they end."""
@@ -279,9 +328,24 @@ class Runner:
     return c.replace(reached=c.reached.at[kk].set(jnp.where(done[:, None], val, c.reached[kk])),
                      reached_ok=c.reached_ok.at[kk].set(done | c.reached_ok[kk]))
 
+  def _policy(self, params, y, y_d, key, k, explore, allowed):
+    if self.spec.L_values:
+      return self.policy(params, y, y_d, key, k, explore, allowed)
+    return self.policy(params, y, y_d, key, k, explore)
+
+  def _choose_takeoff(self, params, to: Takeoff, explore, key):
+    """(to with the chosen L, y_pre, the action): decision 0 picks L from the pre-take-off
+    state; a perturbed take-off (L != L_nom) scales the choice by L / L_nom."""
+    y0 = TO.pre_state(to.dq, NY)
+    a = jnp.asarray(self.policy(params, y0, to.y_d, jax.random.fold_in(key, 0), jnp.int32(0),
+                                explore, self.is_takeoff), jnp.int32)
+    return to.replace(L=self.a_L[a] * to.L / to.L_nom), y0, a
+
   def episode(self, params, to: Takeoff, explore, key, record: bool = False, cont=None):
     spec = self.spec
     K = spec.max_decisions
+    if spec.L_values:
+      to, y0, a0 = self._choose_takeoff(params, to, explore, key)
     st = self.takeoff(to)
     z = jnp.zeros(J.NJ, jnp.float32)
     c = Carry(st=st, pulses=dec.Pulses(t0=z, w1=z, h1=z, w2=z, h2=z), active=z,
@@ -291,11 +355,15 @@ class Runner:
               dec_t=jnp.zeros(K, jnp.float32), y_entry=jnp.zeros(NY, jnp.float32),
               queries=jnp.zeros((K, J.NJ, 4), jnp.float32), asked=jnp.zeros((K, J.NJ), bool),
               wanted=jnp.zeros((K, J.NJ), jnp.float32), clipped=jnp.zeros((K, J.NJ), bool), reached=jnp.zeros((K, J.NJ, 2), jnp.float32),
-              reached_ok=jnp.zeros((K, J.NJ), bool))
+              reached_ok=jnp.zeros((K, J.NJ), bool), pend=jnp.array(False),
+              pend_s=jnp.zeros((), jnp.int32), pend_amp=jnp.zeros((), jnp.float32),
+              pend_t0=jnp.zeros((), jnp.float32), pend_k=jnp.zeros((), jnp.int32))
+    if spec.L_values:                     # decision 0 was the take-off
+      c = c.replace(ys=c.ys.at[0].set(y0), acts=c.acts.at[0].set(a0), k=jnp.ones((), jnp.int32))
     c = P.batched_like(c, to.L)           # under vmap: the ticks' body is batched once
 
     def tick(c: Carry, _):
-      c = self._decide(c, params, to, explore, key, cont)
+      c = self._launch(self._decide(c, params, to, explore, key, cont))
       rel = c.pulses.replace(t0=c.pulses.t0 - c.st.t)
       before = c.st.track.total
       out = self.plant.segment(c.st, rel, c.active, spec.tick_steps, record=record)

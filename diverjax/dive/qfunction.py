@@ -154,33 +154,36 @@ def farthest_points(z: np.ndarray, m: int, seed: int = 0) -> np.ndarray:
   return z[np.asarray(idx)].astype(np.float32)
 
 
-def td_targets(qs: QState, tr, gamma: float, mc_bound: bool = False):
-  """r at the terminal transition, gamma max_a' Q(y', a') otherwise. With
+def td_targets(qs: QState, tr, gamma: float, mc_bound: bool = False, next_allowed=None):
+  """r at the terminal transition, gamma max_a' Q(y', a') otherwise, a' over the
+  actions next_allowed (A,) holds (None: all; the take-off ones are not). With
   mc_bound the target is never below the return the episode actually got
   from y' on (tr["ret"]): the plant is deterministic, so that return is
   achievable and bounds the optimal value from below (it carries the reward
   back through all decisions of an episode in one update)."""
-  nxt = jnp.max(q_values(qs, tr["y1"], tr["yd"]), -1)
+  q1 = q_values(qs, tr["y1"], tr["yd"])
+  nxt = jnp.max(q1 if next_allowed is None else jnp.where(next_allowed, q1, -jnp.inf), -1)
   if mc_bound:
     nxt = jnp.maximum(nxt, tr["ret"])
   return jnp.where(tr["term"], tr["r"], gamma * nxt)
 
 
-def td_error(qs: QState, tr, gamma: float, mc_bound: bool = False):
+def td_error(qs: QState, tr, gamma: float, mc_bound: bool = False, next_allowed=None):
   """d = target - Q(y, a) per transition (invalid rows give 0)."""
-  d = td_targets(qs, tr, gamma, mc_bound) - q_action(qs, tr["y"], tr["yd"], tr["a"])
+  d = td_targets(qs, tr, gamma, mc_bound, next_allowed) - q_action(qs, tr["y"], tr["yd"], tr["a"])
   return jnp.where(tr["valid"], d, 0.0)
 
 
-def mean_sq_td(qs: QState, tr, gamma: float, mc_bound: bool = False):
-  d = td_error(qs, tr, gamma, mc_bound)
+def mean_sq_td(qs: QState, tr, gamma: float, mc_bound: bool = False, next_allowed=None):
+  d = td_error(qs, tr, gamma, mc_bound, next_allowed)
   return jnp.sum(d ** 2) / jnp.maximum(jnp.sum(tr["valid"]), 1)
 
 
-def td_update(qs: QState, tr, gamma: float = 1.0, lam: float = 1.0, mc_bound: bool = False) -> QState:
+def td_update(qs: QState, tr, gamma: float = 1.0, lam: float = 1.0, mc_bound: bool = False,
+              next_allowed=None) -> QState:
   """One block RLS update on a batch of transitions (dict of (T, ...) arrays)."""
   Gn, M1, Nw = qs.W.shape
-  y = td_targets(qs, tr, gamma, mc_bound)
+  y = td_targets(qs, tr, gamma, mc_bound, next_allowed)
   phi = state_features(qs, z_of(tr["y"], tr["yd"]))
   psi = wait_features(qs, qs.wait[tr["a"]])
   x = (phi[:, :, None] * psi[:, None, :]).reshape(phi.shape[0], M1 * Nw)

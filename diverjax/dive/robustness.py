@@ -68,7 +68,7 @@ def perturbed_takeoffs(code: str, n: int, pert: Perturbation, seed: int = 0) -> 
   return perturb(E.takeoffs([code], n)[0], pert, [int(seed), n])
 
 
-def _replay(p, y, y_d, key, k, explore):
+def _replay(p, y, y_d, key, k, explore, allowed=None):
   return p[jnp.minimum(k, p.shape[0] - 1)]
 
 

@@ -120,14 +120,14 @@ def check_bankset(bs: BankSet, synergies) -> None:
                          f"(bank joints: {', '.join(bs.spec.joints)})")
 
 
-TORQUE_ESTIMATES = ("bias", "hold")
+TORQUE_ESTIMATES = ("mean", "bias", "hold")
 
 
 def external_torque(estimate: str, mx, d, target, law: TQ.TorqueLaw):
   """(nj,) estimate of the external torque on each joint at the dive state d:
   bias, the interaction torque (``momentum.interaction_torque``); hold, minus the
   PD hold torque (its damping counts a moving joint's own velocity as torque)."""
-  if estimate == "bias":
+  if estimate in ("bias", "mean"):     # mean: the start's half (synergy_pulses adds the end's)
     return MO.interaction_torque(mx, d)
   if estimate == "hold":
     return -TQ.hold_torque(d.qpos[7:], d.qvel[6:], target, law)
@@ -159,6 +159,14 @@ def compensate(bs: BankSet, dth, mask, K):
   idx = np.nonzero(mask)[0]
   ks = K[np.ix_(idx, idx)]
   return dth.at[idx].set(ks @ dth[idx] / bs.i_train[idx])
+
+
+def end_torque(mx, d, dth):
+  """The interaction torque (nj,) at the pose a movement dth (nj,) ends in, the joints at
+  rest and the body's momentum that of d (conserved in flight)."""
+  P, L = MO.momentum_of(mx, d)
+  e = d.replace(qpos=d.qpos.at[7:].add(dth), qvel=d.qvel.at[6:].set(0.0))
+  return MO.interaction_torque(mx, e.replace(qvel=MO.solve_base_velocity(mx, e, P, L)))
 
 
 def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, tau, K=None):

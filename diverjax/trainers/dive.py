@@ -41,8 +41,8 @@ from diverjax.configs.bank import ConfigError
 
 
 
-def policy(qs: Q.QState, y, y_d, key, k, explore):
-  return Q.select(qs, y, y_d, key, explore[0], explore[1], explore[2], explore[3])
+def policy(qs: Q.QState, y, y_d, key, k, explore, allowed=None):
+  return Q.select(qs, y, y_d, key, explore[0], explore[1], explore[2], explore[3], allowed)
 
 
 def schedule(cfg, it: int) -> tuple[float, float, float]:
@@ -65,7 +65,7 @@ class Trainer:
     if bankset is None:
       bankset = CK.load_bankset(cfg.bank, f"config.bank={cfg.bank!r}")   # CheckpointError: one line
     try:
-      SY.check_bankset(bankset, [SY.get(n) for n in self.spec.synergies[1:]])
+      SY.check_bankset(bankset, [SY.get(n) for n in self.spec.synergies[1:] if n != "takeoff"])
     except ValueError as e:
       raise ConfigError(f"config.bank={cfg.bank!r}: {e}") from None
     self.bs = bankset
@@ -85,8 +85,9 @@ class Trainer:
       raise ConfigError(str(e)) from None
     self.to = SH.put(self.to, self.mesh, SH.BATCH)
     mc = bool(cfg.q.mc_bound)
-    self._td = jax.jit(lambda qs, tr: Q.td_update(qs, tr, float(cfg.q.gamma), float(cfg.q.lam), mc))
-    self._mse = jax.jit(lambda qs, tr: Q.mean_sq_td(qs, tr, float(cfg.q.gamma), mc))
+    nxt = jnp.asarray(~self.spec.takeoff_mask) if self.spec.L_values else None   # y' is after take-off
+    self._td = jax.jit(lambda qs, tr: Q.td_update(qs, tr, float(cfg.q.gamma), float(cfg.q.lam), mc, nxt))
+    self._mse = jax.jit(lambda qs, tr: Q.mean_sq_td(qs, tr, float(cfg.q.gamma), mc, nxt))
 
   def blank(self) -> Q.QState:
     M = int(self.cfg.q.n_centres)
@@ -162,6 +163,8 @@ def dive_metrics(ep: E.Episodes, i: int, spec: E.EpisodeSpec, code: str) -> dict
   n = int(np.asarray(ep.n_dec)[i])
   m["actions"] = [dict(t=round(float(np.asarray(ep.dec_t)[i, k]), 3),
                        action=spec.action_name(int(np.asarray(ep.acts)[i, k]))) for k in range(n)]
+  if spec.L_values:
+    m["takeoff_L"] = float(spec.action_L()[int(np.asarray(ep.acts)[i, 0])])
   met = DV.targets_met(m, code)
   m["targets_met"] = met
   m["all_targets_met"] = bool(all(met.values()))
