@@ -59,7 +59,8 @@ def test_dive_config_errors_are_one_line():
            ("actions.torque_estimate", "pd", "config.actions.torque_estimate='pd' must be one of mean, bias, hold"),
            ("actions.takeoff_L", "40,100", "config.actions.takeoff_L='40,100' must be lo,hi,n"),
            ("actions.takeoff_L", "40,100,1", "the count must be an integer in [2, 64]"),
-           ("actions.takeoff_L", "20,30,4", "somersaults before entry; 103B needs 1.5")]
+           ("actions.takeoff_L", "20,30,4", "somersaults before entry; 103B needs 1.5"),
+           ("actions.launch", "later", "config.actions.launch='later' must be start or decision")]
   for field, value, msg in cases:
     c = DC.get("smoke")
     node = c
@@ -245,11 +246,13 @@ def test_saved_dive_configs_load_with_what_they_were_trained_with():
   from diverjax.configs import dive as DC
   saved = json.loads(DC.get("default").to_json())
   assert DC.from_saved(saved).actions.inertia_comp is True
-  assert DC.episode_spec(DC.from_saved(saved)).torque_estimate == "bias"
-  del saved["actions"]["inertia_comp"], saved["actions"]["torque_estimate"]
+  saved["actions"].update(torque_estimate="mean", launch="start")
+  spec = DC.episode_spec(DC.from_saved(saved))
+  assert spec.torque_estimate == "mean" and spec.launch == "start"
+  del saved["actions"]["inertia_comp"], saved["actions"]["torque_estimate"], saved["actions"]["launch"]
   assert DC.from_saved(saved).actions.inertia_comp is False
   spec = DC.episode_spec(DC.from_saved(saved))
-  assert spec.inertia_comp is False and spec.torque_estimate == "hold"
+  assert spec.inertia_comp is False and spec.torque_estimate == "hold" and spec.launch == "decision"
 
 
 # --------------------------------------------------------------------------- episodes

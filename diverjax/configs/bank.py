@@ -251,10 +251,6 @@ def full():
   c.grad.sobolev_targets = 1024    # targets fill the rows a controller would pad, + 1024 (§3.1)
   c.grid.n_thetadot0 = 5
   c.grid.n_tau = 5
-  c.grid.tau_accel = 40.0          # the fast (PHM) controllers to ±40 rad/s² x inertia: the interaction
-                                   #   torques the dives present (p1-p99 -31..31 rad/s²; ±5 held 46 %)
-  c.grid.tau_accel_slow = 5.0      # the slow ones stay at ±5: PWM heights (<= 40 rad/s²) cannot hold a
-                                   #   long movement against more (their trials all leave the joint range)
   c.init.n_trials = 8192           # with the Cholesky solve and 4-point quadrature, 8192 put all 80
                                    #   corner controllers 6.7x under the per-controller bound (CPU,
                                    #   docs/results.md §2.9)

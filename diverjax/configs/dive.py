@@ -41,9 +41,12 @@ def base() -> ml_collections.ConfigDict:
   c.actions.takeoff_L = ""                  # "lo,hi,n": the first decision picks the take-off L
                                             #   from n values in [lo, hi] kg m²/s (dive.takeoff);
                                             #   "" = each dive's L from the dive table
-  c.actions.torque_estimate = "bias"        # the v_s external torque: bias (the interaction torque of
-                                            #   the moving body, momentum.interaction_torque) | hold
-                                            #   (minus the PD hold torque; docs/results.md §11)
+  c.actions.launch = "decision"             # a synergy's controllers picked by v_s at its decision |
+                                            #   start: at the movement's start, a wait later (§4)
+  c.actions.torque_estimate = "hold"        # the v_s external torque: hold (minus the PD hold torque) |
+                                            #   bias (the moving body's interaction torque, momentum.
+                                            #   interaction_torque) | mean (of the start's and the end
+                                            #   pose's; docs/results.md §4, §11)
 
   c.q = ml_collections.ConfigDict()
   c.q.n_centres = 96
@@ -119,7 +122,8 @@ PRESETS = {"smoke": smoke, "default": default, "full": full}
 
 # Fields a saved dive config may lack, and the value its coordinator was trained
 # with (where that is not the field's default).
-SAVED_WITHOUT = {"actions.inertia_comp": False, "actions.torque_estimate": "hold"}
+SAVED_WITHOUT = {"actions.inertia_comp": False, "actions.torque_estimate": "hold",
+                 "actions.launch": "decision"}
 
 
 def from_saved(d: dict) -> ml_collections.ConfigDict:
@@ -206,6 +210,8 @@ def validate(c) -> None:
   _req(isinstance(a.get("inertia_comp", False), bool),
        f"config.actions.inertia_comp={a.get('inertia_comp')!r} must be True or False")
   takeoff_range(c)
+  _req(a.get("launch", "decision") in ("start", "decision"),
+       f"config.actions.launch={a.get('launch')!r} must be start or decision")
   _req(a.get("torque_estimate", "hold") in SY.TORQUE_ESTIMATES,
        f"config.actions.torque_estimate={a.get('torque_estimate')!r} must be one of "
        f"{', '.join(SY.TORQUE_ESTIMATES)}")
@@ -274,4 +280,4 @@ def episode_spec(c):
                      horizon=float(c.episode.horizon), dt=float(c.dt), rise=float(c.rise),
                      inertia_comp=bool(c.actions.get("inertia_comp", False)),
                      torque_estimate=str(c.actions.get("torque_estimate", "hold")),
-                     L_values=takeoff_range(c))
+                     L_values=takeoff_range(c), launch=str(c.actions.get("launch", "decision")))

@@ -54,6 +54,8 @@ class EpisodeSpec:
                                              #   (synergies.compensate)
   torque_estimate: str = "hold"              # the v_s external torque (synergies.TORQUE_ESTIMATES)
   L_values: tuple[float, ...] = ()           # the take-off decision's L (dive.takeoff); () = the dive's L
+  launch: str = "decision"                   # a synergy's controllers are picked at its decision | at
+                                             #   its start (the wait later)
 
   @property
   def tick(self) -> float:
@@ -281,10 +283,11 @@ class Runner:
         k=c.k + ready.astype(jnp.int32))
 
   def _launch(self, c: Carry) -> Carry:
-    """c with the pending synergy's pulses once its start time is in this tick: each
-    joint's controller is picked by v_s at the movement's own start."""
+    """c with the pending synergy's pulses: each joint's controller picked by v_s at the
+    decision's tick (launch "decision"), or once the movement's start time is in this
+    tick, by v_s at its own start (launch "start")."""
     spec, st = self.spec, c.st
-    go = c.pend & (c.pend_t0 <= st.t + 1e-6)
+    go = c.pend & ((c.pend_t0 <= st.t + 1e-6) | (spec.launch == "decision"))
     q, qd = st.d.qpos[7:], st.d.qvel[6:]
     K_j = MO.joint_inertia(self.plant.mx, st.d) if spec.inertia_comp else None
     tau = SY.external_torque(spec.torque_estimate, self.plant.mx, st.d, st.target, self.plant.law)
