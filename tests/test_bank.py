@@ -47,8 +47,8 @@ def test_interpolation_exact_at_grid_points_and_bilinear_between():
   interp = jax.jit(lambda vs, j, m: BK.interp_controls(bank, spec, j, m, vs, v)[1], static_argnums=(1, 2))
   one = jax.jit(lambda c: BK.controller_u(bank, c, v, spec.sigma))
   for j in range(2):
-    taus = spec.tau_values(j)
     for m in spec.modes:
+      taus = spec.tau_values(j, m)
       for a, v0 in enumerate(spec.thetadot0):
         for b, tau in enumerate(taus):
           c = spec.index(j, m, a, b)
@@ -56,7 +56,7 @@ def test_interpolation_exact_at_grid_points_and_bilinear_between():
           np.testing.assert_allclose(np.asarray(u), np.asarray(one(c)), rtol=1e-5, atol=1e-5)
   # midway between two grid points along θ̇_0: the mean of the two outputs
   j, m = 1, 1
-  tau = spec.tau_values(j)[2]
+  tau = spec.tau_values(j, m)[2]
   u = interp(jnp.array([0.5 * (spec.thetadot0[0] + spec.thetadot0[1]), tau], jnp.float32), j, m)
   u0, u1 = one(spec.index(j, m, 0, 2)), one(spec.index(j, m, 1, 2))
   np.testing.assert_allclose(np.asarray(u), 0.5 * np.asarray(u0 + u1), rtol=1e-5, atol=1e-5)

@@ -509,6 +509,7 @@ from diverjax.run import checkpoint as CK
 from diverjax.trainers import dive as CO
 from diverjax.configs import dive as DC
 c = DC.get("smoke"); c.bank = sys.argv[2]; c.train.episodes_per_dive = 4; c.devices = 4
+c.actions.takeoff_L = "40,100,4"
 tr = CO.Trainer(c)
 res = CO.train(c, sys.argv[1], progress=False, trainer=tr)
 ep = tr.batch(tr.blank(), 0)

@@ -63,7 +63,7 @@ class Server:
   def stop(self) -> str:
     """Ctrl-C; the process must exit 0 having said so."""
     self.proc.send_signal(signal.SIGINT)
-    rest, _ = self.proc.communicate(timeout=60)
+    rest, _ = self.proc.communicate(timeout=180)   # a loaded 2-core CI machine is slow to close it
     out = "".join(self.lines) + rest
     assert self.proc.returncode == 0, out
     assert "stopped" in out and "Traceback" not in out, out

@@ -16,7 +16,6 @@ import hashlib
 import numpy as np
 
 from diverjax.bank import controllers as BK
-from diverjax.physics import decoders as dec
 from diverjax.physics import joints as J
 
 @dataclasses.dataclass(frozen=True)
@@ -98,9 +97,9 @@ def coverage(spec: BK.BankSpec, q: Queries) -> dict:
     if bj[sel][0] >= 0:
       row.update(grid_thetadot0=[float(min(spec.thetadot0)), float(max(spec.thetadot0))],
                  grid_tau_accel=[float(min(spec.tau_accel)), float(max(spec.tau_accel))],
-                 grid_tau_accel_slow=[float(min(spec.tau_axis(m))) for m in dec.SLOW if m in spec.modes][:1]
-                 + [float(max(spec.tau_axis(m))) for m in dec.SLOW if m in spec.modes][:1],
                  inside=float(inside[sel].mean()))
+      if spec.tau_accel_slow:                    # the slow modes' own axis
+        row["grid_tau_accel_slow"] = [float(min(spec.tau_accel_slow)), float(max(spec.tau_accel_slow))]
     out[name] = row
   has = bj >= 0
   out["all"] = dict(n=int(has.sum()), no_controller=int((~has).sum()),
