@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 from experiments import _cli
@@ -48,6 +49,8 @@ def main(argv=None):
   from diverjax.run import render
   from diverjax.run import view as V
   render.ensure_gl()
+  # Ctrl-C stops the viewer even when its parent ignores SIGINT (a child inherits that)
+  signal.signal(signal.SIGINT, signal.default_int_handler)
   try:
     port, note = V.pick_port(a.port, a.public)
   except V.PortError as e:

@@ -44,9 +44,11 @@ class Server:
 
   def __init__(self, args, out):
     self.port = _free_port()
+    # started with SIGINT ignored, as under a parent that ignores it: stop() still stops it
     self.proc = subprocess.Popen([sys.executable, "-m", "experiments.view", *args, "--port",
                                   str(self.port), "--out", out], cwd=ROOT, env=_env(),
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     self.lines = []
 
   def wait_url(self, timeout=240.0) -> str:
@@ -63,7 +65,7 @@ class Server:
   def stop(self) -> str:
     """Ctrl-C; the process must exit 0 having said so."""
     self.proc.send_signal(signal.SIGINT)
-    rest, _ = self.proc.communicate(timeout=180)   # a loaded 2-core CI machine is slow to close it
+    rest, _ = self.proc.communicate(timeout=60)
     out = "".join(self.lines) + rest
     assert self.proc.returncode == 0, out
     assert "stopped" in out and "Traceback" not in out, out
