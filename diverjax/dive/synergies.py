@@ -15,10 +15,11 @@ Execution: each involved joint gets the desired movement v_d = (Δθ_j, 0, T_d),
 clipped into its controller's effective range, and its controller is chosen
 by v_s = (current joint velocity, estimated external torque) and interpolated
 bilinearly within the bank (``bank.interp_controls``). The external torque is
-the interaction torque the rest of the moving body puts on the joint at the
-decision (``momentum.interaction_torque``: what a controller trained with the
-other joints locked calls external), or, as an ablation, minus the PD hold
-torque, which balances it only while the joint is held still. Joints without a bank of
+minus the PD hold torque (``hold``, the presets': it balances the torque while
+the joint is held still), or, as ablations, the interaction torque the rest of
+the moving body puts on the joint (``bias``, ``momentum.interaction_torque``:
+what a controller trained with the other joints locked calls external) or its
+mean with its value at the movement's end pose (``mean``). Joints without a bank of
 their own use their mirror (``l_`` <-> ``r_``; the diver is symmetric and the
 hinge axes are mirrored so positive angles mean the same movement).
 """
@@ -125,8 +126,9 @@ TORQUE_ESTIMATES = ("mean", "bias", "hold")
 
 def external_torque(estimate: str, mx, d, target, law: TQ.TorqueLaw):
   """(nj,) estimate of the external torque on each joint at the dive state d:
-  bias, the interaction torque (``momentum.interaction_torque``); hold, minus the
-  PD hold torque (its damping counts a moving joint's own velocity as torque)."""
+  hold, minus the PD hold torque (its damping counts a moving joint's own velocity
+  as torque); bias, the interaction torque (``momentum.interaction_torque``); mean,
+  the same here, averaged with ``end_torque`` by the caller."""
   if estimate in ("bias", "mean"):     # mean: the start's half (synergy_pulses adds the end's)
     return MO.interaction_torque(mx, d)
   if estimate == "hold":

@@ -24,10 +24,10 @@ import numpy as np
 
 from diverjax.physics import joints as J
 from diverjax.physics import model as M
+from diverjax.physics.dive_plant import TAKEOFF_COM_HEIGHT
 
 NAME = "takeoff"
 G = 9.81
-TAKEOFF_COM_HEIGHT = 1.04      # m above the platform (physics.dive_plant)
 
 
 def L_grid(text: str) -> tuple[float, ...]:
