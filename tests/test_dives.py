@@ -24,6 +24,12 @@ def test_dive_table_and_bad_codes():
     DV.parse_codes("103B,104X")
   with pytest.raises(ValueError, match="no dive codes"):
     DV.parse_codes(" , ")
+  # the repertoire: a back dive turns the other way, only y_d says so
+  assert set(DV.DIVES) >= {"101B", "103B", "105B", "201B", "5132D", "5134D"}
+  assert DV.get("201B").direction == -1.0 and DV.get("101B").direction == 1.0
+  np.testing.assert_allclose(DV.desired("201B"), [-0.5, 0.0])
+  assert DV.get("105B").som_tol == 0.05 and DV.get("5134D").twist_rev == 2.0
+  assert DV.get("103B").pike_min_deg == 90.0 and DV.get("5132D").pike_min_deg == 0.0
 
 
 def test_reward_is_zero_for_the_desired_dive_and_falls_off():
@@ -42,14 +48,24 @@ def test_reward_is_zero_for_the_desired_dive_and_falls_off():
            arm_error_deg=25.0)
   met = DV.targets_met(m, "5132D")
   assert met["somersault"] and met["twist"] and met["vertical"] and met["hips"] and not met["arms"]
+  # a back dive's somersault is measured about its own take-off momentum (> 0)
+  yb, tb = jnp.asarray(DV.desired("201B")), jnp.asarray(DV.tolerances("201B"))
+  assert float(DV.reward(jnp.array([0.5, 0.0, 0.0, 0.0, 0.0]), yb, tb, 0.0, True)) == pytest.approx(0.0, abs=1e-6)
+  assert DV.targets_met_batch(np.array([[0.52, 0.0, 0.0, 0.0, 0.0]]), "201B").all()
+  # the pike term: a pike that stopped 15° short of 90° costs one tolerance unit
+  yd3, tol3 = jnp.asarray(DV.desired("103B")), jnp.asarray(DV.tolerances("103B"))
+  straight = jnp.array([1.5, 0.0, 0.0, 0.0, 0.0])
+  assert float(DV.distance_sq(straight, yd3, tol3, pike_short=math.radians(15))) == pytest.approx(1.0, rel=1e-5)
+  assert float(DV.reward(straight, yd3, tol3, 0.0, True, math.radians(30))) < float(
+      DV.reward(straight, yd3, tol3, 0.0, True, math.radians(15))) < 0.0
 
 
 # --------------------------------------------------------------------------- config errors
 def test_dive_config_errors_are_one_line():
   from diverjax.configs import dive as DC
   from diverjax.configs.bank import ConfigError
-  DC.validate(DC.get("default"))
-  DC.validate(DC.get("full"))
+  for p in DC.PRESETS:
+    DC.validate(DC.get(p))
   cases = [("dives", "103B,999X", "config.dives: unknown dive code '999X'"),
            ("actions.synergies", "", "config.actions.synergies is empty"),
            ("actions.wait_max", -0.2, "config.actions.wait_max=-0.2 must be >= 0 s"),
@@ -60,7 +76,13 @@ def test_dive_config_errors_are_one_line():
            ("actions.takeoff_L", "40,100", "config.actions.takeoff_L='40,100' must be lo,hi,n"),
            ("actions.takeoff_L", "40,100,1", "the count must be an integer in [2, 64]"),
            ("actions.takeoff_L", "20,30,4", "somersaults before entry; 103B needs 1.5"),
-           ("actions.launch", "later", "config.actions.launch='later' must be start or decision")]
+           ("actions.launch", "later", "config.actions.launch='later' must be start or decision"),
+           ("actions.durations", "0.2,1.5", "config.actions.durations='0.2,1.5': movement times must be in [0.05, 0.8] s"),
+           ("actions.durations", "0.2,x", "must be a comma list of seconds"),
+           ("actions.couplings", "throw:1,2", "'throw' is not among config.actions.synergies"),
+           ("actions.couplings", "open:1,2", "open has no coupling factors to scale"),
+           ("actions.couplings", "pike:0,1", "pike's scales must be in (0, 4]"),
+           ("q.input", "all", "config.q.input='all' must be compact or joints")]
   for field, value, msg in cases:
     c = DC.get("smoke")
     node = c
@@ -71,6 +93,10 @@ def test_dive_config_errors_are_one_line():
     with pytest.raises(ConfigError) as e:
       DC.validate(c)
     assert msg in str(e.value) and "\n" not in str(e.value)
+  c = DC.get("smoke")
+  c.dives, c.actions.takeoff_L = "101B", "40,100,4"      # a straight body at L = 40 turns 0.73
+  with pytest.raises(ConfigError, match="somersaults before entry; 101B needs 0.5"):
+    DC.validate(c)
   with pytest.raises(ConfigError, match="unknown preset"):
     DC.get("huge")
 
@@ -447,7 +473,14 @@ def _smoke_dive_config():
   cfg = DC.get("smoke")
   cfg.bank = BANK
   cfg.train.episodes_per_dive = 4
-  cfg.actions.takeoff_L = "40,100,4"       # the take-off decision rides along the loop's tests
+  # the repertoire's options ride along the loop's tests: the take-off decision, a back
+  # dive, both movement-time families, a choice of coupling, the joints input, the pike term
+  cfg.dives = "103B,201B"
+  cfg.actions.takeoff_L = "20,100,5"
+  cfg.actions.durations = "0.2,0.5"
+  cfg.actions.couplings = "pike:1,0.8"
+  cfg.q.input = "joints"
+  cfg.reward.pike = True
   return cfg
 
 
@@ -477,9 +510,20 @@ def test_train_dive_resumes_to_the_same_result(dive_run, tmp_path):
             "hip_error_deg", "arm_error_deg", "energy_J", "flight_s"):
     assert math.isfinite(a["dives"]["103B"][k])
   # the first decision chose the take-off L from the range, and only the first
-  acts = a["dives"]["103B"]["actions"]
-  assert acts[0]["action"].startswith("takeoff(L=") and a["dives"]["103B"]["takeoff_L"] in (40.0, 60.0, 80.0, 100.0)
-  assert all(not x["action"].startswith("takeoff") for x in acts[1:])
+  for code in ("103B", "201B"):
+    m = a["dives"][code]
+    acts = m["actions"]
+    assert acts[0]["action"].startswith("takeoff(L=") and m["takeoff_L"] in (20.0, 40.0, 60.0, 80.0, 100.0)
+    assert all(not x["action"].startswith("takeoff") for x in acts[1:])
+    # each synergy choice names its movement time and coupling scale
+    assert all(re.search(r"T=0\.[25]0s, k=(1|0\.8)", x["action"]) for x in acts[1:] if x["action"] != "none")
+    assert m["entered"] and m["somersault_rev"] > 0 and 0 <= m["pike_deg"] < 170
+  # the joints input: the angles of every joint pike and open move, after the rotation readings
+  from diverjax.dive import qfunction as Q
+  from diverjax.physics import joints as J
+  assert tr.zjoints == tuple(sorted(J.joint_index(n) for n in ("r_hip", "l_hip", "r_shoulder_abd",
+                                                                  "l_shoulder_abd")))
+  assert np.asarray(sa["q"]["centres"]).shape == (cfg.q.n_centres, Q.n_inputs(tr.zjoints)) == (16, 12)
   rows = [json.loads(l) for l in open(tmp_path / "b" / "metrics.jsonl")]
   assert [r["iteration"] for r in rows] == [0, 1]
   assert (da / "plots" / "learning_curve.png").exists()
@@ -489,7 +533,7 @@ def test_train_dive_resumes_to_the_same_result(dive_run, tmp_path):
   assert qa.n == a["queries"]["n"] > 0 and a["queries"]["episodes"] == len(tr.which)
   np.testing.assert_array_equal(qa.vs, qb.vs)
   np.testing.assert_array_equal(qa.vd, qb.vd)
-  assert qa.meta["source"]["bank"] == BANK and qa.meta["codes"] == ["103B"]
+  assert qa.meta["source"]["bank"] == BANK and qa.meta["codes"] == ["103B", "201B"]
   # the first call compiled its programs, the resumed one found them in the trainer's cache
   assert 0 < a["compile_s"] <= a["wall_s"] and b["compile_s"] < a["compile_s"]
   # both calls on b are in its calls.json (diverjax.run.run_clock), their sum in metrics.json
@@ -509,7 +553,8 @@ from diverjax.run import checkpoint as CK
 from diverjax.trainers import dive as CO
 from diverjax.configs import dive as DC
 c = DC.get("smoke"); c.bank = sys.argv[2]; c.train.episodes_per_dive = 4; c.devices = 4
-c.actions.takeoff_L = "40,100,4"
+c.dives = "103B,201B"; c.actions.takeoff_L = "20,100,5"; c.actions.durations = "0.2,0.5"
+c.actions.couplings = "pike:1,0.8"; c.q.input = "joints"; c.reward.pike = True
 tr = CO.Trainer(c)
 res = CO.train(c, sys.argv[1], progress=False, trainer=tr)
 ep = tr.batch(tr.blank(), 0)
@@ -543,6 +588,54 @@ def test_train_dive_four_devices_equal_one_device(dive_run, tmp_path):
   for code, m in one["dives"].items():
     for key in ("somersault_rev", "twist_rev", "hip_error_deg", "flight_s"):
       assert abs(m[key] - four["dives"][code][key]) <= 1e-3 * max(1.0, abs(m[key])), (code, key)
+
+
+def test_back_dive_takes_off_backwards_turning_the_other_way(dive_run):
+  """201B faces the platform: its CoM leaves along -y and its angular momentum is +L
+  about x, where 103B's is -L; the somersault it measures is about that momentum."""
+  import jax
+  from diverjax.dive import episode as E
+  from diverjax.physics import momentum as MO
+  tr = dive_run[0]
+  r = tr.runner
+  to, _ = E.takeoffs(["103B", "201B"], 1)
+  f = jax.jit(jax.vmap(lambda t: MO.momentum_of(r.plant.mx, r.takeoff(t).d)))
+  P, L = (np.asarray(x) for x in f(to))
+  mass = float(np.asarray(r.plant.mx.body_mass).sum())
+  np.testing.assert_allclose(L[:, 0], [-60.0, 24.0], rtol=1e-3)
+  np.testing.assert_allclose(P[:, 1] / mass, [0.5, -0.5], atol=1e-3)
+  np.testing.assert_allclose(P[:, 2] / mass, [3.0, 3.0], atol=1e-3)
+
+
+def test_synergy_choices_scale_couplings_and_the_arm_synergies_reach_their_poses():
+  """make_spec offers each synergy at each movement time and coupling scale, each a
+  synergy id of its own; with_scale scales a delta synergy's α; wrap moves the left
+  arm over abduction, flexion and rotation; entry takes the eight arm hinges overhead."""
+  import jax.numpy as jnp
+  from diverjax.dive import episode as E
+  from diverjax.dive import synergies as SY
+  from diverjax.physics import joints as J
+  spec = E.make_spec(["pike", "throw", "open"], {}, {"pike": (1.0,), "throw": (0.5, 1.0)}, (0.0, 0.4),
+                     durations=(0.2, 0.5), couplings={"throw": (1.0, 2.0)})
+  assert spec.synergies == ("none", "pike", "pike", "throw", "throw", "throw", "throw", "open", "open")
+  assert spec.T_d[1:] == (0.2, 0.5, 0.2, 0.2, 0.5, 0.5, 0.2, 0.5)
+  assert spec.scales[1:] == (1.0, 1.0, 1.0, 2.0, 1.0, 2.0, 1.0, 1.0) and spec.variants
+  assert spec.n_actions == 1 + 2 * (2 * 1 + 4 * 2 + 2 * 1)
+  assert spec.action_name(spec.n_actions - 1) == "open(a=1.00, T=0.50s, k=1, wait=0.40s)"
+  assert not E.make_spec(["pike"], {}, {}, (0.0,)).variants
+  q = jnp.asarray(J.pose("overhead"), jnp.float32)
+  d, m = SY.coupled_deltas(SY.with_scale(SY.get("throw"), 2.0), 1.0, q)
+  la, ra = J.joint_index("l_shoulder_abd"), J.joint_index("r_shoulder_abd")
+  assert float(d[la]) == -1.0 and float(d[ra]) == pytest.approx(-0.5) and m.sum() == 2
+  assert SY.with_scale(SY.get("open"), 2.0) is SY.get("open")
+  d, m = SY.coupled_deltas(SY.get("wrap"), 1.0, q)
+  lf, lr = J.joint_index("l_shoulder_flex"), J.joint_index("l_shoulder_rot")
+  assert float(d[la]) == -1.0 and float(d[lf]) == 0.5 and float(d[lr]) == 0.5 and m.sum() == 4
+  bent = q.at[J.joint_index("r_elbow")].set(1.0).at[lf].set(0.4)
+  d, m = SY.coupled_deltas(SY.get("entry"), 1.0, bent)
+  arms = [j for j in range(J.NJ) if "hip" not in J.JOINT_NAMES[j]]
+  assert m[arms].all() and not m[[J.joint_index("r_hip"), J.joint_index("l_hip")]].any()
+  np.testing.assert_allclose(np.asarray(bent + d)[arms], J.pose("overhead")[arms], atol=1e-6)
 
 
 def test_saved_dive_config_without_a_field_loads():

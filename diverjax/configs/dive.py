@@ -1,4 +1,6 @@
-"""ml_collections presets for whole-dive training (``train_dive``): smoke, default, full.
+"""ml_collections presets for whole-dive training (``train_dive``): smoke, default, full,
+repertoire (six dives from one network, the coordinator choosing the take-off L, the
+movement time and the coupling too).
 
 ``validate`` raises ``diverjax.configs.bank.ConfigError`` with a one-line message
 naming the field and its allowed range, before anything compiles.
@@ -36,6 +38,10 @@ def base() -> ml_collections.ConfigDict:
   c.actions.pike_amplitudes = "0.7,1.4"     # rad (leading hip Δθ_d)
   c.actions.throw_amplitudes = "0.7,1.3"    # rad (left shoulder lowered by)
   c.actions.T_d = 0.2                       # movement time of every synergy (s)
+  c.actions.durations = ""                  # "T1,T2,...": the movement times the coordinator chooses
+                                            #   from, each synergy at each (s); "" = T_d alone
+  c.actions.couplings = ""                  # "syn:k1,k2;syn2:k": the scales of a delta synergy's coupling
+                                            #   factors α it chooses from; "" = the synergy table's α
   c.actions.inertia_comp = True             # ask each controller for its Δθ as the synergy's joints
                                             #   move together (dive.synergies.compensate)
   c.actions.takeoff_L = ""                  # "lo,hi,n": the first decision picks the take-off L
@@ -59,6 +65,11 @@ def base() -> ml_collections.ConfigDict:
   c.q.gamma = 1.0
   c.q.lam = 0.8                             # RLS forgetting per block (stale TD targets fade)
   c.q.mc_bound = True                       # TD target >= the return actually reached (deterministic plant)
+  c.q.input = "compact"                     # compact: the joints as mean hip and arm asymmetry | joints:
+                                            #   the angle of every joint the synergies move (dive.qfunction)
+
+  c.reward = ml_collections.ConfigDict()
+  c.reward.pike = False                     # the pike-tightness term: a pike dive's hips reach 90° (dives)
 
   c.train = ml_collections.ConfigDict()
   c.train.iterations = 40
@@ -117,7 +128,26 @@ def full():
   return c
 
 
-PRESETS = {"smoke": smoke, "default": default, "full": full}
+def repertoire():
+  """Six dives from one network (GPU): the take-off L, the movement time (both
+  controller families), the throw's coupling and the arms' synergies are the
+  coordinator's choices; the Q input holds every moved joint; the reward has the
+  pike term."""
+  c = full()
+  c.preset = "repertoire"
+  c.dives = "101B,103B,105B,201B,5132D,5134D"
+  c.actions.synergies = "pike,open,throw,wrap,catch,entry"
+  c.actions.takeoff_L = "20,100,33"
+  c.actions.durations = "0.2,0.5"
+  c.actions.couplings = "throw:1,2"
+  c.actions.throw_amplitudes = "0.6,1.2,1.8"
+  c.q.input = "joints"
+  c.reward.pike = True
+  c.train.episodes_per_dive = 1024
+  return c
+
+
+PRESETS = {"smoke": smoke, "default": default, "full": full, "repertoire": repertoire}
 
 
 # Fields a saved dive config may lack, and the value its coordinator was trained
@@ -178,6 +208,43 @@ def waits(c) -> tuple[float, ...]:
   return tuple(round(i * a.wait_step, 6) for i in range(n))
 
 
+def durations(c) -> tuple[float, ...]:
+  """config.actions.durations as movement times (s); () = T_d alone."""
+  text = str(c.actions.get("durations", ""))
+  if not text.strip():
+    return ()
+  try:
+    ts = tuple(float(x) for x in text.split(",") if x.strip())
+  except ValueError:
+    raise ConfigError(f"config.actions.durations={text!r} must be a comma list of seconds") from None
+  _req(len(ts) > 0 and all(math.isfinite(t) and 0.05 <= t <= 0.8 for t in ts),
+       f"config.actions.durations={text!r}: movement times must be in [0.05, 0.8] s")
+  _req(len(set(ts)) == len(ts), f"config.actions.durations={text!r} has duplicates")
+  return ts
+
+
+def couplings(c) -> dict[str, tuple[float, ...]]:
+  """config.actions.couplings as {synergy: coupling scales}."""
+  text = str(c.actions.get("couplings", ""))
+  out, names = {}, synergy_list(c)
+  for part in (p for p in text.split(";") if p.strip()):
+    syn, _, ks = part.partition(":")
+    syn = syn.strip()
+    _req(syn in names, f"config.actions.couplings: {syn!r} is not among config.actions.synergies "
+         f"({', '.join(names)})")
+    _req(SY.get(syn).kind == "delta" and SY.get(syn).couplings,
+         f"config.actions.couplings: {syn} has no coupling factors to scale (a pose synergy's follow "
+         "from the state)")
+    try:
+      scales = tuple(float(k) for k in ks.split(",") if k.strip())
+    except ValueError:
+      raise ConfigError(f"config.actions.couplings={text!r} must be syn:k1,k2;... (numbers)") from None
+    _req(len(scales) > 0 and all(math.isfinite(k) and 0 < k <= 4 for k in scales),
+         f"config.actions.couplings: {syn}'s scales must be in (0, 4]")
+    out[syn] = scales
+  return out
+
+
 def dive_codes(c) -> tuple[str, ...]:
   try:
     return DV.parse_codes(c.dives)
@@ -207,6 +274,12 @@ def validate(c) -> None:
   floats(a.pike_amplitudes, "actions.pike_amplitudes")
   floats(a.throw_amplitudes, "actions.throw_amplitudes")
   _req(0.05 <= a.T_d <= 0.8, f"config.actions.T_d={a.T_d} must be in [0.05, 0.8] s")
+  durations(c)
+  couplings(c)
+  _req(c.q.get("input", "compact") in ("compact", "joints"),
+       f"config.q.input={c.q.get('input')!r} must be compact or joints")
+  _req(isinstance(c.get("reward", {}).get("pike", False), bool),
+       f"config.reward.pike={c.get('reward', {}).get('pike')!r} must be True or False")
   _req(isinstance(a.get("inertia_comp", False), bool),
        f"config.actions.inertia_comp={a.get('inertia_comp')!r} must be True or False")
   takeoff_range(c)
@@ -264,18 +337,21 @@ def takeoff_range(c) -> tuple[float, ...]:
   for code in (dive_codes(c) if Ls else ()):
     d = DV.get(code)
     lo, hi = TO.reach(Ls[0], Ls[-1], d.v_up)
-    _req(lo <= d.somersault_rev <= hi,
+    _req(lo <= abs(d.somersault_rev) <= hi,
          f"config.actions.takeoff_L={text!r}: L in [{Ls[0]:g}, {Ls[-1]:g}] kg m²/s turns {lo:.2f} to "
-         f"{hi:.2f} somersaults before entry; {code} needs {d.somersault_rev:g}")
+         f"{hi:.2f} somersaults before entry; {code} needs {abs(d.somersault_rev):g}")
   return Ls
 
 
 def episode_spec(c):
   from diverjax.dive import episode as E
   names = synergy_list(c)
-  amps = {"pike": floats(c.actions.pike_amplitudes, "actions.pike_amplitudes"),
-          "throw": floats(c.actions.throw_amplitudes, "actions.throw_amplitudes")}
+  throw = floats(c.actions.throw_amplitudes, "actions.throw_amplitudes")
+  amps = {"pike": floats(c.actions.pike_amplitudes, "actions.pike_amplitudes"), "throw": throw,
+          "wrap": throw}
   return E.make_spec(names, {n: float(c.actions.T_d) for n in names}, amps, waits(c),
+                     durations=durations(c), couplings=couplings(c),
+                     pike_reward=bool(c.get("reward", {}).get("pike", False)),
                      max_decisions=int(c.episode.max_decisions), tick_steps=int(c.episode.tick_steps),
                      horizon=float(c.episode.horizon), dt=float(c.dt), rise=float(c.rise),
                      inertia_comp=bool(c.actions.get("inertia_comp", False)),

@@ -60,6 +60,7 @@ class Carry:
   pend_amp: jax.Array
   pend_t0: jax.Array
   pend_k: jax.Array
+  pike: jax.Array          # the largest hip flexion (mean of both hips) before entry: pike tightness
 
 
 @struct.dataclass
@@ -84,6 +85,7 @@ class Episodes:
   clipped: jax.Array       # (B, K, nj)
   reached: jax.Array       # (B, K, nj, 2)
   reached_ok: jax.Array    # (B, K, nj)
+  pike: jax.Array          # (B,) pike tightness: the largest hip flexion in flight (rad)
 
 
 def state_vector(st: DP.DiveState, prev_angles, tick: float):
@@ -117,7 +119,8 @@ class Runner:
     self.plant = plant or DP.default_dive_plant(spec.dt, spec.rise,
                                                substeps=bs.spec.substeps,
                                                hold_while_moving=bs.spec.hold_while_moving)
-    self.syns = [None] + [None if n == TO.NAME else SY.get(n) for n in spec.synergies[1:]]
+    self.syns = [None] + [None if n == TO.NAME else SY.with_scale(SY.get(n), spec.scale(i + 1))
+                          for i, n in enumerate(spec.synergies[1:])]
     SY.check_bankset(bs, [s for s in self.syns if s is not None])
     self.is_takeoff = jnp.asarray(spec.takeoff_mask)
     self.a_L = jnp.asarray(spec.action_L())
@@ -132,8 +135,9 @@ class Runner:
   def takeoff(self, to: Takeoff) -> DP.DiveState:
     law = self.plant.law
     q = jnp.clip(jnp.asarray(J.pose("overhead"), jnp.float32) + to.dq, law.lo, law.hi)
-    return self.plant.takeoff(q, jnp.zeros(J.NJ), jnp.stack([0.0, to.v_fwd, to.v_up]),
-                              jnp.stack([-to.L, 0.0, 0.0]))
+    # a back dive faces the platform: it leaves backwards and turns the other way
+    return self.plant.takeoff(q, jnp.zeros(J.NJ), jnp.stack([0.0, to.direction * to.v_fwd, to.v_up]),
+                              jnp.stack([-to.direction * to.L, 0.0, 0.0]))
 
   def _decide(self, c: Carry, params, to: Takeoff, explore, key, cont=None):
     """c after the decision of this tick, if the episode is ready for one: the action
@@ -239,7 +243,8 @@ class Runner:
               wanted=jnp.zeros((K, J.NJ), jnp.float32), clipped=jnp.zeros((K, J.NJ), bool), reached=jnp.zeros((K, J.NJ, 2), jnp.float32),
               reached_ok=jnp.zeros((K, J.NJ), bool), pend=jnp.array(False),
               pend_s=jnp.zeros((), jnp.int32), pend_amp=jnp.zeros((), jnp.float32),
-              pend_t0=jnp.zeros((), jnp.float32), pend_k=jnp.zeros((), jnp.int32))
+              pend_t0=jnp.zeros((), jnp.float32), pend_k=jnp.zeros((), jnp.int32),
+              pike=jnp.zeros((), jnp.float32))
     if spec.L_values:                     # decision 0 was the take-off
       c = c.replace(ys=c.ys.at[0].set(y0), acts=c.acts.at[0].set(a0), k=jnp.ones((), jnp.int32))
     c = P.batched_like(c, to.L)           # under vmap: the ticks' body is batched once
@@ -253,7 +258,9 @@ class Runner:
       hit = st.entered & ~c.st.entered
       y_now = state_vector(st, before, spec.tick)
       c = self._reached(c, st)
-      return c.replace(st=st, prev_angles=before, y_entry=jnp.where(hit, y_now, c.y_entry)), tr
+      hips = jnp.mean(st.d.qpos[7:][_HIPS])
+      pike = jnp.where(c.st.entered, c.pike, jnp.maximum(c.pike, hips))
+      return c.replace(st=st, prev_angles=before, y_entry=jnp.where(hit, y_now, c.y_entry), pike=pike), tr
 
     c, tr = jax.lax.scan(tick, c, None, length=spec.n_ticks)
     st = c.st
@@ -261,11 +268,12 @@ class Runner:
     y_end = state_vector(st, c.prev_angles, spec.tick)
     ys = c.ys.at[jnp.minimum(c.k, K)].set(y_end)
     ok = st.entered & st.finite & jnp.all(jnp.isfinite(y_p))
-    R = DV.reward(y_p, to.y_d, to.tol, st.entry_energy, ok)
+    short = jnp.maximum(to.pike_min - c.pike, 0.0) if spec.pike_reward else 0.0
+    R = DV.reward(y_p, to.y_d, to.tol, st.entry_energy, ok, short)
     ep = Episodes(ys=ys, y_entry=c.y_entry, acts=c.acts, dec_t=c.dec_t, n_dec=c.k, y_p=y_p, tilt=tilt,
                   energy=st.entry_energy, flight=st.entry_time, reward=R, entered=st.entered,
                   finite=ok, queries=c.queries, asked=c.asked, wanted=c.wanted, clipped=c.clipped,
-                  reached=c.reached, reached_ok=c.reached_ok)
+                  reached=c.reached, reached_ok=c.reached_ok, pike=c.pike)
     if record:
       return ep, tr
     return ep

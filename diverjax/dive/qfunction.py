@@ -7,7 +7,10 @@ amplitude form a group g; within a group Q is smooth in the wait:
 
 phi: normalised Gaussian RBFs of the normalised state-and-dive vector z
 (centres picked from visited states by farthest-point sampling; width a share
-of the centre spacing) plus a bias feature; psi:
+of the centre spacing) plus a bias feature. z holds the time, the somersault and
+twist readings, the joints and the desired dive: the joints as two numbers (mean
+hip angle and arm asymmetry, the compact input) or, with ``zjoints``, the angle of
+every joint the synergies move, over bounds that hold the whole repertoire; psi:
 normalised Gaussian RBFs over the wait time (a partition of unity). So
 neighbouring wait times share what they learn, the state enters through the
 shared features, and y_d is part of z, so one network holds every dive.
@@ -38,6 +41,15 @@ _HI = jax.lax.Precision.HIGHEST
 _Z_LO = np.array([0.0, 0.0, 0.0, -0.4, -2 * np.pi, -25.0, -0.3, -2.0, 1.0, 0.0], np.float32)
 _Z_HI = np.array([2.2, 3 * np.pi, 14.0, 0.4, 2 * np.pi, 25.0, 2.0, 2.0, 2.5, 2.0], np.float32)
 NZ = len(_Z_LO)
+# the joints input: t, somersault, its rate, tilt, twist, its rate (105B turns 2.5
+# somersaults, 201B -0.5, 5134D twists 2), then the joints over their ranges, y_d
+_ZJ_LO = np.array([0.0, -2 * np.pi, -16.0, -0.5, -5 * np.pi, -40.0], np.float32)
+_ZJ_HI = np.array([2.2, 6 * np.pi, 16.0, 0.5, 5 * np.pi, 40.0], np.float32)
+_YD_LO, _YD_HI = np.array([-1.0, 0.0], np.float32), np.array([3.0, 2.2], np.float32)
+
+
+def n_inputs(zjoints=()) -> int:
+  return NZ if not zjoints else len(_ZJ_LO) + len(zjoints) + 2
 _RH, _LH = J.joint_index("r_hip"), J.joint_index("l_hip")
 _RA, _LA = J.joint_index("r_shoulder_abd"), J.joint_index("l_shoulder_abd")
 
@@ -56,11 +68,19 @@ class QState:
   w0: jax.Array          # (F,) prior weights
   ridge: jax.Array       # prior precision
   updates: jax.Array     # int32, blocks absorbed
+  zjoints: tuple[int, ...] = struct.field(pytree_node=False, default=())   # () = the compact input
 
 
-def z_of(y, y_d):
-  """Normalised input vector from y_s (..., NY) and y_d (..., 2)."""
+def z_of(y, y_d, zjoints=()):
+  """Normalised input vector from y_s (..., NY) and y_d (..., 2); zjoints: the
+  joints whose angles it holds (() = the compact input)."""
   q = y[..., 6:]
+  if zjoints:
+    idx = np.asarray(zjoints)
+    lo = np.concatenate([_ZJ_LO, J.table_arrays()["lo"][idx], _YD_LO])
+    hi = np.concatenate([_ZJ_HI, J.table_arrays()["hi"][idx], _YD_HI])
+    x = jnp.concatenate([y[..., 5:6], y[..., 0:5], q[..., idx], y_d], -1)
+    return (x - lo) / (hi - lo)
   x = jnp.stack([y[..., 5], y[..., 0], y[..., 1], y[..., 2], y[..., 3], y[..., 4],
                  0.5 * (q[..., _RH] + q[..., _LH]), q[..., _LA] - q[..., _RA],
                  y_d[..., 0], y_d[..., 1]], -1)
@@ -94,14 +114,14 @@ def wait_features(qs: QState, w):
 
 def q_values(qs: QState, y, y_d):
   """Q for every action: (..., A)."""
-  phi = state_features(qs, z_of(y, y_d))                               # (..., M+1)
+  phi = state_features(qs, z_of(y, y_d, qs.zjoints))                               # (..., M+1)
   T = jnp.einsum("...m,gmn->...gn", phi, qs.W, precision=_HI)          # (..., Gn, Nw)
   psi = wait_features(qs, qs.wait)                                     # (A, Nw)
   return jnp.sum(jnp.take(T, qs.group, axis=-2) * psi, -1)
 
 
 def q_action(qs: QState, y, y_d, a):
-  phi = state_features(qs, z_of(y, y_d))
+  phi = state_features(qs, z_of(y, y_d, qs.zjoints))
   psi = wait_features(qs, qs.wait[a])
   return jnp.einsum("tm,tmn,tn->t", phi, qs.W[qs.group[a]], psi, precision=_HI)
 
@@ -118,7 +138,7 @@ def action_groups(actions) -> tuple[np.ndarray, np.ndarray]:
 
 
 def init(actions, centres, sigma: float, ridge: float = 1.0, q_init: float = -3.0,
-         wait_centres=None, wait_sigma: float = 0.08) -> QState:
+         wait_centres=None, wait_sigma: float = 0.08, zjoints=()) -> QState:
   group, wait = action_groups(actions)
   centres = jnp.asarray(centres, jnp.float32)
   M = centres.shape[0]
@@ -135,7 +155,7 @@ def init(actions, centres, sigma: float, ridge: float = 1.0, q_init: float = -3.
   return QState(centres=centres, sigma=jnp.float32(sigma), wc=wc, wsigma=jnp.float32(wait_sigma),
                 group=jnp.asarray(group), wait=jnp.asarray(wait),
                 W=jnp.broadcast_to(W0, (Gn, M + 1, Nw)), G=G, b=jnp.broadcast_to(ridge * w0, (Gn, F)),
-                w0=w0, ridge=jnp.float32(ridge), updates=jnp.int32(0))
+                w0=w0, ridge=jnp.float32(ridge), updates=jnp.int32(0), zjoints=tuple(zjoints))
 
 
 def farthest_points(z: np.ndarray, m: int, seed: int = 0) -> np.ndarray:
@@ -184,7 +204,7 @@ def td_update(qs: QState, tr, gamma: float = 1.0, lam: float = 1.0, mc_bound: bo
   """One block RLS update on a batch of transitions (dict of (T, ...) arrays)."""
   Gn, M1, Nw = qs.W.shape
   y = td_targets(qs, tr, gamma, mc_bound, next_allowed)
-  phi = state_features(qs, z_of(tr["y"], tr["yd"]))
+  phi = state_features(qs, z_of(tr["y"], tr["yd"], qs.zjoints))
   psi = wait_features(qs, qs.wait[tr["a"]])
   x = (phi[:, :, None] * psi[:, None, :]).reshape(phi.shape[0], M1 * Nw)
   ok = tr["valid"] & jnp.isfinite(y) & jnp.all(jnp.isfinite(x), -1)

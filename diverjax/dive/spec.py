@@ -21,8 +21,9 @@ NONE = "none"
 @dataclasses.dataclass(frozen=True)
 class EpisodeSpec:
   """Static description of the episodes (hashable: one compile per spec)."""
-  synergies: tuple[str, ...]                 # order of synergy ids (0 = none)
-  T_d: tuple[float, ...]                     # movement time per synergy (s)
+  synergies: tuple[str, ...]                 # order of synergy ids (0 = none); a name repeats
+                                             #   for each (T_d, coupling scale) it is offered at
+  T_d: tuple[float, ...]                     # movement time per synergy id (s)
   actions: tuple[tuple[int, float, float], ...]   # (synergy id, amplitude, wait)
   max_decisions: int = 4
   tick_steps: int = 10
@@ -35,6 +36,17 @@ class EpisodeSpec:
   L_values: tuple[float, ...] = ()           # the take-off decision's L (dive.takeoff); () = the dive's L
   launch: str = "decision"                   # a synergy's controllers are picked at its decision | at
                                              #   its start (the wait later)
+  scales: tuple[float, ...] = ()             # coupling scale per synergy id (() = all 1: the table's α)
+  pike_reward: bool = False                  # the reward's pike-tightness term (dives.reward)
+
+  def scale(self, s: int) -> float:
+    return self.scales[s] if self.scales else 1.0
+
+  @property
+  def variants(self) -> bool:
+    """Whether a synergy is offered at more than one (T_d, coupling scale)."""
+    names = [n for n in self.synergies[1:] if n != TO.NAME]
+    return len(set(names)) < len(names)
 
   @property
   def tick(self) -> float:
@@ -70,17 +82,33 @@ class EpisodeSpec:
       return NONE
     if nm == TO.NAME:
       return f"takeoff(L={self.action_L()[a]:.1f})"
+    if self.variants:
+      return f"{nm}(a={amp:.2f}, T={self.T_d[s]:.2f}s, k={self.scale(s):g}, wait={wait:.2f}s)"
     return f"{nm}(a={amp:.2f}, wait={wait:.2f}s)"
 
 
-def make_spec(synergies, T_d, amplitudes: dict, waits, **kw) -> EpisodeSpec:
+def make_spec(synergies, T_d, amplitudes: dict, waits, durations=(), couplings=None, **kw) -> EpisodeSpec:
   """Action set: 'none' plus every (synergy, amplitude, wait) combination, then
   with kw L_values the take-off actions (``dive.takeoff``).
 
-  amplitudes: {synergy: tuple of amplitudes} (pose synergies use (1.0,))."""
+  amplitudes: {synergy: tuple of amplitudes} (pose synergies use (1.0,)).
+  durations: movement times every synergy is offered at (() = T_d's one per synergy);
+  couplings: {synergy: scales of its coupling factors α}. Each (synergy, T_d, scale)
+  is a synergy id of its own, so the coordinator chooses them as it chooses the
+  synergy, and each has its own Q groups."""
   names = list(synergies)
   if not names:
     raise ValueError("action set is empty: give at least one synergy")
+  couplings = couplings or {}
+  base = {n: float(T_d.get(n, 0.2)) for n in names}
+  entries = [(n, float(t), float(k)) for n in names for t in (durations or (base[n],))
+             for k in couplings.get(n, (1.0,))]
+  if any(k <= 0 for _, _, k in entries):
+    raise ValueError("coupling scales must be > 0")
+  if len(entries) > len(names):
+    names = [n for n, _, _ in entries]
+    kw["scales"] = (1.0,) + tuple(k for _, _, k in entries)
+  T_list = [t for _, t, _ in entries]
   waits = tuple(float(w) for w in waits)
   if not waits:
     raise ValueError("action set is empty: give at least one wait time")
@@ -97,7 +125,7 @@ def make_spec(synergies, T_d, amplitudes: dict, waits, **kw) -> EpisodeSpec:
     for a in amps:
       for w in waits:
         acts.append((i + 1, float(a), w))
-  T = tuple(float(T_d.get(n, 0.2)) for n in names)
+  T = tuple(T_list)
   for n, t in zip(names, T):
     if not t > 0:
       raise ValueError(f"synergy {n}: T_d={t} must be > 0 s")
@@ -105,6 +133,8 @@ def make_spec(synergies, T_d, amplitudes: dict, waits, **kw) -> EpisodeSpec:
   if L_values:
     acts += TO.actions(len(names) + 1, L_values, waits)
     names, T = names + [TO.NAME], T + (0.0,)
+    if "scales" in kw:
+      kw["scales"] = kw["scales"] + (1.0,)
   return EpisodeSpec(synergies=(NONE,) + tuple(names), T_d=(0.0,) + T, actions=tuple(acts), **kw)
 
 
@@ -118,6 +148,8 @@ class Takeoff:
   tol: jax.Array        # (5,) reward tolerances
   dq: jax.Array         # (nj,) joint angles at take-off away from the overhead pose (rad)
   L_nom: jax.Array      # the dive table's L: with the take-off decision, L / L_nom scales its choice
+  direction: jax.Array  # +1 forward somersault, -1 back (dives.Dive.direction)
+  pike_min: jax.Array   # rad: the pike tightness the dive's reward asks for (0: none)
 
 
 def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
@@ -128,8 +160,10 @@ def takeoffs(codes, n_each: int) -> tuple[Takeoff, np.ndarray]:
   for k, c in enumerate(codes):
     d = DV.get(c)
     for _ in range(n_each):
-      rows.append((d.L, d.v_up, d.v_fwd, DV.desired(c), DV.tolerances(c)))
+      rows.append((d.L, d.v_up, d.v_fwd, DV.desired(c), DV.tolerances(c), d.direction,
+                   math.radians(d.pike_min_deg)))
       which.append(k)
   f = lambda i: jnp.asarray(np.stack([np.asarray(r[i], np.float32) for r in rows]))
   return (Takeoff(L=f(0), v_up=f(1), v_fwd=f(2), y_d=f(3), tol=f(4),
-                  dq=jnp.zeros((len(rows), J.NJ), jnp.float32), L_nom=f(0)), np.asarray(which))
+                  dq=jnp.zeros((len(rows), J.NJ), jnp.float32), L_nom=f(0), direction=f(5),
+                  pike_min=f(6)), np.asarray(which))

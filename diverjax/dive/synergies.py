@@ -9,7 +9,10 @@ Two kinds:
   * ``pose``: every joint of the synergy moves to a target pose, Δθ_j =
     q*_j - q_j (open: hips straight and arms overhead, the entry pose; catch:
     arms back overhead, the reverse of the throw, which removes the tilt and
-    stops the twist). The couplings are then Δθ_j / Δθ_lead, set by the state.
+    stops the twist; entry: all eight arm hinges to the overhead pose, elbows
+    straight). The couplings are then Δθ_j / Δθ_lead, set by the state.
+A delta synergy's coupling factors can be offered at several scales k (α_j k),
+each a synergy choice of its own (``with_scale``; ``dive.spec.make_spec``).
 
 Execution: each involved joint gets the desired movement v_d = (Δθ_j, 0, T_d),
 clipped into its controller's effective range, and its controller is chosen
@@ -64,6 +67,15 @@ SYNERGIES: dict[str, Synergy] = {
     "throw": Synergy("throw", "l_shoulder_abd", (("r_shoulder_abd", 0.25),), "delta", -1.0),
     "catch": Synergy("catch", "l_shoulder_abd", (("r_shoulder_abd", 1.0),), "pose",
                      pose=(("l_shoulder_abd", 180.0), ("r_shoulder_abd", 180.0))),
+    # the throw with the left arm also swinging forward and rotating: the arm wraps
+    # across the body, the twist-making action over abduction, flexion and rotation
+    # (the lead's sign is -1: the negative factors swing the arm forward, flexion > 0)
+    "wrap": Synergy("wrap", "l_shoulder_abd", (("r_shoulder_abd", 0.25), ("l_shoulder_flex", -0.5),
+                                               ("l_shoulder_rot", -0.5)), "delta", -1.0),
+    "entry": Synergy("entry", "r_shoulder_abd", tuple((n, 1.0) for n in J.JOINT_NAMES
+                                                      if "hip" not in n and n != "r_shoulder_abd"),
+                     "pose", pose=tuple((n, float(d)) for n, d in zip(J.JOINT_NAMES, J.POSES_DEG["overhead"])
+                                        if "hip" not in n)),
 }
 
 
@@ -71,6 +83,14 @@ def get(name: str) -> Synergy:
   if name not in SYNERGIES:
     raise ValueError(f"unknown synergy {name!r}; allowed: {', '.join(SYNERGIES)}")
   return SYNERGIES[name]
+
+
+def with_scale(syn: Synergy, k: float) -> Synergy:
+  """The synergy with its coupling factors scaled by k (a pose synergy is unchanged:
+  its couplings follow from the state)."""
+  if syn.kind != "delta" or k == 1.0:
+    return syn
+  return dataclasses.replace(syn, couplings=tuple((j, a * k) for j, a in syn.couplings))
 
 
 def coupled_deltas(syn: Synergy, amplitude, q):

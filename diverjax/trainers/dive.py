@@ -89,9 +89,18 @@ class Trainer:
     self._td = jax.jit(lambda qs, tr: Q.td_update(qs, tr, float(cfg.q.gamma), float(cfg.q.lam), mc, nxt))
     self._mse = jax.jit(lambda qs, tr: Q.mean_sq_td(qs, tr, float(cfg.q.gamma), mc, nxt))
 
+  @property
+  def zjoints(self) -> tuple[int, ...]:
+    """The joints the Q input holds: () (compact), or with q.input = joints every joint
+    the spec's synergies move."""
+    if self.cfg.q.get("input", "compact") != "joints":
+      return ()
+    names = {j for n in self.spec.synergies[1:] if n != "takeoff" for j in SY.get(n).joints}
+    return tuple(sorted(J.joint_index(n) for n in names))
+
   def blank(self) -> Q.QState:
     M = int(self.cfg.q.n_centres)
-    return self._qinit(np.zeros((M, Q.NZ), np.float32))
+    return self._qinit(np.zeros((M, Q.n_inputs(self.zjoints)), np.float32))
 
   def _qinit(self, centres) -> Q.QState:
     q = self.cfg.q
@@ -99,7 +108,8 @@ class Trainer:
     wmax = max(a[2] for a in self.spec.actions)
     n = max(2, int(round(wmax / q.wait_spacing)) + 1)
     return Q.init(self.spec.actions, centres, sigma, float(q.ridge), float(q.q_init),
-                  wait_centres=np.linspace(0.0, max(wmax, 1e-3), n), wait_sigma=float(q.wait_sigma))
+                  wait_centres=np.linspace(0.0, max(wmax, 1e-3), n), wait_sigma=float(q.wait_sigma),
+                  zjoints=self.zjoints)
 
   def explore(self, it: int):
     temp, eps, local = schedule(self.cfg, it)
@@ -139,7 +149,7 @@ class Trainer:
     k = np.arange(K + 1)[None, :]
     ok = (k <= np.asarray(ep.n_dec)[:, None]) & np.asarray(ep.finite)[:, None]
     yd = np.broadcast_to(np.asarray(self.to.y_d)[:, None, :], ok.shape + (2,))
-    z = np.asarray(Q.z_of(jnp.asarray(ep.ys), jnp.asarray(yd)))[ok]
+    z = np.asarray(Q.z_of(jnp.asarray(ep.ys), jnp.asarray(yd), self.zjoints))[ok]
     cen = Q.farthest_points(z, int(self.cfg.q.n_centres), int(self.cfg.seed))
     return self._qinit(cen)
 
@@ -158,6 +168,7 @@ def dive_metrics(ep: E.Episodes, i: int, spec: E.EpisodeSpec, code: str) -> dict
            tilt_deg_at_entry=math.degrees(g(ep.tilt)),
            entry_from_vertical_deg=math.degrees(g(ep.y_p[:, 2])),
            hip_error_deg=math.degrees(g(ep.y_p[:, 3])), arm_error_deg=math.degrees(g(ep.y_p[:, 4])),
+           pike_deg=math.degrees(g(ep.pike)),
            energy_J=g(ep.energy), flight_s=g(ep.flight), reward=g(ep.reward),
            entered=bool(np.asarray(ep.entered)[i]), finite=bool(np.asarray(ep.finite)[i]))
   n = int(np.asarray(ep.n_dec)[i])
