@@ -112,6 +112,15 @@ def test_train_dive_cli_bad_input_exits_before_compiling(capsys):
     train_dive.main(["--preset", "smoke", "--config.bank=/nonexistent", "--out", "/tmp/never"])
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "config.bank" in err[0]
+  # a bank that lacks a joint a synergy moves (bank_fig7: one shoulder controller)
+  with pytest.raises(SystemExit):
+    train_dive.main(["--preset", "smoke", "--config.bank=checkpoints/bank_fig7", "--out", "/tmp/never"])
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "synergy pike: the bank has no controller for r_hip" in err[0]
+  with pytest.raises(SystemExit):
+    train_dive.main(["--preset", "repertoire", "--config.actions.takeoff_L=40,100,8", "--out", "/tmp/never"])
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "101B needs 0.5" in err[0]
 
 
 # --------------------------------------------------------------------------- shipped dives

@@ -122,6 +122,11 @@ class Runner:
     self.syns = [None] + [None if n == TO.NAME else SY.with_scale(SY.get(n), spec.scale(i + 1))
                           for i, n in enumerate(spec.synergies[1:])]
     SY.check_bankset(bs, [s for s in self.syns if s is not None])
+    # every joint a synergy moves, every movement time offered, each synergy id's time
+    self.moved = tuple(sorted({J.joint_index(n) for s in self.syns if s is not None for n in s.joints}))
+    self.T_values = tuple(sorted({t for s, t in zip(self.syns, spec.T_d) if s is not None}))
+    self.T_index = jnp.asarray([self.T_values.index(t) if s is not None else 0
+                                for s, t in zip(self.syns, spec.T_d)], jnp.int32)
     self.is_takeoff = jnp.asarray(spec.takeoff_mask)
     self.a_L = jnp.asarray(spec.action_L())
     self.policy = policy
@@ -175,36 +180,23 @@ class Runner:
     K_j = MO.joint_inertia(self.plant.mx, st.d) if spec.inertia_comp else None
     tau = SY.external_torque(spec.torque_estimate, self.plant.mx, st.d, st.target, self.plant.law)
     t0, s = jnp.maximum(c.pend_t0, st.t), c.pend_s
+    want, ask, mask = SY.synergy_deltas(self.bs, self.syns, s, c.pend_amp, q, K_j)
     if spec.torque_estimate == "mean":    # the mean of the movement's start and end
-      dth = jnp.zeros(J.NJ, jnp.float32)
-      for i, syn in enumerate(self.syns):
-        if syn is not None:
-          dth = jnp.where(s == i, SY.coupled_deltas(syn, c.pend_amp, q)[0], dth)
-      tau = 0.5 * (tau + SY.end_torque(self.plant.mx, st.d, dth))
-    new_p, new_m, new_end = c.pulses, jnp.zeros(J.NJ, bool), c.busy_until
-    new_d, new_T, new_w, new_c = jnp.zeros(J.NJ), jnp.zeros(()), jnp.zeros(J.NJ), jnp.zeros(J.NJ, bool)
-    for i, syn in enumerate(self.syns):
-      if syn is None:
-        continue
-      p, m, tend, dth, want, clip = SY.synergy_pulses(self.bs, syn, c.pend_amp, spec.T_d[i], t0, q, qd,
-                                                      tau, K_j)
-      pick = s == i
-      new_p = jax.tree.map(lambda x, y: jnp.where(pick & m, x, y), p, new_p)
-      new_m = jnp.where(pick, m, new_m)
-      new_end = jnp.where(pick, tend + spec.rise, new_end)
-      new_d, new_w = jnp.where(pick, dth, new_d), jnp.where(pick, want, new_w)
-      new_c, new_T = jnp.where(pick, clip, new_c), jnp.where(pick, spec.T_d[i], new_T)
-    upd = go & new_m
+      tau = 0.5 * (tau + SY.end_torque(self.plant.mx, st.d, want))
+    T = jnp.asarray(spec.T_d, jnp.float32)[s]
+    new_p, new_end, new_c = SY.synergy_pulses(self.bs, self.moved, self.T_values, self.T_index[s], t0, ask,
+                                              mask, qd, tau)
+    upd = go & mask
     kk = c.pend_k
     return c.replace(
         pulses=jax.tree.map(lambda x, y: jnp.where(upd, x, y), new_p, c.pulses),
         active=jnp.where(upd, 1.0, c.active), pend=c.pend & ~go,
-        busy_until=jnp.where(go, new_end, c.busy_until),
+        busy_until=jnp.where(go, new_end + spec.rise, c.busy_until),
         queries=jnp.where(go, c.queries.at[kk].set(jnp.stack(
-            [qd, tau, new_d, jnp.broadcast_to(new_T, new_d.shape)], -1)), c.queries),
-        asked=jnp.where(go, c.asked.at[kk].set(new_m), c.asked),
-        wanted=jnp.where(go, c.wanted.at[kk].set(new_w), c.wanted),
-        clipped=jnp.where(go, c.clipped.at[kk].set(new_c), c.clipped))
+            [qd, tau, ask, jnp.broadcast_to(T, ask.shape)], -1)), c.queries),
+        asked=jnp.where(go, c.asked.at[kk].set(mask), c.asked),
+        wanted=jnp.where(go, c.wanted.at[kk].set(want), c.wanted),
+        clipped=jnp.where(go, c.clipped.at[kk].set(new_c & mask), c.clipped))
 
   def _reached(self, c: Carry, st: DP.DiveState) -> Carry:
     """c with the latest decision's movements' achieved (Δθ, Δθ̇) once they end."""

@@ -149,7 +149,7 @@ def external_torque(estimate: str, mx, d, target, law: TQ.TorqueLaw):
   hold, minus the PD hold torque (its damping counts a moving joint's own velocity
   as torque); bias, the interaction torque (``momentum.interaction_torque``); mean,
   the same here, averaged with ``end_torque`` by the caller."""
-  if estimate in ("bias", "mean"):     # mean: the start's half (synergy_pulses adds the end's)
+  if estimate in ("bias", "mean"):     # mean: the start's half (the episode adds the end's)
     return MO.interaction_torque(mx, d)
   if estimate == "hold":
     return -TQ.hold_torque(d.qpos[7:], d.qvel[6:], target, law)
@@ -191,25 +191,42 @@ def end_torque(mx, d, dth):
   return MO.interaction_torque(mx, e.replace(qvel=MO.solve_base_velocity(mx, e, P, L)))
 
 
-def synergy_pulses(bs: BankSet, syn: Synergy, amplitude, T_d: float, t0, q, qd, tau, K=None):
-  """Pulses (nj) starting at t0, the involved mask (nj,), the movement end time, the
-  Δθ_d asked of each joint's controller (nj,: before clipping), the synergy's wanted
-  Δθ (nj,) and whether the ask was clipped into the controller's range (nj,).
-  tau (nj,): the external torque on each joint (``external_torque``). K (nj, nj):
-  the joints' inertia at the dive's state, to ask for the wanted Δθ as the joints
-  move together (``compensate``); None: ask for it as it is.
+def synergy_deltas(bs: BankSet, syns, s, amplitude, q, K=None):
+  """The chosen synergy's wanted Δθ (nj,), the Δθ_d asked of each joint's controller
+  (nj,), and its involved-joint mask (nj,); syns: the synergy per id (None: none or
+  the take-off), s: the chosen id. K (nj, nj): the joints' inertia at the dive's
+  state, to ask for the wanted Δθ as the joints move together (``compensate``);
+  None: ask for it as it is."""
+  want, ask, mask = jnp.zeros(J.NJ), jnp.zeros(J.NJ), jnp.zeros(J.NJ, bool)
+  for i, syn in enumerate(syns):
+    if syn is None:
+      continue
+    d, m = coupled_deltas(syn, amplitude, q)
+    a = d if K is None else compensate(bs, d, m, K)
+    pick = s == i
+    want, ask, mask = jnp.where(pick, d, want), jnp.where(pick, a, ask), jnp.where(pick, m, mask)
+  return want, ask, mask
 
-  Joints outside the synergy get zero pulses (mask False)."""
-  dth, mask = coupled_deltas(syn, amplitude, q)
-  ask = dth if K is None else compensate(bs, dth, mask, K)
+
+def synergy_pulses(bs: BankSet, joints, T_values, k_T, t0, ask, mask, qd, tau):
+  """Pulses (nj) starting at t0, the movement's end time and whether each ask was
+  clipped into its controller's range (nj,), for the movement ask (nj,) of the
+  joints in mask (nj,) at the movement time T_values[k_T]. joints (static): every
+  joint any synergy moves; T_values (static): every movement time offered. Each
+  joint's controller runs at each offered T and the chosen one is kept, so the
+  cost per tick is len(joints) x len(T_values) controllers, however many synergies
+  the action set has. tau (nj,): the external torque on each joint
+  (``external_torque``). Joints outside the mask get zero pulses."""
   z = jnp.zeros(J.NJ, jnp.float32)
   w1, h1, w2, h2, clipped = z, z, z, z, jnp.zeros(J.NJ, bool)
-  for j in np.nonzero(mask)[0]:
-    c, mode, cl = joint_controls(bs, int(j), ask[j], T_d, qd[j], tau[j])
-    p = dec.controls_to_pulses(c, mode)
-    w1, h1, w2, h2 = w1.at[j].set(p.w1), h1.at[j].set(p.h1), w2.at[j].set(p.w2), h2.at[j].set(p.h2)
-    clipped = clipped.at[j].set(cl)
+  for k, T_d in enumerate(T_values):
+    for j in joints:
+      c, mode, cl = joint_controls(bs, int(j), ask[j], T_d, qd[j], tau[j])
+      p = dec.controls_to_pulses(c, mode)
+      on = (k_T == k) & mask[j]
+      w1, h1, w2, h2 = (x.at[j].set(jnp.where(on, v, x[j])) for x, v in
+                        ((w1, p.w1), (h1, p.h1), (w2, p.w2), (h2, p.h2)))
+      clipped = clipped.at[j].set(jnp.where(on, cl, clipped[j]))
   pulses = dec.Pulses(t0=jnp.full(J.NJ, t0, jnp.float32), w1=w1, h1=h1, w2=w2, h2=h2)
-  m = jnp.asarray(mask)
-  t_end = jnp.max(jnp.where(m, dec.end_time(pulses, 0.0), t0))
-  return pulses, m, t_end, ask, dth, clipped
+  t_end = jnp.max(jnp.where(mask, dec.end_time(pulses, 0.0), t0))
+  return pulses, t_end, clipped
