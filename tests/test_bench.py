@@ -87,3 +87,28 @@ def test_rls_mode_times_the_block_update_alone(tmp_path):
   for k in ("update", "update_and_guard"):
     assert r[k]["seconds"] > 0 and r[k]["finite"]
     assert r[k]["tflops"] == pytest.approx(r["flops_per_block"] / r[k]["seconds"] / 1e12)
+
+
+def test_episodes_mode_times_whole_dives_of_a_preset(tmp_path, capsys):
+  """--mode episodes flies the dive preset's first-iteration batch (smoke: 103B, pike
+  and open) and reports episodes per second; a bad preset or override exits before
+  compiling, in one line naming it."""
+  from diverjax.configs import dive as DC
+  out = tmp_path / "episodes.json"
+  r = bench.main(["--mode", "episodes", "--dive-preset", "smoke", "--batches", "2", "--repeats", "1",
+                  "--config.train.episodes_per_dive=2", "--out", str(out)])
+  assert json.loads(out.read_text())["mode"] == "episodes"
+  spec = DC.episode_spec(DC.get("smoke"))
+  assert r["n_actions"] == spec.n_actions and r["dives"] == ["103B"] and r["movement_times"] == [0.2]
+  assert r["moved_joints"] == 4 and r["ticks"] == spec.n_ticks     # pike and open: hips, shoulder abd
+  (row,) = r["batches"]
+  assert row["batch"] == 2 and row["episodes_per_s"] == pytest.approx(2 / row["seconds"])
+  assert row["first_call_s"] > row["seconds"] > 0
+  capsys.readouterr()
+  for argv, name in ((["--dive-preset", "huge"], "unknown preset 'huge'"),
+                     (["--config.actions.durations=0.2,2"], "config.actions.durations")):
+    with pytest.raises(SystemExit) as e:
+      bench.main(["--mode", "episodes", *argv, "--out", str(tmp_path / "x.json")])
+    assert e.value.code != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and name in err[0]

@@ -10,6 +10,9 @@ training round.
 
   python -m experiments.bench --mode rls [--rls-shape 50,2457,256] [--out runs/bench/rls.json]
 
+  python -m experiments.bench --mode episodes [--dive-preset default] [--batches 64]
+      [--config.x=y ...] [--out runs/bench/episodes.json]
+
 Throughput mode (the default, ``throughput``): for each plant and batch size, one
 jitted MJX rollout of the whole batch against ``mujoco.rollout`` on all host cores,
 on the same MjModel and horizon; RK4 steps per second summed over the parallel
@@ -26,6 +29,9 @@ at --round-batches trials per controller and plots steps/s against the total
 batch (``round_steps_per_s.png``).
 
 RLS mode (``rls``): the block-RLS update alone on random data.
+
+Episodes mode (``episodes``): whole dive episodes of a dive preset, decisions and
+synergies' controllers included (``experiments/bench/episodes.py``).
 
 Every mode prints its JSON report to stdout and writes it to --out; progress goes
 to stderr.

@@ -10,6 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
+from experiments.bench import episodes as episodes_mode
 from experiments.bench import io
 from experiments.bench import rls as rls_mode
 from experiments.bench import round as round_mode
@@ -20,6 +21,7 @@ from diverjax.physics import plant as P
 DEFAULT_OUT = os.path.join("runs", "bench", "bench.json")
 DEFAULT_ROUND_OUT = os.path.join("runs", "bench", "round.json")
 DEFAULT_RLS_OUT = os.path.join("runs", "bench", "rls.json")
+DEFAULT_EPISODES_OUT = os.path.join("runs", "bench", "episodes.json")
 
 
 def _positive_int(text: str) -> int:
@@ -55,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
   ap.add_argument("--seed", default="0", help="numpy seed of the random controls")
   ap.add_argument("--out", default=None, help=f"JSON output path (default {DEFAULT_OUT}, "
                   f"round mode {DEFAULT_ROUND_OUT}, rls mode {DEFAULT_RLS_OUT})")
-  ap.add_argument("--mode", default="throughput", choices=("throughput", "round", "rls"))
+  ap.add_argument("--mode", default="throughput", choices=("throughput", "round", "rls", "episodes"))
+  ap.add_argument("--dive-preset", default="default",
+                  help="episodes mode: train_dive preset whose action set and bank the episodes run")
   ap.add_argument("--substeps", default=str(P.SUBSTEPS),
                   help="throughput mode: points of each step the MJX torque law is averaged at, "
                        f"1 to 16 (default {P.SUBSTEPS}, the training plant's config.substeps; "
@@ -98,14 +102,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
   argv, a_over = _cli.split_overrides(argv)
   a = parser.parse_args(argv)
   a.overrides = a_over
-  if a_over and a.mode != "round":
-    parser.error("--config.x=y overrides apply to --mode round only")
+  if a_over and a.mode not in ("round", "episodes"):
+    parser.error("--config.x=y overrides apply to --mode round and episodes only")
   a.rounds = _int_flag(parser, "--rounds", a.rounds)
   a.round_batches = _list_flag(parser, "--round-batches", a.round_batches)
   a.rls_shape = _list_flag(parser, "--rls-shape", a.rls_shape, 3,
                            "three positive integers controllers,features,block")
   if a.out is None:
-    a.out = {"round": DEFAULT_ROUND_OUT, "rls": DEFAULT_RLS_OUT}.get(a.mode, DEFAULT_OUT)
+    a.out = {"round": DEFAULT_ROUND_OUT, "rls": DEFAULT_RLS_OUT,
+             "episodes": DEFAULT_EPISODES_OUT}.get(a.mode, DEFAULT_OUT)
   a.batches = _list_flag(parser, "--batches", a.batches)
   a.plants = [p.strip() for p in a.plants.split(",")]
   bad = [p for p in a.plants if p not in TP.PLANTS]
@@ -134,6 +139,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.error(f"--t-max: expected a number of seconds > 0, got {a.t_max!r}")
   if a.joint not in J.JOINT_NAMES:
     parser.error(f"--joint: unknown joint {a.joint!r}; allowed: {', '.join(J.JOINT_NAMES)}")
+  if a.mode == "episodes":             # the dive preset and its overrides, checked before compiling
+    from diverjax.configs import dive as DC
+    a.dive_config = _cli.preset_config(DC.get, DC.validate, a.dive_preset, a_over)
   return a
 
 
@@ -145,6 +153,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     round_mode.write_outputs(report, a.out)
   elif a.mode == "rls":
     report = rls_mode.run(a)
+    io.write_json(report, a.out)
+  elif a.mode == "episodes":
+    report = episodes_mode.run(a)
     io.write_json(report, a.out)
   else:
     report = TP.run(a)
