@@ -103,24 +103,18 @@ def test_dive_config_errors_are_one_line():
 
 def test_train_dive_cli_bad_input_exits_before_compiling(capsys):
   from experiments import train_dive
-  with pytest.raises(SystemExit) as e:
-    train_dive.main(["--preset", "smoke", "--config.dives=777Q", "--out", "/tmp/never"])
-  assert e.value.code != 0
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "unknown dive code '777Q'" in err[0]
-  with pytest.raises(SystemExit):
-    train_dive.main(["--preset", "smoke", "--config.bank=/nonexistent", "--out", "/tmp/never"])
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "config.bank" in err[0]
-  # a bank that lacks a joint a synergy moves (bank_fig7: one shoulder controller)
-  with pytest.raises(SystemExit):
-    train_dive.main(["--preset", "smoke", "--config.bank=checkpoints/bank_fig7", "--out", "/tmp/never"])
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "synergy pike: the bank has no controller for r_hip" in err[0]
-  with pytest.raises(SystemExit):
-    train_dive.main(["--preset", "repertoire", "--config.actions.takeoff_L=40,100,8", "--out", "/tmp/never"])
-  err = capsys.readouterr().err.strip().splitlines()
-  assert len(err) == 1 and "101B needs 0.5" in err[0]
+  cases = [(["--preset", "smoke", "--config.dives=777Q"], "unknown dive code '777Q'"),
+           (["--preset", "smoke", "--config.bank=/nonexistent"], "config.bank"),
+           # a bank that lacks a joint a synergy moves (bank_fig7: one shoulder controller)
+           (["--preset", "smoke", "--config.bank=checkpoints/bank_fig7"],
+            "synergy pike: the bank has no controller for r_hip"),
+           (["--preset", "repertoire", "--config.actions.takeoff_L=40,100,8"], "101B needs 0.5")]
+  for argv, msg in cases:
+    with pytest.raises(SystemExit) as e:
+      train_dive.main(argv + ["--out", "/tmp/never"])
+    assert e.value.code != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg in err[0], (argv, err)
 
 
 # --------------------------------------------------------------------------- shipped dives

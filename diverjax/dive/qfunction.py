@@ -48,10 +48,13 @@ _ZJ_HI = np.array([2.2, 6 * np.pi, 16.0, 0.5, 5 * np.pi, 40.0], np.float32)
 _YD_LO, _YD_HI = np.array([-1.0, 0.0], np.float32), np.array([3.0, 2.2], np.float32)
 
 
-def n_inputs(zjoints=()) -> int:
-  return NZ if not zjoints else len(_ZJ_LO) + len(zjoints) + 2
 _RH, _LH = J.joint_index("r_hip"), J.joint_index("l_hip")
 _RA, _LA = J.joint_index("r_shoulder_abd"), J.joint_index("l_shoulder_abd")
+
+
+def n_inputs(zjoints=()) -> int:
+  """The length of z: the compact input's, or the joints input's for those joints."""
+  return NZ if not zjoints else len(_ZJ_LO) + len(zjoints) + 2
 
 
 @struct.dataclass
@@ -76,9 +79,9 @@ def z_of(y, y_d, zjoints=()):
   joints whose angles it holds (() = the compact input)."""
   q = y[..., 6:]
   if zjoints:
-    idx = np.asarray(zjoints)
-    lo = np.concatenate([_ZJ_LO, J.table_arrays()["lo"][idx], _YD_LO])
-    hi = np.concatenate([_ZJ_HI, J.table_arrays()["hi"][idx], _YD_HI])
+    idx, lim = np.asarray(zjoints), J.table_arrays()
+    lo = np.concatenate([_ZJ_LO, lim["lo"][idx], _YD_LO])
+    hi = np.concatenate([_ZJ_HI, lim["hi"][idx], _YD_HI])
     x = jnp.concatenate([y[..., 5:6], y[..., 0:5], q[..., idx], y_d], -1)
     return (x - lo) / (hi - lo)
   x = jnp.stack([y[..., 5], y[..., 0], y[..., 1], y[..., 2], y[..., 3], y[..., 4],
@@ -114,7 +117,7 @@ def wait_features(qs: QState, w):
 
 def q_values(qs: QState, y, y_d):
   """Q for every action: (..., A)."""
-  phi = state_features(qs, z_of(y, y_d, qs.zjoints))                               # (..., M+1)
+  phi = state_features(qs, z_of(y, y_d, qs.zjoints))                   # (..., M+1)
   T = jnp.einsum("...m,gmn->...gn", phi, qs.W, precision=_HI)          # (..., Gn, Nw)
   psi = wait_features(qs, qs.wait)                                     # (A, Nw)
   return jnp.sum(jnp.take(T, qs.group, axis=-2) * psi, -1)

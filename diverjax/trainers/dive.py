@@ -93,10 +93,7 @@ class Trainer:
   def zjoints(self) -> tuple[int, ...]:
     """The joints the Q input holds: () (compact), or with q.input = joints every joint
     the spec's synergies move."""
-    if self.cfg.q.get("input", "compact") != "joints":
-      return ()
-    names = {j for n in self.spec.synergies[1:] if n != "takeoff" for j in SY.get(n).joints}
-    return tuple(sorted(J.joint_index(n) for n in names))
+    return self.runner.moved if self.cfg.q.get("input", "compact") == "joints" else ()
 
   def blank(self) -> Q.QState:
     M = int(self.cfg.q.n_centres)
